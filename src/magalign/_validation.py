@@ -1,0 +1,96 @@
+"""Input validation for the public entry points, in one place.
+
+Messages name the argument, what was expected and what came, e.g.
+"Expected `sensor` to have shape (N, 3), got (5, 4)."
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+
+def as_vectors(value: ArrayLike, name: str) -> NDArray[np.float64]:
+    """``value`` as a finite float64 array of shape ``(N, 3)``; a copy-free view where possible."""
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"Expected `{name}` to be numeric of shape (N, 3): {error}.") from None
+    if array.ndim != 2 or array.shape[1] != 3:
+        raise ValueError(f"Expected `{name}` to have shape (N, 3), got {array.shape}.")
+    require_finite(array, name)
+    return array
+
+
+def as_vector_or_vectors(value: ArrayLike, name: str) -> NDArray[np.float64]:
+    """``value`` as a finite float64 array of shape ``(3,)`` or ``(N, 3)``."""
+    array = np.asarray(value, dtype=np.float64)
+    if array.shape == (3,):
+        require_finite(array, name)
+        return array
+    return as_vectors(array, name)
+
+
+def require_finite(array: NDArray[np.float64], name: str) -> None:
+    """Refuse NaN and infinity, saying how many and where the first is."""
+    bad = ~np.isfinite(array)
+    if bad.any():
+        count = int(bad.sum())
+        first_row = int(np.argwhere(bad)[0][0])
+        raise ValueError(
+            f"`{name}` contains {count} non-finite value(s) (NaN or inf), the first in row "
+            f"{first_row}; remove or interpolate them first."
+        )
+
+
+def require_same_rows(first: NDArray, second: NDArray, names: tuple[str, str]) -> None:
+    """Refuse arrays of different lengths."""
+    if first.shape[0] != second.shape[0]:
+        raise ValueError(
+            f"`{names[0]}` and `{names[1]}` must have the same number of rows (one per sample), "
+            f"got {first.shape[0]} and {second.shape[0]}."
+        )
+
+
+def as_weights(value: ArrayLike | None, n: int) -> NDArray[np.float64] | None:
+    """``None``, or finite non-negative weights of shape ``(n,)`` with a positive sum."""
+    if value is None:
+        return None
+    weights = np.asarray(value, dtype=np.float64)
+    if weights.shape != (n,):
+        raise ValueError(f"Expected `weights` to have shape ({n},), got {weights.shape}.")
+    require_finite(weights, "weights")
+    if (weights < 0.0).any():
+        raise ValueError("`weights` must be non-negative; got negative values.")
+    if not weights.sum() > 0.0:
+        raise ValueError("`weights` are all zero: no sample would be used.")
+    return weights
+
+
+def as_choice(value: str, name: str, options: Iterable[str]) -> str:
+    """``value`` if it is one of ``options``; otherwise a message that lists them."""
+    options = tuple(options)
+    if value not in options:
+        listed = ", ".join(repr(option) for option in options)
+        raise ValueError(f"Unknown `{name}` {value!r}; expected one of {listed}.")
+    return value
+
+
+def as_matrix(value: ArrayLike, name: str) -> NDArray[np.float64]:
+    """``value`` as a finite float64 ``(3, 3)`` array."""
+    array = np.asarray(value, dtype=np.float64)
+    if array.shape != (3, 3):
+        raise ValueError(f"Expected `{name}` to have shape (3, 3), got {array.shape}.")
+    require_finite(array, name)
+    return array
+
+
+def as_count(value: int, name: str, *, minimum: int = 1) -> int:
+    """``value`` as an integer of at least ``minimum``."""
+    if isinstance(value, bool) or int(value) != value:
+        raise ValueError(f"Expected `{name}` to be an integer, got {value!r}.")
+    if value < minimum:
+        raise ValueError(f"Expected `{name}` to be at least {minimum}, got {value}.")
+    return int(value)

@@ -1,0 +1,310 @@
+"""Calibration results: frozen objects that apply themselves and serialise to JSON.
+
+An :class:`Alignment` maps one sensor's readings into a reference sensor's frame,
+``reference ≈ matrix @ sensor + offset`` (the paper's Eq. 2, plus an offset for the affine
+model). It is created by :func:`magalign.fit_alignment`, not by hand, and carries what the fit
+knows of its own quality: residuals, parameter covariance, excitation condition.
+
+Calibration files are JSON objects ``{"type": ..., "format_version": N, ...}``, documented in
+``docs/calibration-format.md``; :func:`save` writes one atomically and :func:`load` reads any
+registered type back, refusing unknown types and versions.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, ClassVar, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from magalign._atomic import write_text_atomically
+from magalign._validation import as_vector_or_vectors
+from magalign._version import __version__
+from magalign.rotation import matrix_to_euler
+
+__all__ = ["PARAMETER_NAMES", "Alignment", "load", "save"]
+
+MATRIX_NAMES = tuple(f"h{row}{column}" for row in (1, 2, 3) for column in (1, 2, 3))
+PARAMETER_NAMES: dict[str, tuple[str, ...]] = {
+    "linear": MATRIX_NAMES,
+    "affine": (*MATRIX_NAMES, "o1", "o2", "o3"),
+    "rotation": ("alpha", "beta", "gamma"),
+}
+"""Order of the estimated parameters (and of ``covariance``) for each model."""
+
+
+class Serialisable(Protocol):
+    """What :func:`save` and :func:`load` need of a calibration type."""
+
+    TYPE: ClassVar[str]
+    FORMAT_VERSION: ClassVar[int]
+
+    def to_json(self) -> str:
+        """The object as a JSON document."""
+        ...
+
+
+_TYPES: dict[str, Any] = {}
+
+
+def register(cls: Any) -> Any:
+    """Class decorator: make a calibration type loadable by :func:`load`."""
+    _TYPES[cls.TYPE] = cls
+    return cls
+
+
+def read_document(text: str, expected_type: str | None = None) -> dict[str, Any]:
+    """Parse a calibration JSON document and check its ``type`` and ``format_version``."""
+    try:
+        document = json.loads(text)
+    except json.JSONDecodeError as error:
+        raise ValueError(f"Calibration file is not valid JSON: {error}.") from None
+    if not isinstance(document, dict) or "type" not in document:
+        raise ValueError("Calibration file has no `type` field: it is not a magalign calibration.")
+    kind = document["type"]
+    if expected_type is not None and kind != expected_type:
+        raise ValueError(f"Calibration file holds a {kind!r}, not an {expected_type!r}.")
+    if kind not in _TYPES:
+        known = ", ".join(repr(name) for name in sorted(_TYPES))
+        raise ValueError(f"Unknown calibration type {kind!r}; this magalign reads {known}.")
+    version = document.get("format_version")
+    supported = _TYPES[kind].FORMAT_VERSION
+    if version != supported:
+        raise ValueError(
+            f"Calibration file has format_version {version!r}; this magalign ({__version__}) "
+            f"reads {kind!r} version {supported}: upgrade magalign or refit."
+        )
+    return document
+
+
+def _field(document: dict[str, Any], name: str) -> Any:
+    if name not in document:
+        raise ValueError(f"Calibration file is missing the field {name!r}.")
+    return document[name]
+
+
+def _array(document: dict[str, Any], name: str, shape: tuple[int, ...]) -> NDArray[np.float64]:
+    value = _field(document, name)
+    try:
+        array = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"Calibration field {name!r} is not numeric.") from None
+    if array.shape != shape:
+        raise ValueError(f"Calibration field {name!r} has shape {array.shape}, expected {shape}.")
+    return array
+
+
+def _same(first: Any, second: Any) -> bool:
+    if isinstance(first, np.ndarray) or isinstance(second, np.ndarray):
+        if first is None or second is None:
+            return first is second
+        return bool(np.array_equal(first, second, equal_nan=True))
+    return bool(first == second)
+
+
+@register
+@dataclass(frozen=True, eq=False)
+class Alignment:
+    r"""Misalignment of a sensor relative to a reference sensor, and how well it is known.
+
+    The model is ``reference ≈ matrix @ sensor + offset`` for readings as column vectors,
+    i.e. ``reference ≈ sensor @ matrix.T + offset`` for ``(N, 3)`` rows (Eq. 2).
+
+    Attributes
+    ----------
+    matrix : numpy.ndarray
+        ``H``, shape ``(3, 3)``, dimensionless: the sensor's axes expressed in the reference
+        frame. A rotation for ``model="rotation"``.
+    offset : numpy.ndarray
+        Shape ``(3,)``, nT. Zero unless ``model="affine"``.
+    model : str
+        ``"linear"`` (9 parameters), ``"affine"`` (12) or ``"rotation"`` (3).
+    method : str
+        ``"lstsq"`` (direct least squares) or ``"quadratic"`` (the paper's Eq. 5-8).
+    n_samples : int
+        Samples used (those with a positive weight).
+    residual_rms : numpy.ndarray
+        Shape ``(3,)``, nT: RMS of ``reference - apply(sensor)`` per component (weighted RMS
+        for a weighted fit).
+    covariance : numpy.ndarray or None
+        Covariance of the estimated parameters, in the order of :attr:`parameter_names`
+        (``PARAMETER_NAMES[model]``): the matrix row by row, then the offset (nT); or the
+        Euler angles ``alpha, beta, gamma`` (radians) for the rotation model. The noise model:
+        residuals independent from sample to sample, zero mean, with one 3×3 covariance
+        estimated from the residuals; noise on the sensor enters to first order, which holds
+        while it is small against the field. ``None`` where it cannot be estimated: no degree of
+        freedom left, the paper's method (whose spread is measured in the benchmarks instead),
+        or Euler angles at gimbal lock.
+    condition_number : float
+        Condition number of the excitation (see :mod:`magalign.excitation`): 1 for readings
+        spread evenly over the sphere, large where some direction was barely seen.
+    degrees_of_freedom : int
+        Samples minus parameters per component, used to estimate the noise.
+    unit : str
+        Unit of the data the fit was made on (``"nT"`` for the Python API); the offset is in it.
+    reference_name, sensor_name : str or None
+        Names of the sensors in the recording, where known.
+    warnings : tuple of str
+        What the fit found questionable (also emitted as :class:`CalibrationWarning`).
+    """
+
+    TYPE: ClassVar[str] = "alignment"
+    FORMAT_VERSION: ClassVar[int] = 1
+
+    matrix: NDArray[np.float64]
+    offset: NDArray[np.float64]
+    model: str
+    method: str
+    n_samples: int
+    residual_rms: NDArray[np.float64]
+    covariance: NDArray[np.float64] | None
+    condition_number: float
+    degrees_of_freedom: int
+    unit: str = "nT"
+    reference_name: str | None = None
+    sensor_name: str | None = None
+    warnings: tuple[str, ...] = field(default=())
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        """Names of the estimated parameters, in the order of :attr:`covariance`."""
+        return PARAMETER_NAMES[self.model]
+
+    @property
+    def parameters(self) -> NDArray[np.float64]:
+        """Estimated parameter values, in the order of :attr:`parameter_names`."""
+        if self.model == "rotation":
+            return self.euler
+        if self.model == "affine":
+            return np.concatenate([self.matrix.ravel(), self.offset])
+        return self.matrix.ravel()
+
+    @property
+    def stderr(self) -> NDArray[np.float64] | None:
+        """Standard errors of :attr:`parameters` (square roots of the covariance diagonal)."""
+        if self.covariance is None:
+            return None
+        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+
+    @property
+    def euler(self) -> NDArray[np.float64]:
+        """``[alpha, beta, gamma]`` (rad, Eq. 1) of the rotation nearest to :attr:`matrix`."""
+        return matrix_to_euler(self.matrix)
+
+    def apply(self, sensor: ArrayLike) -> NDArray[np.float64]:
+        """Carry sensor readings into the reference frame: ``matrix @ sensor + offset``.
+
+        Parameters
+        ----------
+        sensor : array_like
+            Readings of the sensor, shape ``(N, 3)`` or ``(3,)``, in :attr:`unit`.
+
+        Returns
+        -------
+        numpy.ndarray
+            The same shape, in the reference sensor's frame.
+        """
+        readings = as_vector_or_vectors(sensor, "sensor")
+        return readings @ self.matrix.T + self.offset
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as plain JSON-ready values, with ``type`` and ``format_version``."""
+        return {
+            "type": self.TYPE,
+            "format_version": self.FORMAT_VERSION,
+            "magalign_version": __version__,
+            "direction": "reference = matrix @ sensor + offset",
+            "model": self.model,
+            "method": self.method,
+            "unit": self.unit,
+            "reference_name": self.reference_name,
+            "sensor_name": self.sensor_name,
+            "matrix": self.matrix.tolist(),
+            "offset": self.offset.tolist(),
+            "n_samples": self.n_samples,
+            "degrees_of_freedom": self.degrees_of_freedom,
+            "residual_rms": self.residual_rms.tolist(),
+            "condition_number": self.condition_number,
+            "parameter_names": list(self.parameter_names),
+            "covariance": None if self.covariance is None else self.covariance.tolist(),
+            "warnings": list(self.warnings),
+        }
+
+    def to_json(self) -> str:
+        """The calibration as a JSON document (floats written exactly, by their shortest repr)."""
+        return json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
+
+    @classmethod
+    def from_dict(cls, document: dict[str, Any]) -> Alignment:
+        """Rebuild from :meth:`to_dict`'s output, checking every field."""
+        model = _field(document, "model")
+        if model not in PARAMETER_NAMES:
+            raise ValueError(f"Calibration field 'model' has unknown value {model!r}.")
+        n_parameters = len(PARAMETER_NAMES[model])
+        covariance = _field(document, "covariance")
+        return cls(
+            matrix=_array(document, "matrix", (3, 3)),
+            offset=_array(document, "offset", (3,)),
+            model=model,
+            method=str(_field(document, "method")),
+            n_samples=int(_field(document, "n_samples")),
+            residual_rms=_array(document, "residual_rms", (3,)),
+            covariance=None
+            if covariance is None
+            else _array(document, "covariance", (n_parameters, n_parameters)),
+            condition_number=float(_field(document, "condition_number")),
+            degrees_of_freedom=int(_field(document, "degrees_of_freedom")),
+            unit=str(_field(document, "unit")),
+            reference_name=document.get("reference_name"),
+            sensor_name=document.get("sensor_name"),
+            warnings=tuple(document.get("warnings", ())),
+        )
+
+    @classmethod
+    def from_json(cls, text: str) -> Alignment:
+        """Read a calibration written by :meth:`to_json`; refuse other types and versions."""
+        return cls.from_dict(read_document(text, expected_type=cls.TYPE))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Alignment):
+            return NotImplemented
+        return all(
+            _same(getattr(self, name), getattr(other, name)) for name in self.__dataclass_fields__
+        )
+
+    __hash__ = None  # type: ignore[assignment]  # holds arrays
+
+
+def save(calibration: Serialisable, path: str | os.PathLike[str]) -> None:
+    """Write a calibration object to ``path`` as JSON, atomically.
+
+    Parameters
+    ----------
+    calibration : Alignment
+        Any magalign calibration object.
+    path : str or os.PathLike
+        Destination; an existing file is replaced only once the new one is complete.
+    """
+    write_text_atomically(path, calibration.to_json())
+
+
+def load(path: str | os.PathLike[str]) -> Any:
+    """Read a calibration file written by :func:`save`; its ``type`` says which class.
+
+    Raises
+    ------
+    ValueError
+        If the file cannot be read, is not JSON, or holds an unknown type or version.
+    """
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except OSError as error:
+        raise ValueError(f"Cannot read calibration file {str(path)!r}: {error.strerror}.") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"Calibration file {str(path)!r} is not UTF-8 text.") from None
+    document = read_document(text)
+    return _TYPES[document["type"]].from_dict(document)

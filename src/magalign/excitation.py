@@ -1,0 +1,162 @@
+r"""How well a recording excites the alignment parameters, and what is missing where it does not.
+
+An alignment is determined only by readings whose field directions span what the model needs:
+
+- ``"linear"``: the second moment :math:`M = \sum w s s^T / \sum w` of the sensor readings must
+  have full rank: a field direction the sensor never saw leaves the matrix column that maps it
+  undetermined (all readings in one plane: the column of the plane's normal).
+- ``"affine"``: the same for the *spread* about the mean,
+  :math:`\sum w (s - \bar s)(s - \bar s)^T / \sum w`; a direction along which the readings did
+  not vary cannot be told apart from the offset (a turn about one axis only).
+- ``"rotation"``: two non-parallel field directions suffice; only readings that all point one
+  way leave the rotation about that direction undetermined.
+
+The figure used is the ratio of the RMS field along the weakest direction to that along the
+strongest, :math:`\sqrt{\lambda_{min} / \lambda_{max}}`. Below
+:data:`DEGENERATE_EXCITATION_RATIO` a fit is refused with :class:`DegenerateDataError`; below
+:data:`WEAK_EXCITATION_RATIO` it is made with a :class:`CalibrationWarning`. The condition
+number reported with a fit is :math:`\lambda_{max} / \lambda_{min}` of the same matrix (of the
+rotation's information matrix :math:`\operatorname{tr}(M) I - M` for the rotation model).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from magalign.errors import DegenerateDataError
+
+__all__ = ["DEGENERATE_EXCITATION_RATIO", "WEAK_EXCITATION_RATIO", "Excitation", "assess"]
+
+# Along a direction seen with less than 0.1% of the strongest RMS field (50 nT of a 50,000 nT
+# field), a 1 nT noise already makes the column uncertain by a few percent: no usable estimate.
+DEGENERATE_EXCITATION_RATIO = 1e-3
+# Below 10% the parameters are determined but their errors are ten times those of a full turn.
+WEAK_EXCITATION_RATIO = 0.1
+
+_AXES = ("x", "y", "z")
+_COLUMN_OF_AXIS = {0: "h11, h21, h31", 1: "h12, h22, h32", 2: "h13, h23, h33"}
+
+
+@dataclass(frozen=True)
+class Excitation:
+    """Result of :func:`assess`.
+
+    Attributes
+    ----------
+    condition_number : float
+        ``λmax / λmin`` of the excitation matrix of the model (dimensionless, >= 1).
+    ratio : float
+        ``sqrt(λmin / λmax)``: RMS field along the weakest direction over the strongest.
+    warnings : tuple of str
+        Messages for a weakly excited recording.
+    """
+
+    condition_number: float
+    ratio: float
+    warnings: tuple[str, ...]
+
+
+def _direction_name(direction: NDArray[np.float64]) -> tuple[str, int | None]:
+    """Describe a unit vector of the sensor frame; the axis index where it is nearly one."""
+    axis = int(np.argmax(np.abs(direction)))
+    if abs(direction[axis]) > 0.99:
+        return f"the sensor's {_AXES[axis]} axis", axis
+    sign = np.sign(direction[axis])
+    x, y, z = direction * sign
+    return f"the direction ({x:.2f}, {y:.2f}, {z:.2f}) of the sensor's frame", None
+
+
+def _turn_advice(axis: int | None) -> str:
+    if axis is None:
+        return "turn the array about more than one axis so that the field sweeps every direction"
+    others = " or ".join(name for index, name in enumerate(_AXES) if index != axis)
+    return f"turn the array about its {others} axis as well, so that the field sweeps all axes"
+
+
+def assess(second_moment: NDArray[np.float64], mean: NDArray[np.float64], model: str) -> Excitation:
+    """Check that the readings excite every parameter of ``model``.
+
+    Parameters
+    ----------
+    second_moment : numpy.ndarray
+        ``Σ w s sᵀ / Σ w`` of the sensor readings, shape ``(3, 3)``, nT².
+    mean : numpy.ndarray
+        ``Σ w s / Σ w``, shape ``(3,)``, nT.
+    model : str
+        ``"linear"``, ``"affine"`` or ``"rotation"``.
+
+    Returns
+    -------
+    Excitation
+        Condition number, weakest-to-strongest ratio and warnings.
+
+    Raises
+    ------
+    DegenerateDataError
+        If a parameter is not determined; the message names it and the motion that is missing.
+    """
+    matrix = second_moment - np.outer(mean, mean) if model == "affine" else second_moment
+    eigenvalues, eigenvectors = np.linalg.eigh(0.5 * (matrix + matrix.T))
+    eigenvalues = np.clip(eigenvalues, 0.0, None)
+    strongest = eigenvalues[-1]
+    if not strongest > 0.0:
+        raise DegenerateDataError(
+            "The sensor readings are all zero: nothing can be determined; record the array "
+            "while turning it in a field."
+        )
+    if model == "rotation":
+        return _assess_rotation(matrix, eigenvalues, eigenvectors)
+    ratio = float(np.sqrt(eigenvalues[0] / strongest))
+    weakest_name, axis = _direction_name(eigenvectors[:, 0])
+    rms = np.sqrt(eigenvalues)
+    if model == "affine":
+        seen = (
+            f"the sensor's readings hardly varied along {weakest_name} (spread {rms[0]:.3g} nT "
+            f"RMS against {rms[-1]:.3g} nT along the strongest direction)"
+        )
+        lost = "the offset and the matrix column for that direction cannot be told apart"
+    else:
+        seen = (
+            f"the field seen by the sensor had hardly any component along {weakest_name} "
+            f"({rms[0]:.3g} nT RMS against {rms[-1]:.3g} nT along the strongest direction)"
+        )
+        lost = "the matrix column for that direction cannot be determined"
+    if axis is not None:
+        lost += f" ({_COLUMN_OF_AXIS[axis]})"
+    advice = _turn_advice(axis)
+    if ratio < DEGENERATE_EXCITATION_RATIO:
+        raise DegenerateDataError(
+            f"The recording does not excite the {model} model: {seen}, so {lost}; {advice}."
+        )
+    warnings = ()
+    if ratio < WEAK_EXCITATION_RATIO:
+        warnings = (f"Weak excitation: {seen}; that column is poorly determined; {advice}.",)
+    return Excitation(float(strongest / eigenvalues[0]), ratio, warnings)
+
+
+def _assess_rotation(
+    second_moment: NDArray[np.float64],
+    eigenvalues: NDArray[np.float64],
+    eigenvectors: NDArray[np.float64],
+) -> Excitation:
+    # Readings along a single direction leave the turn about it free: the middle eigenvalue of
+    # M measures the spread away from the dominant direction.
+    ratio = float(np.sqrt(eigenvalues[1] / eigenvalues[2]))
+    information = np.trace(second_moment) * np.eye(3) - second_moment
+    information_eigenvalues = np.linalg.eigvalsh(information)
+    condition = float(information_eigenvalues[-1] / max(information_eigenvalues[0], 1e-300))
+    dominant, _ = _direction_name(eigenvectors[:, 2])
+    message = (
+        f"every reading of the sensor pointed along {dominant}, so the rotation about that "
+        "direction cannot be determined; turn the array so that the field is seen from at "
+        "least two different directions"
+    )
+    if ratio < DEGENERATE_EXCITATION_RATIO:
+        raise DegenerateDataError(f"The recording does not excite the rotation model: {message}.")
+    warnings = ()
+    if ratio < WEAK_EXCITATION_RATIO:
+        warnings = (f"Weak excitation: nearly {message}.",)
+    return Excitation(condition, ratio, warnings)

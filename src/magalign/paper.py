@@ -1,0 +1,96 @@
+r"""The paper's estimator (Eq. 5-8): least squares on the squared row equations.
+
+Each row of Eq. 4, :math:`B_{1x} = h_{11} B_{2x} + h_{12} B_{2y} + h_{13} B_{2z}`, is squared
+(Eq. 5) into an equation linear in six unknowns,
+
+.. math::
+
+    B_{1x}^2 = \sum_{k=1}^{6} a_k b_k, \qquad
+    b = (B_{2x}^2, B_{2y}^2, B_{2z}^2, B_{2x}B_{2y}, B_{2x}B_{2z}, B_{2y}B_{2z}),
+    \qquad a = (h_{11}^2, h_{12}^2, h_{13}^2, 2h_{11}h_{12}, 2h_{11}h_{13}, 2h_{12}h_{13})
+
+(Eq. 6), solved through the normal equations :math:`G_1 G_1^T a = G_1 y_1` (Eq. 8), and
+likewise for the other two rows. The paper's Eq. 5 and Eq. 7 carry index slips; Eq. 6 is the
+statement implemented here.
+
+The row follows from :math:`a` only up to its sign, and the paper's route
+:math:`h_{11} = \sqrt{a_1}` fails where :math:`h_{11} \le 0` or :math:`h_{11} \approx 0` (a
+turn of 90° about z has :math:`h_{11} = 0`). Here the row is recovered from the rank-1 symmetric
+matrix that :math:`a` defines,
+
+.. math::
+
+    A = \begin{bmatrix} a_1 & a_4/2 & a_5/2 \\ a_4/2 & a_2 & a_6/2 \\ a_5/2 & a_6/2 & a_3
+        \end{bmatrix} = h h^T,
+
+as :math:`h = \sqrt{\lambda_1} v_1` from its largest eigenpair (the best rank-1 approximation
+when noise makes :math:`A` full rank), with the sign for which :math:`h \cdot \sum B_1 B_2`
+is positive: the one whose predicted component correlates positively with the measured one.
+
+Squaring multiplies the noise by the signal: this estimator is kept to reproduce the paper and
+to compare against, never as the default (its spread is about five times that of direct least
+squares at 1 nT in a 50,000 nT field).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from magalign.errors import DegenerateDataError, FitError
+from magalign.moments import QuadraticMoments, solve_normal_equations
+
+__all__ = ["solve_squared_rows"]
+
+# The six products are determined by readings over the sphere with a condition number of about
+# 10 after scaling; beyond 1e12 the solve keeps fewer than four significant digits.
+MAXIMUM_PRODUCT_CONDITION = 1e12
+
+
+def solve_squared_rows(
+    quadratic: QuadraticMoments, cross: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Matrix ``H`` by the paper's method (Eq. 6-8), each row's sign fixed by the data.
+
+    Parameters
+    ----------
+    quadratic : QuadraticMoments
+        The normal equations ``G₁G₁ᵀ`` and ``G₁y`` of all three rows.
+    cross : numpy.ndarray
+        ``Σ w reference sensorᵀ``, shape ``(3, 3)``, nT², which fixes each row's sign.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``H``, shape ``(3, 3)``.
+
+    Raises
+    ------
+    DegenerateDataError
+        If the six quadratic products are not determined by the readings.
+    FitError
+        If a row's matrix ``A`` has no positive eigenvalue (no real row fits the squares).
+    """
+    scale = 1.0 / np.sqrt(np.diag(quadratic.gram))
+    condition = np.linalg.cond(quadratic.gram * scale[:, None] * scale[None, :])
+    if not condition < MAXIMUM_PRODUCT_CONDITION:
+        raise DegenerateDataError(
+            "The readings do not determine the six quadratic products of the paper's method "
+            f"(condition {condition:.3g}); turn the array through more orientations."
+        )
+    a = solve_normal_equations(quadratic.gram, quadratic.cross)  # Eq. 8, one column per row
+    rows = np.empty((3, 3))
+    for row in range(3):
+        a1, a2, a3, a4, a5, a6 = a[:, row]
+        outer = np.array(  # h hᵀ, from Eq. 6
+            [[a1, a4 / 2, a5 / 2], [a4 / 2, a2, a6 / 2], [a5 / 2, a6 / 2, a3]]
+        )
+        eigenvalues, eigenvectors = np.linalg.eigh(outer)
+        if not eigenvalues[-1] > 0.0:
+            raise FitError(
+                f"The paper's method found no real solution for row {row + 1} of the matrix "
+                "(the fitted squares are not positive); use method='lstsq'."
+            )
+        h = np.sqrt(eigenvalues[-1]) * eigenvectors[:, -1]
+        rows[row] = h if h @ cross[row] >= 0.0 else -h
+    return rows
