@@ -1,0 +1,7 @@
+"""``python -m magalign``: the command line."""
+
+import sys
+
+from magalign.cli import main
+
+sys.exit(main())
