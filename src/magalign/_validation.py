@@ -12,15 +12,21 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 
-def as_vectors(value: ArrayLike, name: str) -> NDArray[np.float64]:
-    """``value`` as a finite float64 array of shape ``(N, 3)``; a copy-free view where possible."""
+def as_vectors(value: ArrayLike, name: str, *, check_finite: bool = True) -> NDArray[np.float64]:
+    """``value`` as a float64 array of shape ``(N, 3)``, without a copy where possible.
+
+    With ``check_finite=False`` the caller promises to check finiteness itself, usually on the
+    reduced moments, which costs nothing (a NaN or inf anywhere makes them non-finite), and to
+    call :func:`require_finite` only then, for the message.
+    """
     try:
         array = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as error:
         raise ValueError(f"Expected `{name}` to be numeric of shape (N, 3): {error}.") from None
     if array.ndim != 2 or array.shape[1] != 3:
         raise ValueError(f"Expected `{name}` to have shape (N, 3), got {array.shape}.")
-    require_finite(array, name)
+    if check_finite:
+        require_finite(array, name)
     return array
 
 

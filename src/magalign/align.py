@@ -50,7 +50,13 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from magalign._validation import as_choice, as_vectors, as_weights, require_same_rows
+from magalign._validation import (
+    as_choice,
+    as_vectors,
+    as_weights,
+    require_finite,
+    require_same_rows,
+)
 from magalign.calibration import PARAMETER_NAMES, Alignment
 from magalign.errors import CalibrationWarning
 from magalign.excitation import assess
@@ -162,12 +168,21 @@ def fit_alignment(
     True
     """
     from_chunk = alignment_moments(model, method)
-    reference_array = as_vectors(reference, "reference")
-    sensor_array = as_vectors(sensor, "sensor")
+    reference_array = as_vectors(reference, "reference", check_finite=False)
+    sensor_array = as_vectors(sensor, "sensor", check_finite=False)
     require_same_rows(reference_array, sensor_array, ("reference", "sensor"))
     weight_array = as_weights(weights, sensor_array.shape[0])
     _require_samples(sensor_array.shape[0], model, method)
-    moments = accumulate(from_chunk, reference_array, sensor_array, weight_array)
+    with np.errstate(over="ignore", invalid="ignore"):  # non-finite data: reported below
+        moments = accumulate(from_chunk, reference_array, sensor_array, weight_array)
+    if not moments.is_finite():
+        # A NaN or inf in the data makes the moments non-finite: find it for the message.
+        require_finite(reference_array, "reference")
+        require_finite(sensor_array, "sensor")
+        raise ValueError(
+            "The readings are too large for their squares to be summed in float64; "
+            "express them in a larger unit."
+        )
     return solve_alignment(moments, model=model, method=method)
 
 

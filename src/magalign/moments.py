@@ -43,7 +43,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol, Self, TypeVar
+from typing import Any, Protocol, Self, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -56,9 +56,9 @@ __all__ = [
     "accumulate",
 ]
 
-# 65,536 rows of two (N, 3) float64 arrays are 3 MiB: the working set of one chunk stays in
-# cache, and the per-chunk Python overhead is negligible beside the arithmetic.
-DEFAULT_CHUNK_ROWS = 65_536
+# 8,192 rows of the two (N, 3) inputs and the residuals are 0.6 MiB: a chunk stays in the
+# processor's cache between the passes over it, and the Python overhead per chunk stays small.
+DEFAULT_CHUNK_ROWS = 8_192
 
 
 def solve_normal_equations(gram: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray:
@@ -84,6 +84,51 @@ class Statistic(Protocol):
     def merge(self, other: Self) -> Self:
         """Statistic of the union of both chunks."""
         ...
+
+    def hints(self) -> dict[str, Any]:
+        """Keyword arguments for ``from_chunk`` of later chunks (where to centre, say)."""
+        ...
+
+
+# Products of skinny (m, 3) arrays run several times faster in BLAS when two consecutive rows
+# are viewed as one row of six: (m/2, 6) blocks whose diagonal 3x3 blocks add up to the result.
+
+
+def cross_products(left: NDArray[np.float64], right: NDArray[np.float64]) -> NDArray:
+    """``Σ left_i right_iᵀ = leftᵀ @ right`` for C-contiguous ``(m, 3)`` arrays, shape ``(3, 3)``."""
+    head = left.shape[0] - left.shape[0] % 2
+    blocks = left[:head].reshape(-1, 6).T @ right[:head].reshape(-1, 6)
+    total = blocks[:3, :3] + blocks[3:, 3:]  # even rows plus odd rows
+    if head < left.shape[0]:
+        total += np.outer(left[-1], right[-1])
+    return total
+
+
+def residuals_about(
+    reference: NDArray[np.float64], sensor: NDArray[np.float64], anchor: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``reference - sensor @ anchor[:, :3].T - anchor[:, 3]`` for ``(m, 3)`` arrays."""
+    head = sensor.shape[0] - sensor.shape[0] % 2
+    # Block-diagonal [[Aᵀ, 0], [0, Aᵀ]] maps both rows of a (m/2, 6) block at once.
+    block_map = np.zeros((6, 6))
+    block_map[:3, :3] = block_map[3:, 3:] = anchor[:, :3].T
+    residuals = np.empty_like(reference)
+    np.matmul(sensor[:head].reshape(-1, 6), block_map, out=residuals[:head].reshape(-1, 6))
+    if head < sensor.shape[0]:
+        residuals[-1] = anchor[:, :3] @ sensor[-1]
+    np.subtract(reference, residuals, out=residuals)
+    if anchor.shape[1] == 4:
+        # Broadcasting over six contiguous columns is several times faster than over three.
+        pairs = residuals[:head].reshape(-1, 6)
+        np.subtract(pairs, np.tile(anchor[:, 3], 2), out=pairs)
+        if head < sensor.shape[0]:
+            residuals[-1] -= anchor[:, 3]
+    return residuals
+
+
+def _column_sums(values: NDArray[np.float64]) -> NDArray[np.float64]:
+    # A matrix-vector product is much faster than ``sum(axis=0)`` on (m, 3) rows.
+    return np.ones(values.shape[0]) @ values
 
 
 @dataclass(frozen=True, eq=False)
@@ -116,25 +161,6 @@ class LinearMoments:
     residual: NDArray[np.float64]
     residual_regressor: NDArray[np.float64]
 
-    @property
-    def n_regressors(self) -> int:
-        """``k``: 3 for ``x = sensor``, 4 with the intercept."""
-        return 4 if self.intercept else 3
-
-    @classmethod
-    def empty(cls, *, intercept: bool) -> LinearMoments:
-        """Statistic of no samples, the neutral element of :meth:`merge`."""
-        k = 4 if intercept else 3
-        return cls(
-            intercept,
-            0,
-            0.0,
-            np.zeros((k, k)),
-            np.zeros((3, k)),
-            np.zeros((3, 3)),
-            np.zeros((k, 3)),
-        )
-
     @classmethod
     def from_chunk(
         cls,
@@ -143,44 +169,71 @@ class LinearMoments:
         weights: NDArray[np.float64] | None = None,
         *,
         intercept: bool,
+        anchor: NDArray[np.float64] | None = None,
     ) -> LinearMoments:
-        """Statistic of one chunk of validated ``(m, 3)`` arrays and optional ``(m,)`` weights."""
+        """Statistic of one chunk of validated ``(m, 3)`` arrays and optional ``(m,)`` weights.
+
+        Parameters
+        ----------
+        reference, sensor : numpy.ndarray
+            C-contiguous float64 arrays of shape ``(m, 3)``, nT.
+        weights : numpy.ndarray, optional
+            Non-negative weights, shape ``(m,)``.
+        intercept : bool
+            Regress on ``[sensor, 1]`` (affine) instead of ``sensor``.
+        anchor : numpy.ndarray, optional
+            Coefficients ``(3, k)`` to take the residuals about, usually the solution of an
+            earlier chunk (see :meth:`hints`). Without it the chunk's own least-squares
+            solution is found first, which costs a second pass over the chunk.
+        """
+        reference = np.ascontiguousarray(reference)
+        sensor = np.ascontiguousarray(sensor)
         m = sensor.shape[0]
         if weights is None:
-            weighted_sensor, weighted_reference = sensor, reference
-            count, weight = m, float(m)
+            weighted_sensor, count, weight = sensor, m, float(m)
         else:
             weighted_sensor = sensor * weights[:, None]
-            weighted_reference = reference * weights[:, None]
             count, weight = int(np.count_nonzero(weights > 0.0)), float(weights.sum())
         k = 4 if intercept else 3
         gram = np.empty((k, k))
-        cross = np.empty((3, k))
-        gram[:3, :3] = weighted_sensor.T @ sensor
-        cross[:, :3] = weighted_reference.T @ sensor
+        gram[:3, :3] = cross_products(weighted_sensor, sensor)
         if intercept:
-            gram[:3, 3] = gram[3, :3] = weighted_sensor.sum(axis=0)
+            gram[:3, 3] = gram[3, :3] = _column_sums(weighted_sensor)
             gram[3, 3] = weight
-            cross[:, 3] = weighted_reference.sum(axis=0)
-        # The chunk's own least-squares solution is the anchor: its residuals are small.
-        anchor = solve_normal_equations(gram, cross.T).T
-        residuals = reference - sensor @ anchor[:, :3].T
-        if intercept:
-            residuals -= anchor[:, 3]
+        if anchor is None:
+            cross = np.empty((3, k))
+            cross[:, :3] = cross_products(reference, weighted_sensor)
+            if intercept:
+                cross[:, 3] = _column_sums(reference) if weights is None else weights @ reference
+            anchor = solve_normal_equations(gram, cross.T).T
+        anchor = np.asarray(anchor, dtype=np.float64)
+        residuals = residuals_about(reference, sensor, anchor)
         weighted_residuals = residuals if weights is None else residuals * weights[:, None]
         residual_regressor = np.empty((k, 3))
-        residual_regressor[:3] = sensor.T @ weighted_residuals
+        residual_regressor[:3] = cross_products(sensor, weighted_residuals)
         if intercept:
-            residual_regressor[3] = weighted_residuals.sum(axis=0)
+            residual_regressor[3] = _column_sums(weighted_residuals)
+        residual = cross_products(weighted_residuals, residuals)
         return cls(
             intercept,
             count,
             weight,
             gram,
             anchor,
-            weighted_residuals.T @ residuals,
+            0.5 * (residual + residual.T),
             residual_regressor,
         )
+
+    def is_finite(self) -> bool:
+        """Whether every moment is finite (false after a NaN or inf in the data)."""
+        return all(
+            bool(np.isfinite(value).all())
+            for value in (self.gram, self.anchor, self.residual, self.residual_regressor)
+        )
+
+    def hints(self) -> dict[str, NDArray[np.float64]]:
+        """Keyword arguments for later chunks: share this anchor, so that merging is a sum."""
+        return {"anchor": self.anchor}
 
     def rebased(self, anchor: NDArray[np.float64]) -> LinearMoments:
         """The same statistic with its residuals taken about another ``anchor`` ``(3, k)``."""
@@ -198,11 +251,12 @@ class LinearMoments:
         )
 
     def merge(self, other: LinearMoments) -> LinearMoments:
-        """Statistic of both chunks together."""
+        """Statistic of both chunks together: a sum, once both share one anchor."""
         if other.intercept != self.intercept:
             raise ValueError("Cannot merge moments of regressions with and without an intercept.")
-        moved = other.rebased(self.anchor)
-        total = LinearMoments(
+        shared = other.anchor is self.anchor or np.array_equal(other.anchor, self.anchor)
+        moved = other if shared else other.rebased(self.anchor)
+        return LinearMoments(
             self.intercept,
             self.count + other.count,
             self.weight + other.weight,
@@ -211,8 +265,6 @@ class LinearMoments:
             self.residual + moved.residual,
             self.residual_regressor + moved.residual_regressor,
         )
-        # Re-anchor at the merged solution so that the residuals stay small chunk after chunk.
-        return total.rebased(total.solution())
 
     __add__ = merge
 
@@ -255,11 +307,6 @@ class QuadraticMoments:
         return np.stack([x * x, y * y, z * z, x * y, x * z, y * z], axis=1)
 
     @classmethod
-    def empty(cls) -> QuadraticMoments:
-        """Statistic of no samples."""
-        return cls(0, np.zeros((6, 6)), np.zeros((6, 3)))
-
-    @classmethod
     def from_chunk(
         cls,
         reference: NDArray[np.float64],
@@ -271,6 +318,10 @@ class QuadraticMoments:
         weighted = b if weights is None else b * weights[:, None]
         count = b.shape[0] if weights is None else int(np.count_nonzero(weights > 0.0))
         return cls(count, weighted.T @ b, weighted.T @ (reference * reference))
+
+    def is_finite(self) -> bool:
+        """Whether every moment is finite."""
+        return bool(np.isfinite(self.gram).all() and np.isfinite(self.cross).all())
 
     def merge(self, other: QuadraticMoments) -> QuadraticMoments:
         """Statistic of both chunks together."""
@@ -305,10 +356,13 @@ class AlignmentMoments:
         *,
         intercept: bool,
         quadratic: bool,
+        anchor: NDArray[np.float64] | None = None,
     ) -> AlignmentMoments:
-        """Statistic of one chunk of validated ``(m, 3)`` arrays and optional ``(m,)`` weights."""
+        """Statistic of one chunk; ``anchor`` as for :meth:`LinearMoments.from_chunk`."""
         return cls(
-            LinearMoments.from_chunk(reference, sensor, weights, intercept=intercept),
+            LinearMoments.from_chunk(
+                reference, sensor, weights, intercept=intercept, anchor=anchor
+            ),
             QuadraticMoments.from_chunk(reference, sensor, weights) if quadratic else None,
         )
 
@@ -320,6 +374,14 @@ class AlignmentMoments:
         return AlignmentMoments(self.linear.merge(other.linear), quadratic)
 
     __add__ = merge
+
+    def is_finite(self) -> bool:
+        """Whether every moment is finite (false after a NaN or inf in the data)."""
+        return self.linear.is_finite() and (self.quadratic is None or self.quadratic.is_finite())
+
+    def hints(self) -> dict[str, NDArray[np.float64]]:
+        """Keyword arguments for later chunks (see :meth:`LinearMoments.hints`)."""
+        return self.linear.hints()
 
 
 StatisticT = TypeVar("StatisticT", bound=Statistic)
@@ -335,10 +397,13 @@ def accumulate(
 ) -> StatisticT:
     """Reduce in-memory arrays chunk by chunk with ``from_chunk`` and ``merge``.
 
+    The first chunk's statistic gives :meth:`Statistic.hints` (for the alignment moments, the
+    anchor to take residuals about), passed to ``from_chunk`` for every later chunk.
+
     Parameters
     ----------
     from_chunk : callable
-        ``from_chunk(reference, sensor, weights)`` returning the statistic of one chunk.
+        ``from_chunk(reference, sensor, weights, **hints)`` returning the statistic of a chunk.
     reference, sensor : numpy.ndarray
         Validated arrays of shape ``(N, 3)``, nT.
     weights : numpy.ndarray, optional
@@ -352,15 +417,13 @@ def accumulate(
         The merged statistic of all ``N`` rows.
     """
 
-    def chunk(start: int) -> StatisticT:
+    def chunk(start: int, **hints: Any) -> StatisticT:
         stop = start + chunk_rows
-        return from_chunk(
-            reference[start:stop],
-            sensor[start:stop],
-            None if weights is None else weights[start:stop],
-        )
+        part_weights = None if weights is None else weights[start:stop]
+        return from_chunk(reference[start:stop], sensor[start:stop], part_weights, **hints)
 
     total = chunk(0)
+    hints = total.hints()
     for start in range(chunk_rows, sensor.shape[0], chunk_rows):
-        total = total.merge(chunk(start))
+        total = total.merge(chunk(start, **hints))
     return total
