@@ -95,7 +95,7 @@ class Statistic(Protocol):
 
 
 def cross_products(left: NDArray[np.float64], right: NDArray[np.float64]) -> NDArray:
-    """``Σ left_i right_iᵀ = leftᵀ @ right`` for C-contiguous ``(m, 3)`` arrays, shape ``(3, 3)``."""
+    """``Σ left_i right_iᵀ = leftᵀ @ right`` for C-contiguous ``(m, 3)`` arrays; ``(3, 3)``."""
     head = left.shape[0] - left.shape[0] % 2
     blocks = left[:head].reshape(-1, 6).T @ right[:head].reshape(-1, 6)
     total = blocks[:3, :3] + blocks[3:, 3:]  # even rows plus odd rows
