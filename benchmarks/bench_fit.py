@@ -66,6 +66,39 @@ def numpy_lstsq(reference: np.ndarray, sensor: np.ndarray, model: str) -> np.nda
     return np.linalg.lstsq(design, reference, rcond=None)[0]
 
 
+def measure(
+    reference: np.ndarray, sensor: np.ndarray, repeats: int
+) -> list[tuple[str, str, float, float]]:
+    """Print one table row per case; return (model, method, fit/floor, lstsq/fit) for each."""
+    n = len(sensor)
+    input_mib = (reference.nbytes + sensor.nbytes) / 2**20
+    floor = best_time(lambda: reference.sum() + sensor.sum(), repeats + 2)
+    results = []
+    for model, method in CASES:
+
+        def fit(model: str = model, method: str = method) -> ma.Alignment:
+            return ma.fit_alignment(reference, sensor, model=model, method=method)
+
+        elapsed = best_time(fit, repeats)
+        peak = peak_memory(fit)
+        speedup = float("nan")
+        baseline_text = speedup_text = f"{'-':>9}"
+        if method == "lstsq":
+            baseline = best_time(
+                lambda model=model: numpy_lstsq(reference, sensor, model), max(1, repeats - 1)
+            )
+            speedup = baseline / elapsed
+            baseline_text, speedup_text = f"{baseline * 1e3:9.1f}", f"{speedup:9.1f}"
+        ratio = elapsed / floor
+        print(
+            f"{n:>10} {model + '/' + method:<19} {elapsed * 1e3:9.1f} {floor * 1e3:9.2f} "
+            f"{ratio:9.2f} {baseline_text} {speedup_text} {peak:9.2f} {input_mib:9.1f}",
+            flush=True,
+        )
+        results.append((model, method, ratio, speedup))
+    return results
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--max-exponent", type=int, default=7, help="largest N is 10**this")
@@ -82,32 +115,8 @@ def main() -> None:
     print("-" * len(header))
     verdicts = []
     for exponent in range(4, arguments.max_exponent + 1):
-        n = 10**exponent
-        reference, sensor = recording(n, rng)
-        input_mib = (reference.nbytes + sensor.nbytes) / 2**20
-        floor = best_time(lambda: reference.sum() + sensor.sum(), arguments.repeats + 2)
-        for model, method in CASES:
-
-            def fit(model: str = model, method: str = method) -> ma.Alignment:
-                return ma.fit_alignment(reference, sensor, model=model, method=method)
-
-            elapsed = best_time(fit, arguments.repeats)
-            peak = peak_memory(fit)
-            if method == "lstsq":
-                baseline = best_time(
-                    lambda model=model: numpy_lstsq(reference, sensor, model),
-                    max(1, arguments.repeats - 1),
-                )
-                baseline_text, speedup = f"{baseline * 1e3:9.1f}", baseline / elapsed
-                speedup_text = f"{speedup:9.1f}"
-            else:
-                baseline_text = speedup_text = f"{'-':>9}"
-                speedup = float("nan")
-            ratio = elapsed / floor
-            print(
-                f"{n:>10} {model + '/' + method:<19} {elapsed * 1e3:9.1f} {floor * 1e3:9.2f} "
-                f"{ratio:9.2f} {baseline_text} {speedup_text} {peak:9.2f} {input_mib:9.1f}"
-            )
+        reference, sensor = recording(10**exponent, rng)
+        for model, method, ratio, speedup in measure(reference, sensor, arguments.repeats):
             if exponent == 7 and method == "lstsq":
                 verdicts.append((model, ratio, speedup))
     if verdicts:

@@ -57,15 +57,18 @@ def test_demo_tables_match_truth_and_fit(tmp_path):
     assert saved == result.lstsq
     assert ma.load(tmp_path / "calibration-paper-method.json").method == "quadratic"
     markdown = (tmp_path / "table1.md").read_text()
-    assert "| True |" in markdown and result.verdict in markdown
+    assert "| True |" in markdown
+    assert result.verdict in markdown
 
 
 def test_demo_verdict_follows_the_errors(tmp_path):
     # At 1 nT both methods reach the paper's 1e-4; at 2000 nT of noise neither does.
     quiet = run_demo(tmp_path / "a", samples=500, noise=1.0, seed=0, stream=io.StringIO())
-    assert quiet.lstsq_error < PAPER_ACCURACY and "OUTSIDE" not in quiet.verdict
+    assert quiet.lstsq_error < PAPER_ACCURACY
+    assert "OUTSIDE" not in quiet.verdict
     noisy = run_demo(tmp_path / "b", samples=500, noise=2000.0, seed=0, stream=io.StringIO())
-    assert noisy.lstsq_error > PAPER_ACCURACY and "OUTSIDE" in noisy.verdict
+    assert noisy.lstsq_error > PAPER_ACCURACY
+    assert "OUTSIDE" in noisy.verdict
 
 
 def test_demo_options_reach_the_simulation(tmp_path, capsys):
@@ -105,4 +108,5 @@ def test_unwritable_output_is_a_clear_error(tmp_path, capsys):
     blocker.write_text("not a folder")
     assert main(["demo", "--out", str(blocker / "sub"), "--samples", "50"]) == 2
     error = capsys.readouterr().err
-    assert error.startswith("magalign: error:") and "Traceback" not in error
+    assert error.startswith("magalign: error:")
+    assert "Traceback" not in error
