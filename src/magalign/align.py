@@ -57,7 +57,7 @@ from magalign._validation import (
     require_finite,
     require_same_rows,
 )
-from magalign.calibration import PARAMETER_NAMES, Alignment
+from magalign.calibration import METHODS, PARAMETER_NAMES, Alignment
 from magalign.errors import CalibrationWarning
 from magalign.excitation import assess
 from magalign.moments import AlignmentMoments, accumulate
@@ -66,8 +66,7 @@ from magalign.rotation import GIMBAL_LOCK_COS_BETA, euler_rate_matrix, matrix_to
 
 __all__ = ["METHODS", "MODELS", "alignment_moments", "fit_alignment", "solve_alignment"]
 
-MODELS = ("linear", "affine", "rotation")
-METHODS = ("lstsq", "quadratic")
+MODELS = tuple(PARAMETER_NAMES)
 
 # Unknowns per reference component: the fewest samples that determine each model.
 _UNKNOWNS_PER_ROW = {
@@ -311,6 +310,15 @@ def _rotation_covariance(
     notes: list[str],
 ) -> NDArray[np.float64] | None:
     """Covariance of the Euler angles ``(alpha, beta, gamma)`` of a Wahba fit, rad²."""
+    try:
+        np.linalg.cholesky(noise)
+    except np.linalg.LinAlgError:
+        # Exact data, or residuals confined to a plane or a line: no noise model to speak of.
+        notes.append(
+            "The residual covariance is singular (exact data, or a rotation that does not fit): "
+            "the covariance is None."
+        )
+        return None
     rotated = rotation @ gram[:3, :3] @ rotation.T  # Σ w u uᵀ with u = R s
     weight_matrix = np.linalg.inv(noise)
     generators = np.array([_skew(axis) for axis in np.eye(3)])  # [u]× = Σ_k u_k E_k

@@ -26,7 +26,7 @@ from magalign._validation import as_vector_or_vectors
 from magalign._version import __version__
 from magalign.rotation import matrix_to_euler
 
-__all__ = ["PARAMETER_NAMES", "Alignment", "load", "save"]
+__all__ = ["METHODS", "PARAMETER_NAMES", "Alignment", "load", "save"]
 
 MATRIX_NAMES = tuple(f"h{row}{column}" for row in (1, 2, 3) for column in (1, 2, 3))
 PARAMETER_NAMES: dict[str, tuple[str, ...]] = {
@@ -35,6 +35,9 @@ PARAMETER_NAMES: dict[str, tuple[str, ...]] = {
     "rotation": ("alpha", "beta", "gamma"),
 }
 """Order of the estimated parameters (and of ``covariance``) for each model."""
+
+METHODS = ("lstsq", "quadratic")
+"""Estimation methods: direct least squares, and the paper's squared-row estimator."""
 
 
 class Serialisable(Protocol):
@@ -73,7 +76,7 @@ def read_document(text: str, expected_type: str | None = None) -> dict[str, Any]
         raise ValueError(f"Unknown calibration type {kind!r}; this magalign reads {known}.")
     version = document.get("format_version")
     supported = _TYPES[kind].FORMAT_VERSION
-    if version != supported:
+    if type(version) is not int or version != supported:
         raise ValueError(
             f"Calibration file has format_version {version!r}; this magalign ({__version__}) "
             f"reads {kind!r} version {supported}: upgrade magalign or refit."
@@ -87,6 +90,28 @@ def _field(document: dict[str, Any], name: str) -> Any:
     return document[name]
 
 
+def _typed(
+    document: dict[str, Any], name: str, kind: type | tuple[type, ...], *, optional: bool = False
+) -> Any:
+    """Field ``name``, which must be of JSON type ``kind`` (or null where ``optional``)."""
+    value = _field(document, name)
+    if value is None and optional:
+        return None
+    # bool is a subclass of int in Python, but true is no count in JSON.
+    if isinstance(value, bool) or not isinstance(value, kind):
+        expected = {int: "an integer", str: "a string"}.get(kind, "a number")  # type: ignore[call-overload]
+        raise ValueError(f"Calibration field {name!r} must be {expected}, got {value!r}.")
+    return value
+
+
+def _choice(document: dict[str, Any], name: str, options: tuple[str, ...]) -> str:
+    value = _typed(document, name, str)
+    if value not in options:
+        listed = ", ".join(repr(option) for option in options)
+        raise ValueError(f"Calibration field {name!r} is {value!r}; expected one of {listed}.")
+    return value
+
+
 def _array(document: dict[str, Any], name: str, shape: tuple[int, ...]) -> NDArray[np.float64]:
     value = _field(document, name)
     try:
@@ -95,7 +120,16 @@ def _array(document: dict[str, Any], name: str, shape: tuple[int, ...]) -> NDArr
         raise ValueError(f"Calibration field {name!r} is not numeric.") from None
     if array.shape != shape:
         raise ValueError(f"Calibration field {name!r} has shape {array.shape}, expected {shape}.")
+    if not np.isfinite(array).all():
+        raise ValueError(f"Calibration field {name!r} holds a non-finite value.")
     return array
+
+
+def _strings(document: dict[str, Any], name: str) -> tuple[str, ...]:
+    value = document.get(name, [])
+    if not isinstance(value, list) or not all(isinstance(item, str) for item in value):
+        raise ValueError(f"Calibration field {name!r} must be a list of strings.")
+    return tuple(value)
 
 
 def _same(first: Any, second: Any) -> bool:
@@ -241,27 +275,25 @@ class Alignment:
     @classmethod
     def from_dict(cls, document: dict[str, Any]) -> Alignment:
         """Rebuild from :meth:`to_dict`'s output, checking every field."""
-        model = _field(document, "model")
-        if model not in PARAMETER_NAMES:
-            raise ValueError(f"Calibration field 'model' has unknown value {model!r}.")
+        model = _choice(document, "model", tuple(PARAMETER_NAMES))
         n_parameters = len(PARAMETER_NAMES[model])
         covariance = _field(document, "covariance")
         return cls(
             matrix=_array(document, "matrix", (3, 3)),
             offset=_array(document, "offset", (3,)),
             model=model,
-            method=str(_field(document, "method")),
-            n_samples=int(_field(document, "n_samples")),
+            method=_choice(document, "method", METHODS),
+            n_samples=_typed(document, "n_samples", int),
             residual_rms=_array(document, "residual_rms", (3,)),
             covariance=None
             if covariance is None
             else _array(document, "covariance", (n_parameters, n_parameters)),
-            condition_number=float(_field(document, "condition_number")),
-            degrees_of_freedom=int(_field(document, "degrees_of_freedom")),
-            unit=str(_field(document, "unit")),
-            reference_name=document.get("reference_name"),
-            sensor_name=document.get("sensor_name"),
-            warnings=tuple(document.get("warnings", ())),
+            condition_number=float(_typed(document, "condition_number", (int, float))),
+            degrees_of_freedom=_typed(document, "degrees_of_freedom", int),
+            unit=_typed(document, "unit", str),
+            reference_name=_typed(document, "reference_name", str, optional=True),
+            sensor_name=_typed(document, "sensor_name", str, optional=True),
+            warnings=_strings(document, "warnings"),
         )
 
     @classmethod

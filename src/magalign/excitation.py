@@ -145,9 +145,6 @@ def _assess_rotation(
     # Readings along a single direction leave the turn about it free: the middle eigenvalue of
     # M measures the spread away from the dominant direction.
     ratio = float(np.sqrt(eigenvalues[1] / eigenvalues[2]))
-    information = np.trace(second_moment) * np.eye(3) - second_moment
-    information_eigenvalues = np.linalg.eigvalsh(information)
-    condition = float(information_eigenvalues[-1] / max(information_eigenvalues[0], 1e-300))
     dominant, _ = _direction_name(eigenvectors[:, 2])
     message = (
         f"every reading of the sensor pointed along {dominant}, so the rotation about that "
@@ -156,6 +153,9 @@ def _assess_rotation(
     )
     if ratio < DEGENERATE_EXCITATION_RATIO:
         raise DegenerateDataError(f"The recording does not excite the rotation model: {message}.")
+    information = np.trace(second_moment) * np.eye(3) - second_moment
+    information_eigenvalues = np.linalg.eigvalsh(information)  # all >= λ2 > 0 here
+    condition = float(information_eigenvalues[-1] / information_eigenvalues[0])
     warnings = ()
     if ratio < WEAK_EXCITATION_RATIO:
         warnings = (f"Weak excitation: nearly {message}.",)
