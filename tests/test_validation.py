@@ -281,6 +281,7 @@ def test_planar_readings_determine_the_rotation_model(planar_readings, cone_read
         np.testing.assert_allclose(fit.matrix, rotation, rtol=0, atol=MATRIX_ATOL)
 
 
+@pytest.mark.filterwarnings("ignore:The residual covariance is singular")
 def test_two_directions_determine_the_rotation_model():
     rotation = ma.euler_to_matrix(-0.7, 0.4, 1.1)
     sensor = np.array([[5e4, 0.0, 0.0], [0.0, 3e4, 4e4]])
