@@ -29,6 +29,13 @@ in which every term is small where the model fits. Two statistics merge by movin
 common anchor (the same identity, :math:`P' = P - G \Delta^T`) and adding; this is the
 regression analogue of Chan, Golub and LeVeque's pairwise update of the variance [1]_.
 
+A chunk of any length is read in blocks of :data:`BLOCK_ROWS` rows through one small work
+buffer, so memory does not grow with the chunk either. Each block is copied into the buffer as
+columns (one contiguous column per component of :math:`s` and of :math:`e`, the residuals formed
+there in place) and a single matrix product of those columns with themselves adds the block to
+:math:`G`, :math:`P` and :math:`E` at once: BLAS is several times faster on a few long columns
+than on many short ``(3,)`` rows.
+
 :class:`QuadraticMoments` holds the normal equations of the paper's estimator (Eq. 7-8), the
 regression of each squared reference component on the six quadratic products of the sensor's
 components (Eq. 6).
@@ -47,8 +54,10 @@ from typing import Any, Protocol, Self, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import blas
 
 __all__ = [
+    "BLOCK_ROWS",
     "DEFAULT_CHUNK_ROWS",
     "AlignmentMoments",
     "LinearMoments",
@@ -56,9 +65,14 @@ __all__ = [
     "accumulate",
 ]
 
-# 8,192 rows of the two (N, 3) inputs and the residuals are 0.6 MiB: a chunk stays in the
-# processor's cache between the passes over it, and the Python overhead per chunk stays small.
-DEFAULT_CHUNK_ROWS = 8_192
+# Rows per pass of from_chunk: a block of both inputs and its work buffer (about 0.8 MiB) stay
+# in the processor's L2 cache between the few passes over them, and the Python overhead per
+# block (a handful of calls) stays small beside the work. Larger blocks fall out of cache.
+BLOCK_ROWS = 8_192
+# Rows per from_chunk call of accumulate(). Chunks are views and from_chunk reads them block by
+# block, so a chunk costs no memory; a large one saves the Python work of building and merging a
+# statistic per chunk, which at one block per chunk adds about a third to the time.
+DEFAULT_CHUNK_ROWS = 1 << 20
 
 
 def solve_normal_equations(gram: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray:
@@ -90,45 +104,164 @@ class Statistic(Protocol):
         ...
 
 
-# Products of skinny (m, 3) arrays run several times faster in BLAS when two consecutive rows
-# are viewed as one row of six: (m/2, 6) blocks whose diagonal 3x3 blocks add up to the result.
+# --- Blocks as columns -------------------------------------------------------------------------
+#
+# BLAS is slow on products of skinny (m, 3) arrays of rows (even viewed as (m/2, 6) rows), and
+# numpy cannot write residuals next to a copy of the sensor rows without slow strided loops.
+# Each block is therefore copied into a work buffer as *columns*: the buffer is a C-ordered
+# (k, m) array, i.e. the Fortran-ordered (m, k) matrix Z whose k columns are contiguous. On Z,
+# scipy's Fortran BLAS forms the residuals in place (one dgemm with beta = 1, rounded like
+# ``r - C0 @ x``) and ZᵀZ, every cross product of the block at once (one more dgemm). The two
+# transposing copies are the passes that read the inputs from memory. (numpy's own ``Zᵀ @ Z``
+# would call syrk, which is slower here than dgemm.)
 
 
-def cross_products(left: NDArray[np.float64], right: NDArray[np.float64]) -> NDArray:
-    """``Σ left_i right_iᵀ = leftᵀ @ right`` for C-contiguous ``(m, 3)`` arrays; ``(3, 3)``."""
-    head = left.shape[0] - left.shape[0] % 2
-    blocks = left[:head].reshape(-1, 6).T @ right[:head].reshape(-1, 6)
-    total = blocks[:3, :3] + blocks[3:, 3:]  # even rows plus odd rows
-    if head < left.shape[0]:
-        total += np.outer(left[-1], right[-1])
-    return total
+def _gemm(
+    alpha: float,
+    a: NDArray[np.float64],
+    b: NDArray[np.float64],
+    beta: float,
+    c: NDArray[np.float64],
+    *,
+    trans_a: int = 0,
+) -> None:
+    """``c ← alpha · op(a) @ b + beta · c`` in place, for Fortran-ordered float64 arrays."""
+    result = blas.dgemm(alpha, a, b, beta, c, trans_a=trans_a, overwrite_c=1)
+    if result is not c:  # f2py works on a copy of an array it cannot use as is; never expected
+        c[...] = result
 
 
-def residuals_about(
-    reference: NDArray[np.float64], sensor: NDArray[np.float64], anchor: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """``reference - sensor @ anchor[:, :3].T - anchor[:, 3]`` for ``(m, 3)`` arrays."""
-    head = sensor.shape[0] - sensor.shape[0] % 2
-    # Block-diagonal [[Aᵀ, 0], [0, Aᵀ]] maps both rows of a (m/2, 6) block at once.
-    block_map = np.zeros((6, 6))
-    block_map[:3, :3] = block_map[3:, 3:] = anchor[:, :3].T
-    residuals = np.empty_like(reference)
-    np.matmul(sensor[:head].reshape(-1, 6), block_map, out=residuals[:head].reshape(-1, 6))
-    if head < sensor.shape[0]:
-        residuals[-1] = anchor[:, :3] @ sensor[-1]
-    np.subtract(reference, residuals, out=residuals)
-    if anchor.shape[1] == 4:
-        # Broadcasting over six contiguous columns is several times faster than over three.
-        pairs = residuals[:head].reshape(-1, 6)
-        np.subtract(pairs, np.tile(anchor[:, 3], 2), out=pairs)
-        if head < sensor.shape[0]:
-            residuals[-1] -= anchor[:, 3]
-    return residuals
+class _Columns:
+    """One block of ``n`` rows held as the columns of a Fortran-ordered ``(n, k)`` matrix.
+
+    ``rows`` is the C-ordered ``(k, n)`` view (row ``i`` is column ``i``, contiguous) and
+    ``matrix`` the ``(n, k)`` view that BLAS reads; both share ``buffer``'s first ``k n``
+    entries.
+    """
+
+    __slots__ = ("matrix", "n", "rows")
+
+    def __init__(self, buffer: NDArray[np.float64], k: int, n: int) -> None:
+        self.n = n
+        self.rows = buffer[: k * n].reshape(k, n)
+        self.matrix = self.rows.T
 
 
-def _column_sums(values: NDArray[np.float64]) -> NDArray[np.float64]:
-    # A matrix-vector product is much faster than ``sum(axis=0)`` on (m, 3) rows.
-    return np.ones(values.shape[0]) @ values
+class _LinearBlock(_Columns):
+    """The columns ``z = [1, s, e]`` (affine) or ``[s, e]`` of one block, and their views.
+
+    The views are made once per buffer layout (the first block and a short last one), not for
+    every block: the Python time per block is a few percent of its arithmetic.
+    """
+
+    __slots__ = ("left", "products", "reference", "regressors", "residuals", "sensor", "weighted")
+
+    def __init__(
+        self,
+        buffer: NDArray[np.float64],
+        weighted_buffer: NDArray[np.float64] | None,
+        first: int,
+        n: int,
+    ) -> None:
+        k = first + 3
+        super().__init__(buffer, k + 3, n)
+        if first:
+            self.rows[0] = 1.0  # the constant regressor
+        self.sensor, self.reference = self.rows[first:k], self.rows[k:]  # rows to copy into
+        self.regressors, self.residuals = self.matrix[:, :k], self.matrix[:, k:]
+        self.products = self.matrix[:, first:]  # [s, e]: the right factor of Σ w z [s, e]ᵀ
+        # w z, the left factor when weighted (filled per block), else z itself.
+        self.weighted = None if weighted_buffer is None else _Columns(weighted_buffer, k + 3, n)
+        self.left = self.matrix if self.weighted is None else self.weighted.matrix
+
+    def weigh(self, weights: NDArray[np.float64]) -> None:
+        """Fill the weighted columns ``w z`` from the columns as they are now."""
+        np.multiply(self.rows, weights, out=self.weighted.rows)
+
+
+def _row_blocks(m: int) -> list[tuple[int, int]]:
+    """``(start, stop)`` of the blocks of ``BLOCK_ROWS`` rows that cover ``m`` rows."""
+    return [(start, min(start + BLOCK_ROWS, m)) for start in range(0, m, BLOCK_ROWS)]
+
+
+def _linear_sums(
+    reference: NDArray[np.float64],
+    sensor: NDArray[np.float64],
+    weights: NDArray[np.float64] | None,
+    intercept: bool,
+    anchor: NDArray[np.float64] | None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    """Cross products of ``z = [1, s, e]`` (affine) or ``[s, e]`` over all rows, and the anchor.
+
+    Returns ``(sums, anchor, count)``: ``sums`` is ``Σ w z [s, e]ᵀ``, shape ``(k + 3, 6)`` with
+    ``k`` regressors (its first row holds ``Σ w s`` and ``Σ w e`` in the affine case), taken
+    about ``anchor``; without one, the least-squares solution of the first block is the anchor.
+    """
+    m = sensor.shape[0]
+    first = 1 if intercept else 0  # the constant regressor's column, before s
+    size = (first + 6) * min(m, BLOCK_ROWS)
+    buffer = np.empty(size)
+    weighted_buffer = None if weights is None else np.empty(size)
+    sums = np.zeros((first + 6, 6), order="F")
+    count = m if weights is None else 0
+    coefficients = None if anchor is None else _residual_map(anchor, first)
+    block = None
+    for start, stop in _row_blocks(m):
+        if block is None or block.n != stop - start:  # the first block, and a short last one
+            block = _LinearBlock(buffer, weighted_buffer, first, stop - start)
+        np.copyto(block.sensor, sensor[start:stop].T)
+        np.copyto(block.reference, reference[start:stop].T)  # becomes e = r - C0 x in place
+        if weights is not None:
+            block_weights = weights[start:stop]
+            count += int(np.count_nonzero(block_weights > 0.0))
+        if coefficients is None:
+            # No anchor given: the least-squares solution of this first block, from its own
+            # normal equations (the columns still hold r).
+            normal = np.zeros_like(sums)
+            if weights is not None:
+                block.weigh(block_weights)
+            _gemm(1.0, block.left, block.products, 1.0, normal, trans_a=1)
+            block_weight = stop - start if weights is None else float(np.sum(block_weights))
+            gram, cross = _regression_blocks(normal, first, block_weight)
+            anchor = solve_normal_equations(gram, cross).T
+            coefficients = _residual_map(anchor, first)
+        _gemm(-1.0, block.regressors, coefficients, 1.0, block.residuals)
+        if weights is not None:
+            block.weigh(block_weights)
+        _gemm(1.0, block.left, block.products, 1.0, sums, trans_a=1)
+    if anchor is None:  # no rows at all
+        anchor = np.zeros((3, first + 3))
+    return sums, np.asarray(anchor, dtype=np.float64), count
+
+
+def _residual_map(anchor: NDArray[np.float64], first: int) -> NDArray[np.float64]:
+    """``C0ᵀ`` with its rows in the order of the columns ``[1, s]`` or ``[s]``; Fortran order."""
+    anchor = np.asarray(anchor, dtype=np.float64)
+    coefficients = np.empty((first + 3, 3), order="F")
+    coefficients[first:] = anchor[:, :3].T
+    if first:
+        coefficients[0] = anchor[:, 3]
+    return coefficients
+
+
+def _regression_blocks(
+    sums: NDArray[np.float64], first: int, weight: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(Σ w x xᵀ, Σ w x yᵀ)`` with ``x = [s, 1]`` or ``s`` from the sums of ``[1, s, y]``.
+
+    ``sums`` is ``Σ w z [s, y]ᵀ`` as built by :func:`_linear_sums` (``y`` is ``r`` or ``e``).
+    """
+    k = first + 3
+    gram = np.empty((k, k))
+    block = sums[first:k, :3]
+    gram[:3, :3] = 0.5 * (block + block.T)
+    cross = np.empty((k, 3))
+    cross[:3] = sums[first:k, 3:]
+    if first:
+        gram[:3, 3] = gram[3, :3] = sums[0, :3]
+        gram[3, 3] = weight
+        cross[3] = sums[0, 3:]
+    return gram, cross
 
 
 @dataclass(frozen=True, eq=False)
@@ -176,44 +309,25 @@ class LinearMoments:
         Parameters
         ----------
         reference, sensor : numpy.ndarray
-            C-contiguous float64 arrays of shape ``(m, 3)``, nT.
+            Float64 arrays of shape ``(m, 3)``, nT, of any length and memory layout: they are
+            read block by block and never copied whole.
         weights : numpy.ndarray, optional
             Non-negative weights, shape ``(m,)``.
         intercept : bool
             Regress on ``[sensor, 1]`` (affine) instead of ``sensor``.
         anchor : numpy.ndarray, optional
             Coefficients ``(3, k)`` to take the residuals about, usually the solution of an
-            earlier chunk (see :meth:`hints`). Without it the chunk's own least-squares
-            solution is found first, which costs a second pass over the chunk.
+            earlier chunk (see :meth:`hints`). Without it the least-squares solution of the
+            chunk's first block (of :data:`BLOCK_ROWS` rows: the whole of a shorter chunk) is
+            found first, which costs one more product over that block only.
         """
-        reference = np.ascontiguousarray(reference)
-        sensor = np.ascontiguousarray(sensor)
-        m = sensor.shape[0]
-        if weights is None:
-            weighted_sensor, count, weight = sensor, m, float(m)
-        else:
-            weighted_sensor = sensor * weights[:, None]
-            count, weight = int(np.count_nonzero(weights > 0.0)), float(weights.sum())
-        k = 4 if intercept else 3
-        gram = np.empty((k, k))
-        gram[:3, :3] = cross_products(weighted_sensor, sensor)
-        if intercept:
-            gram[:3, 3] = gram[3, :3] = _column_sums(weighted_sensor)
-            gram[3, 3] = weight
-        if anchor is None:
-            cross = np.empty((3, k))
-            cross[:, :3] = cross_products(reference, weighted_sensor)
-            if intercept:
-                cross[:, 3] = _column_sums(reference) if weights is None else weights @ reference
-            anchor = solve_normal_equations(gram, cross.T).T
-        anchor = np.asarray(anchor, dtype=np.float64)
-        residuals = residuals_about(reference, sensor, anchor)
-        weighted_residuals = residuals if weights is None else residuals * weights[:, None]
-        residual_regressor = np.empty((k, 3))
-        residual_regressor[:3] = cross_products(sensor, weighted_residuals)
-        if intercept:
-            residual_regressor[3] = _column_sums(weighted_residuals)
-        residual = cross_products(weighted_residuals, residuals)
+        reference = np.asarray(reference, dtype=np.float64)
+        sensor = np.asarray(sensor, dtype=np.float64)
+        sums, anchor, count = _linear_sums(reference, sensor, weights, intercept, anchor)
+        weight = float(sensor.shape[0]) if weights is None else float(np.sum(weights))
+        first = 1 if intercept else 0
+        gram, residual_regressor = _regression_blocks(sums, first, weight)
+        residual = sums[first + 3 :, 3:]
         return cls(
             intercept,
             count,
@@ -314,10 +428,38 @@ class QuadraticMoments:
         weights: NDArray[np.float64] | None = None,
     ) -> QuadraticMoments:
         """Statistic of one chunk of validated ``(m, 3)`` arrays and optional ``(m,)`` weights."""
-        b = cls.products(sensor)
-        weighted = b if weights is None else b * weights[:, None]
-        count = b.shape[0] if weights is None else int(np.count_nonzero(weights > 0.0))
-        return cls(count, weighted.T @ b, weighted.T @ (reference * reference))
+        reference = np.asarray(reference, dtype=np.float64)
+        sensor = np.asarray(sensor, dtype=np.float64)
+        m = sensor.shape[0]
+        weighted = weights is not None
+        rows = min(m, BLOCK_ROWS)
+        sensor_buffer = np.empty(3 * rows)
+        buffer = np.empty(9 * rows)  # columns b (6) then y (3), as in ``products``
+        weighted_buffer = np.empty(6 * rows) if weighted else buffer
+        normal = np.zeros((6, 9), order="F")  # [Σ w b bᵀ, Σ w b yᵀ]
+        count = 0 if weighted else m
+        columns = sensor_columns = weighted_columns = None
+        for start, stop in _row_blocks(m):
+            if columns is None or columns.n != stop - start:
+                columns = _Columns(buffer, 9, stop - start)
+                sensor_columns = _Columns(sensor_buffer, 3, stop - start)
+                weighted_columns = _Columns(weighted_buffer, 6, stop - start)
+            s, b = sensor_columns.rows, columns.rows
+            np.copyto(s, sensor[start:stop].T)
+            np.multiply(s, s, out=b[:3])
+            np.multiply(s[0], s[1:], out=b[3:5])
+            np.multiply(s[1], s[2], out=b[5])
+            block_reference = reference[start:stop].T
+            np.multiply(block_reference, block_reference, out=b[6:])
+            left = columns.matrix[:, :6]
+            if weighted:
+                block_weights = weights[start:stop]
+                count += int(np.count_nonzero(block_weights > 0.0))
+                np.multiply(b[:6], block_weights, out=weighted_columns.rows)
+                left = weighted_columns.matrix
+            _gemm(1.0, left, columns.matrix, 1.0, normal, trans_a=1)
+        gram = normal[:, :6]
+        return cls(count, 0.5 * (gram + gram.T), np.ascontiguousarray(normal[:, 6:]))
 
     def is_finite(self) -> bool:
         """Whether every moment is finite."""
@@ -409,7 +551,7 @@ def accumulate(
     weights : numpy.ndarray, optional
         Validated ``(N,)`` non-negative weights.
     chunk_rows : int, optional
-        Rows per chunk.
+        Rows per chunk; ``from_chunk`` reads each in blocks of :data:`BLOCK_ROWS` rows.
 
     Returns
     -------
