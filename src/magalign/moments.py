@@ -184,54 +184,142 @@ def _row_blocks(m: int) -> list[tuple[int, int]]:
     return [(start, min(start + BLOCK_ROWS, m)) for start in range(0, m, BLOCK_ROWS)]
 
 
+def shift_anchor(
+    gram: NDArray[np.float64],
+    residual_regressor: NDArray[np.float64],
+    residual: NDArray[np.float64],
+    delta: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``(P', E')`` about the anchor ``C0 + delta`` from ``(G, P, E)`` about ``C0``.
+
+    With ``e' = e - delta @ x``: ``P' = P - G deltaᵀ`` and
+    ``E' = E - delta P - Pᵀ deltaᵀ + delta G deltaᵀ`` (exact).
+    """
+    p = residual_regressor
+    moved = residual - delta @ p - p.T @ delta.T + delta @ gram @ delta.T
+    return p - gram @ delta.T, 0.5 * (moved + moved.T)
+
+
+# A block whose residuals about the anchor have a mean square this many times that of the data
+# before it met an anchor that does not fit it (the first rows did not determine the solution:
+# a stationary start, a turn about one axis, zero weights). Summed as they are, such residuals
+# would cost digits when the statistic is moved to the solution; instead the anchor is moved to
+# the solution so far and the block's residuals corrected before they are squared. Noise that
+# merely grows (a motor switched on) stays far below this ratio.
+POOR_ANCHOR_RATIO = 1e4
+# Residual mean squares below this fraction of the field's mean square count as exact data.
+_EXACT_RESIDUAL_FRACTION = 1e-20
+
+
+def _residual_level(residual: NDArray[np.float64], weight: float) -> float:
+    """Mean square residual per sample, ``trace(E) / Σ w``, nT²."""
+    return float(np.trace(residual)) / weight
+
+
+def _rebase_sums(
+    sums: NDArray[np.float64], first: int, weight: float, delta: NDArray[np.float64]
+) -> None:
+    """Move the sums of :func:`_linear_sums` to residuals about ``C0 + delta``, in place."""
+    k = first + 3
+    gram, residual_regressor = _regression_blocks(sums, first, weight)
+    residual_regressor, residual = shift_anchor(gram, residual_regressor, sums[k:, 3:], delta)
+    sums[first:k, 3:] = residual_regressor[:3]
+    sums[k:, :3] = residual_regressor[:3].T
+    if first:
+        sums[0, 3:] = residual_regressor[3]
+    sums[k:, 3:] = residual
+
+
 def _linear_sums(
     reference: NDArray[np.float64],
     sensor: NDArray[np.float64],
     weights: NDArray[np.float64] | None,
     intercept: bool,
     anchor: NDArray[np.float64] | None,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], int]:
+    residual_level: float | None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], int, float]:
     """Cross products of ``z = [1, s, e]`` (affine) or ``[s, e]`` over all rows, and the anchor.
 
-    Returns ``(sums, anchor, count)``: ``sums`` is ``Σ w z [s, e]ᵀ``, shape ``(k + 3, 6)`` with
-    ``k`` regressors (its first row holds ``Σ w s`` and ``Σ w e`` in the affine case), taken
-    about ``anchor``; without one, the least-squares solution of the first block is the anchor.
+    Returns ``(sums, anchor, count, weight)``: ``sums`` is ``Σ w z [s, e]ᵀ``, shape
+    ``(k + 3, 6)`` with ``k`` regressors (its first row holds ``Σ w s`` and ``Σ w e`` in the
+    affine case), taken about ``anchor``. Without an anchor, the least-squares solution of the
+    first block with weight is the anchor. A block that the anchor does not fit (see
+    :data:`POOR_ANCHOR_RATIO`, judged against ``residual_level`` or the blocks before it) moves
+    the anchor to the solution of all rows so far.
     """
     m = sensor.shape[0]
     first = 1 if intercept else 0  # the constant regressor's column, before s
+    k = first + 3
     size = (first + 6) * min(m, BLOCK_ROWS)
     buffer = np.empty(size)
     weighted_buffer = None if weights is None else np.empty(size)
     sums = np.zeros((first + 6, 6), order="F")
-    count = m if weights is None else 0
+    block_sums = np.zeros_like(sums)
+    count, weight = 0, 0.0
     coefficients = None if anchor is None else _residual_map(anchor, first)
     block = None
+    block_weights = None
     for start, stop in _row_blocks(m):
+        if weights is not None:
+            block_weights = weights[start:stop]
+            block_weight = float(np.sum(block_weights))
+        else:
+            block_weight = float(stop - start)
+        if not block_weight > 0.0:
+            continue  # adds nothing, and must not choose the anchor
         if block is None or block.n != stop - start:  # the first block, and a short last one
             block = _LinearBlock(buffer, weighted_buffer, first, stop - start)
         np.copyto(block.sensor, sensor[start:stop].T)
         np.copyto(block.reference, reference[start:stop].T)  # becomes e = r - C0 x in place
-        if weights is not None:
-            block_weights = weights[start:stop]
-            count += int(np.count_nonzero(block_weights > 0.0))
         if coefficients is None:
             # No anchor given: the least-squares solution of this first block, from its own
             # normal equations (the columns still hold r).
-            normal = np.zeros_like(sums)
-            if weights is not None:
+            if block_weights is not None:
                 block.weigh(block_weights)
-            _gemm(1.0, block.left, block.products, 1.0, normal, trans_a=1)
-            block_weight = stop - start if weights is None else float(np.sum(block_weights))
-            gram, cross = _regression_blocks(normal, first, block_weight)
+            _gemm(1.0, block.left, block.products, 0.0, block_sums, trans_a=1)
+            gram, cross = _regression_blocks(block_sums, first, block_weight)
             anchor = solve_normal_equations(gram, cross).T
             coefficients = _residual_map(anchor, first)
         _gemm(-1.0, block.regressors, coefficients, 1.0, block.residuals)
-        if weights is not None:
-            block.weigh(block_weights)
-        _gemm(1.0, block.left, block.products, 1.0, sums, trans_a=1)
-    if anchor is None:  # no rows at all
-        anchor = np.zeros((3, first + 3))
-    return sums, np.asarray(anchor, dtype=np.float64), count
+        _block_products(block, block_weights, block_sums)
+        level = _residual_level(sums[k:, 3:], weight) if weight > 0.0 else residual_level
+        if level is not None and _anchor_is_poor(block_sums, first, block_weight, level):
+            # Move the anchor to the solution of everything so far, this block included, and
+            # correct this block's residuals before they are squared: e ← e - Δ x.
+            total_gram, total_regressor = _regression_blocks(
+                sums + block_sums, first, weight + block_weight
+            )
+            delta = solve_normal_equations(total_gram, total_regressor).T
+            _rebase_sums(sums, first, weight, delta)
+            anchor = anchor + delta
+            coefficients = _residual_map(anchor, first)
+            _gemm(-1.0, block.regressors, _residual_map(delta, first), 1.0, block.residuals)
+            _block_products(block, block_weights, block_sums)
+        sums += block_sums
+        weight += block_weight
+        count += stop - start if block_weights is None else int(np.count_nonzero(block_weights))
+    if anchor is None:  # no rows with weight at all
+        anchor = np.zeros((3, k))
+    return sums, np.asarray(anchor, dtype=np.float64), count, weight
+
+
+def _block_products(
+    block: _LinearBlock, weights: NDArray[np.float64] | None, out: NDArray[np.float64]
+) -> None:
+    """``out ← Σ w z [s, e]ᵀ`` over one block whose columns hold ``[1, s, e]`` or ``[s, e]``."""
+    if weights is not None:
+        block.weigh(weights)
+    _gemm(1.0, block.left, block.products, 0.0, out, trans_a=1)
+
+
+def _anchor_is_poor(
+    block_sums: NDArray[np.float64], first: int, block_weight: float, level: float
+) -> bool:
+    """Whether one block's residuals are far above ``level`` (see :data:`POOR_ANCHOR_RATIO`)."""
+    k = first + 3
+    field_square = float(np.trace(block_sums[first:k, :3])) / block_weight
+    block_level = _residual_level(block_sums[k:, 3:], block_weight)
+    return block_level > POOR_ANCHOR_RATIO * level + _EXACT_RESIDUAL_FRACTION * field_square
 
 
 def _residual_map(anchor: NDArray[np.float64], first: int) -> NDArray[np.float64]:
@@ -303,6 +391,7 @@ class LinearMoments:
         *,
         intercept: bool,
         anchor: NDArray[np.float64] | None = None,
+        residual_level: float | None = None,
     ) -> LinearMoments:
         """Statistic of one chunk of validated ``(m, 3)`` arrays and optional ``(m,)`` weights.
 
@@ -319,12 +408,17 @@ class LinearMoments:
             Coefficients ``(3, k)`` to take the residuals about, usually the solution of an
             earlier chunk (see :meth:`hints`). Without it the least-squares solution of the
             chunk's first block (of :data:`BLOCK_ROWS` rows: the whole of a shorter chunk) is
-            found first, which costs one more product over that block only.
+            found first, which costs one more product over that block only. A block that the
+            anchor does not fit moves it (see :data:`POOR_ANCHOR_RATIO`).
+        residual_level : float, optional
+            Mean square residual per sample about ``anchor`` of the data it came from, nT²:
+            what the chunk's first block is judged against.
         """
         reference = np.asarray(reference, dtype=np.float64)
         sensor = np.asarray(sensor, dtype=np.float64)
-        sums, anchor, count = _linear_sums(reference, sensor, weights, intercept, anchor)
-        weight = float(sensor.shape[0]) if weights is None else float(np.sum(weights))
+        sums, anchor, count, weight = _linear_sums(
+            reference, sensor, weights, intercept, anchor, residual_level
+        )
         first = 1 if intercept else 0
         gram, residual_regressor = _regression_blocks(sums, first, weight)
         residual = sums[first + 3 :, 3:]
@@ -345,39 +439,58 @@ class LinearMoments:
             for value in (self.gram, self.anchor, self.residual, self.residual_regressor)
         )
 
-    def hints(self) -> dict[str, NDArray[np.float64]]:
-        """Keyword arguments for later chunks: share this anchor, so that merging is a sum."""
-        return {"anchor": self.anchor}
+    def hints(self) -> dict[str, Any]:
+        """Keyword arguments for later chunks: share this anchor, so that merging is a sum.
+
+        Also the mean square residual about it, against which a later chunk judges whether the
+        anchor fits its data. Empty while the statistic does not determine a solution (no
+        weight yet, or fewer samples than regressors).
+        """
+        if not (self.weight > 0.0 and self.count > self.gram.shape[0]):
+            return {}
+        return {
+            "anchor": self.anchor,
+            "residual_level": _residual_level(self.residual, self.weight),
+        }
 
     def rebased(self, anchor: NDArray[np.float64]) -> LinearMoments:
         """The same statistic with its residuals taken about another ``anchor`` ``(3, k)``."""
-        delta = anchor - self.anchor
-        p = self.residual_regressor
-        residual = self.residual - delta @ p - p.T @ delta.T + delta @ self.gram @ delta.T
+        residual_regressor, residual = shift_anchor(
+            self.gram, self.residual_regressor, self.residual, anchor - self.anchor
+        )
         return LinearMoments(
             self.intercept,
             self.count,
             self.weight,
             self.gram,
             anchor,
-            0.5 * (residual + residual.T),
-            p - self.gram @ delta.T,
+            residual,
+            residual_regressor,
         )
 
     def merge(self, other: LinearMoments) -> LinearMoments:
-        """Statistic of both chunks together: a sum, once both share one anchor."""
+        """Statistic of both chunks together: a sum, once both share one anchor.
+
+        Statistics about different anchors are both moved to the solution of the two together
+        first: moving residuals *towards* the solution keeps every sum small, while moving one
+        statistic to the other's anchor could take it far from its data and lose digits.
+        """
         if other.intercept != self.intercept:
             raise ValueError("Cannot merge moments of regressions with and without an intercept.")
-        shared = other.anchor is self.anchor or np.array_equal(other.anchor, self.anchor)
-        moved = other if shared else other.rebased(self.anchor)
+        first, second = self, other
+        if not (other.anchor is self.anchor or np.array_equal(other.anchor, self.anchor)):
+            gram = self.gram + other.gram
+            cross = self.cross + other.cross
+            target = solve_normal_equations(gram, cross.T).T
+            first, second = self.rebased(target), other.rebased(target)
         return LinearMoments(
             self.intercept,
             self.count + other.count,
             self.weight + other.weight,
-            self.gram + moved.gram,
-            self.anchor,
-            self.residual + moved.residual,
-            self.residual_regressor + moved.residual_regressor,
+            first.gram + second.gram,
+            first.anchor,
+            first.residual + second.residual,
+            first.residual_regressor + second.residual_regressor,
         )
 
     __add__ = merge
@@ -499,11 +612,17 @@ class AlignmentMoments:
         intercept: bool,
         quadratic: bool,
         anchor: NDArray[np.float64] | None = None,
+        residual_level: float | None = None,
     ) -> AlignmentMoments:
-        """Statistic of one chunk; ``anchor`` as for :meth:`LinearMoments.from_chunk`."""
+        """Statistic of one chunk (options as for :meth:`LinearMoments.from_chunk`)."""
         return cls(
             LinearMoments.from_chunk(
-                reference, sensor, weights, intercept=intercept, anchor=anchor
+                reference,
+                sensor,
+                weights,
+                intercept=intercept,
+                anchor=anchor,
+                residual_level=residual_level,
             ),
             QuadraticMoments.from_chunk(reference, sensor, weights) if quadratic else None,
         )
@@ -521,7 +640,7 @@ class AlignmentMoments:
         """Whether every moment is finite (false after a NaN or inf in the data)."""
         return self.linear.is_finite() and (self.quadratic is None or self.quadratic.is_finite())
 
-    def hints(self) -> dict[str, NDArray[np.float64]]:
+    def hints(self) -> dict[str, Any]:
         """Keyword arguments for later chunks (see :meth:`LinearMoments.hints`)."""
         return self.linear.hints()
 
@@ -539,8 +658,9 @@ def accumulate(
 ) -> StatisticT:
     """Reduce in-memory arrays chunk by chunk with ``from_chunk`` and ``merge``.
 
-    The first chunk's statistic gives :meth:`Statistic.hints` (for the alignment moments, the
-    anchor to take residuals about), passed to ``from_chunk`` for every later chunk.
+    The running total's :meth:`Statistic.hints` (for the alignment moments, the anchor to take
+    residuals about) are passed to ``from_chunk`` for every later chunk, and taken anew whenever
+    the total's anchor moves.
 
     Parameters
     ----------
@@ -568,4 +688,7 @@ def accumulate(
     hints = total.hints()
     for start in range(chunk_rows, sensor.shape[0], chunk_rows):
         total = total.merge(chunk(start, **hints))
+        latest = total.hints()
+        if latest.get("anchor") is not hints.get("anchor"):
+            hints = latest  # the anchor moved (or exists now): later chunks share the new one
     return total
