@@ -527,12 +527,6 @@ class QuadraticMoments:
     gram: NDArray[np.float64]
     cross: NDArray[np.float64]
 
-    @staticmethod
-    def products(sensor: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``b = (B2x², B2y², B2z², B2x·B2y, B2x·B2z, B2y·B2z)`` of Eq. 6, shape ``(m, 6)``."""
-        x, y, z = sensor[:, 0], sensor[:, 1], sensor[:, 2]
-        return np.stack([x * x, y * y, z * z, x * y, x * z, y * z], axis=1)
-
     @classmethod
     def from_chunk(
         cls,
@@ -547,7 +541,8 @@ class QuadraticMoments:
         weighted = weights is not None
         rows = min(m, BLOCK_ROWS)
         sensor_buffer = np.empty(3 * rows)
-        buffer = np.empty(9 * rows)  # columns b (6) then y (3), as in ``products``
+        # Columns b = (B2x², B2y², B2z², B2x·B2y, B2x·B2z, B2y·B2z) of Eq. 6, then y = r².
+        buffer = np.empty(9 * rows)
         weighted_buffer = np.empty(6 * rows) if weighted else buffer
         normal = np.zeros((6, 9), order="F")  # [Σ w b bᵀ, Σ w b yᵀ]
         count = 0 if weighted else m
