@@ -48,7 +48,7 @@ References
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import Any, Protocol, Self, TypeVar
 
@@ -63,6 +63,7 @@ __all__ = [
     "LinearMoments",
     "QuadraticMoments",
     "accumulate",
+    "reduce_chunks",
 ]
 
 # Rows per pass of from_chunk: a block of both inputs and its work buffer (about 0.8 MiB) stay
@@ -643,6 +644,41 @@ class AlignmentMoments:
 StatisticT = TypeVar("StatisticT", bound=Statistic)
 
 
+def reduce_chunks(
+    from_chunk: Callable[..., StatisticT],
+    chunks: Iterable[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]],
+) -> StatisticT | None:
+    """Reduce ``(reference, sensor, weights)`` chunks with ``from_chunk`` and ``merge``.
+
+    The running total's :meth:`Statistic.hints` (for the alignment moments, the anchor to take
+    residuals about) are passed to ``from_chunk`` for every later chunk, and taken anew whenever
+    the total's anchor moves. Files, arrays and distributed collections differ only in how they
+    produce the chunks.
+
+    Parameters
+    ----------
+    from_chunk : callable
+        ``from_chunk(reference, sensor, weights, **hints)`` returning the statistic of a chunk.
+    chunks : iterable of tuple
+        ``(reference, sensor, weights)`` with ``(m, 3)`` arrays in one unit and ``(m,)``
+        weights or None.
+
+    Returns
+    -------
+    Statistic or None
+        The merged statistic, or None for no chunks at all.
+    """
+    total: StatisticT | None = None
+    hints: dict[str, Any] = {}
+    for reference, sensor, weights in chunks:
+        part = from_chunk(reference, sensor, weights, **hints)
+        total = part if total is None else total.merge(part)
+        latest = total.hints()
+        if latest.get("anchor") is not hints.get("anchor"):
+            hints = latest  # the anchor moved (or exists now): later chunks share the new one
+    return total
+
+
 def accumulate(
     from_chunk: Callable[..., StatisticT],
     reference: NDArray[np.float64],
@@ -653,9 +689,7 @@ def accumulate(
 ) -> StatisticT:
     """Reduce in-memory arrays chunk by chunk with ``from_chunk`` and ``merge``.
 
-    The running total's :meth:`Statistic.hints` (for the alignment moments, the anchor to take
-    residuals about) are passed to ``from_chunk`` for every later chunk, and taken anew whenever
-    the total's anchor moves.
+    The chunks are views; see :func:`reduce_chunks` for how they are combined.
 
     Parameters
     ----------
@@ -673,17 +707,13 @@ def accumulate(
     Statistic
         The merged statistic of all ``N`` rows.
     """
-
-    def chunk(start: int, **hints: Any) -> StatisticT:
-        stop = start + chunk_rows
-        part_weights = None if weights is None else weights[start:stop]
-        return from_chunk(reference[start:stop], sensor[start:stop], part_weights, **hints)
-
-    total = chunk(0)
-    hints = total.hints()
-    for start in range(chunk_rows, sensor.shape[0], chunk_rows):
-        total = total.merge(chunk(start, **hints))
-        latest = total.hints()
-        if latest.get("anchor") is not hints.get("anchor"):
-            hints = latest  # the anchor moved (or exists now): later chunks share the new one
-    return total
+    starts = range(0, max(sensor.shape[0], 1), chunk_rows)
+    chunks = (
+        (
+            reference[start : start + chunk_rows],
+            sensor[start : start + chunk_rows],
+            None if weights is None else weights[start : start + chunk_rows],
+        )
+        for start in starts
+    )
+    return reduce_chunks(from_chunk, chunks)
