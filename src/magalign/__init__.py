@@ -13,6 +13,7 @@ from magalign._version import __version__
 from magalign.align import fit_alignment, solve_alignment
 from magalign.calibration import PARAMETER_NAMES, Alignment, load, save
 from magalign.errors import CalibrationWarning, DegenerateDataError, FitError
+from magalign.io import Recording, read_sensors
 from magalign.rotation import euler_to_matrix, matrix_to_euler, nearest_rotation
 from magalign.simulation import TABLE1_MATRIX, Simulation, SimulationTruth, simulate
 
@@ -23,6 +24,7 @@ __all__ = [
     "CalibrationWarning",
     "DegenerateDataError",
     "FitError",
+    "Recording",
     "Simulation",
     "SimulationTruth",
     "__version__",
@@ -31,6 +33,7 @@ __all__ = [
     "load",
     "matrix_to_euler",
     "nearest_rotation",
+    "read_sensors",
     "save",
     "simulate",
     "solve_alignment",

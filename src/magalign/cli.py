@@ -93,7 +93,407 @@ def build_parser() -> argparse.ArgumentParser:
         help="random seed (default: %(default)s)",
     )
     run.set_defaults(handler=_run_demo)
+    _add_simulate(commands)
+    _add_fit(commands)
+    _add_apply(commands)
+    _add_info(commands)
     return parser
+
+
+def _euler_triplet(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(part) for part in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"expected three angles A,B,G, got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def _column_mapping(text: str) -> tuple[str, tuple[str, str, str]]:
+    from magalign.io.columns import parse_sensor_option
+
+    try:
+        return parse_sensor_option(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _add_data_options(command: argparse.ArgumentParser) -> None:
+    command.add_argument(
+        "--columns",
+        action="append",
+        type=_column_mapping,
+        default=[],
+        metavar="NAME=X,Y,Z",
+        help="give a sensor's three columns explicitly (repeatable), e.g. s1=bx1,by1,bz1; "
+        "otherwise sensors are found by name: NAME_x, NAME_y, NAME_z (or NAMEx, NAME.x)",
+    )
+    command.add_argument(
+        "--skip-rows",
+        type=int,
+        default=0,
+        metavar="N",
+        help="lines before the header row to skip (default: 0)",
+    )
+    command.add_argument("--quiet", action="store_true", help="no progress line on standard error")
+
+
+def _add_simulate(commands: argparse._SubParsersAction) -> None:
+    from magalign import demo
+
+    command = commands.add_parser(
+        "simulate",
+        help="write a simulated recording of sensors turned in a uniform field, and its truth",
+        description=(
+            "Simulate K sensors mounted together and turned through N orientations over the "
+            "sphere in a 50,000 nT field; sensor s1 is the reference, the others misaligned. "
+            "The recording is written with columns t, s1_x, s1_y, s1_z, s2_x, ... in nT, and "
+            "the true misalignments as JSON."
+        ),
+    )
+    command.add_argument("-o", "--out", required=True, metavar="FILE", help=".csv or .parquet")
+    command.add_argument("--truth", metavar="FILE.json", help="write the truth here")
+    command.add_argument(
+        "--samples",
+        type=_positive_int,
+        default=demo.DEFAULT_SAMPLES,
+        metavar="N",
+        help="number of orientations (default: %(default)s)",
+    )
+    command.add_argument(
+        "--sensors",
+        type=_positive_int,
+        default=2,
+        metavar="K",
+        help="number of sensors, at least 2 (default: %(default)s)",
+    )
+    given = command.add_mutually_exclusive_group()
+    given.add_argument(
+        "--misalignment-euler",
+        type=_euler_triplet,
+        metavar="A,B,G",
+        help="Euler angles Rz·Ry·Rx of every other sensor, radians (degrees with --degrees); "
+        "default: random turns of up to 1° per axis",
+    )
+    given.add_argument(
+        "--misalignment-matrix",
+        metavar="FILE",
+        help="a 3x3 matrix H (reference = H @ sensor) as JSON [[...], [...], [...]] or CSV",
+    )
+    command.add_argument("--degrees", action="store_true", help="the Euler angles are degrees")
+    command.add_argument(
+        "--noise",
+        type=_noise,
+        default=demo.DEFAULT_NOISE,
+        metavar="NT",
+        help="noise per component and sensor, nT (default: %(default)s)",
+    )
+    command.add_argument("--seed", type=int, default=0, metavar="S", help="random seed")
+    command.add_argument(
+        "--rate",
+        type=float,
+        default=100.0,
+        metavar="HZ",
+        help="sample rate of the time column t (default: %(default)s Hz)",
+    )
+    command.add_argument("--force", action="store_true", help="replace existing output files")
+    command.set_defaults(handler=_run_simulate)
+
+
+def _add_fit(commands: argparse._SubParsersAction) -> None:
+    from magalign.align import METHODS, MODELS
+
+    command = commands.add_parser(
+        "fit",
+        help="estimate the alignment of a sensor to a reference sensor from a recording",
+        description=(
+            "Fit reference ≈ H @ sensor (+ offset) to two sensors of a CSV or Parquet "
+            "recording of the array turned in a uniform field, streaming the file; print a "
+            "summary and write the calibration as JSON."
+        ),
+    )
+    command.add_argument("data", metavar="DATA", help="recording (.csv or .parquet)")
+    command.add_argument("--reference", required=True, metavar="NAME", help="reference sensor")
+    command.add_argument("--sensor", required=True, metavar="NAME", help="sensor to align")
+    command.add_argument(
+        "--model",
+        choices=MODELS,
+        default="linear",
+        help="linear (9 parameters), affine (12) or rotation (3); default: %(default)s",
+    )
+    command.add_argument(
+        "--method",
+        choices=METHODS,
+        default="lstsq",
+        help="direct least squares, or the paper's squared-row estimator "
+        "(linear model only); default: %(default)s",
+    )
+    command.add_argument(
+        "--unit",
+        default="nT",
+        metavar="UNIT",
+        help="unit of the sensor columns: nT, uT, mG, G, T or counts (default: %(default)s)",
+    )
+    command.add_argument(
+        "-o", "--out", required=True, metavar="CAL.json", help="calibration file to write"
+    )
+    command.add_argument("--force", action="store_true", help="replace an existing CAL.json")
+    command.add_argument(
+        "--output",
+        choices=("text", "json"),
+        default="text",
+        help="summary on standard output as text or JSON (default: text)",
+    )
+    _add_data_options(command)
+    command.set_defaults(handler=_run_fit)
+
+
+def _add_apply(commands: argparse._SubParsersAction) -> None:
+    command = commands.add_parser(
+        "apply",
+        help="correct a recording into the reference frame with a calibration",
+        description=(
+            "Correct every row of the calibrated sensor into the reference sensor's frame, "
+            "streaming the file: the sensor's columns are replaced under the same names, all "
+            "other columns are written through unchanged, rows keep their count and order. "
+            "The output is complete or absent: it is written to a temporary file and renamed."
+        ),
+    )
+    command.add_argument("data", metavar="DATA", help="recording (.csv or .parquet)")
+    command.add_argument("-c", "--calibration", required=True, metavar="CAL.json")
+    command.add_argument(
+        "-o",
+        "--out",
+        required=True,
+        metavar="OUT",
+        help="output file; .csv or .parquet by its extension",
+    )
+    command.add_argument("--force", action="store_true", help="replace an existing OUT")
+    command.add_argument(
+        "--unit", metavar="UNIT", help="unit of the data (default: the calibration's)"
+    )
+    command.add_argument(
+        "--keep-original",
+        action="store_true",
+        help="keep the uncorrected values as <column>_uncorrected",
+    )
+    command.add_argument(
+        "--drop-invalid",
+        action="store_true",
+        help="drop rows whose sensor values are missing or not finite "
+        "(default: keep them, with the corrected values left missing)",
+    )
+    _add_data_options(command)
+    command.set_defaults(handler=_run_apply)
+
+
+def _add_info(commands: argparse._SubParsersAction) -> None:
+    command = commands.add_parser("info", help="summarise a calibration file")
+    command.add_argument("calibration", metavar="CAL.json")
+    command.add_argument("--output", choices=("text", "json"), default="text")
+    command.set_defaults(handler=_run_info)
+
+
+def _refuse_existing(path: str, force: bool) -> None:
+    from pathlib import Path
+
+    if Path(path).exists() and not force:
+        raise ValueError(f"Output {path!r} exists; pass --force to replace it.")
+
+
+def _misalignment(arguments: argparse.Namespace) -> object:
+    import json
+
+    import numpy as np
+
+    if arguments.misalignment_euler is not None:
+        angles = np.asarray(arguments.misalignment_euler)
+        return np.deg2rad(angles) if arguments.degrees else angles
+    if arguments.misalignment_matrix is None:
+        return None
+    from pathlib import Path
+
+    path = Path(arguments.misalignment_matrix)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as error:
+        raise ValueError(f"Cannot read {str(path)!r}: {error.strerror}.") from None
+    try:
+        matrix = np.array(json.loads(text), dtype=float)
+    except (json.JSONDecodeError, TypeError, ValueError):
+        try:
+            matrix = np.loadtxt(path, delimiter=",", ndmin=2)
+        except ValueError:
+            raise ValueError(f"{str(path)!r} holds no 3x3 matrix (JSON or CSV).") from None
+    if matrix.shape != (3, 3):
+        raise ValueError(f"{str(path)!r} holds a matrix of shape {matrix.shape}, not (3, 3).")
+    return matrix
+
+
+def _run_simulate(arguments: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+
+    from magalign._atomic import write_text_atomically
+    from magalign.io.files import write_columns
+    from magalign.rotation import matrix_to_euler
+    from magalign.simulation import simulate_sensors
+
+    if arguments.sensors < 2:
+        raise ValueError("`--sensors` must be at least 2: a reference and a sensor to align.")
+    if not arguments.rate > 0.0:
+        raise ValueError("`--rate` must be positive (samples per second).")
+    _refuse_existing(arguments.out, arguments.force)
+    if arguments.truth:
+        _refuse_existing(arguments.truth, arguments.force)
+    simulation = simulate_sensors(
+        arguments.samples,
+        count=arguments.sensors,
+        misalignment=_misalignment(arguments),
+        noise=arguments.noise,
+        rng=arguments.seed,
+    )
+    columns = {"t": np.arange(arguments.samples) / arguments.rate}
+    for name, values in simulation.readings.items():
+        for axis, component in zip("xyz", values.T, strict=True):
+            columns[f"{name}_{axis}"] = component
+    write_columns(arguments.out, columns, force=arguments.force)
+    truth = {
+        "type": "simulation_truth",
+        "format_version": 1,
+        "direction": "reference = matrix @ sensor + offset",
+        "unit": "nT",
+        "reference": simulation.reference,
+        "field": simulation.truths[next(iter(simulation.truths))].field.tolist(),
+        "noise": arguments.noise,
+        "seed": arguments.seed,
+        "sensors": {
+            name: {
+                "matrix": truth.matrix.tolist(),
+                "offset": truth.offset.tolist(),
+                "euler_degrees": np.rad2deg(matrix_to_euler(truth.matrix)).tolist(),
+            }
+            for name, truth in simulation.truths.items()
+        },
+    }
+    if arguments.truth:
+        write_text_atomically(arguments.truth, json.dumps(truth, indent=2) + "\n")
+    print(
+        f"wrote {arguments.out}: {arguments.samples} rows, sensors "
+        + ", ".join(simulation.readings)
+        + f" (reference {simulation.reference}), noise {arguments.noise:g} nT"
+        + (f"; truth in {arguments.truth}" if arguments.truth else "")
+    )
+    return EXIT_OK
+
+
+def _columns(arguments: argparse.Namespace) -> dict[str, tuple[str, str, str]] | None:
+    return dict(arguments.columns) or None
+
+
+def _run_fit(arguments: argparse.Namespace) -> int:
+    import json
+
+    from magalign.calibration import save
+    from magalign.io.files import fit_file
+    from magalign.progress import ProgressLine
+    from magalign.report import alignment_summary
+
+    _refuse_existing(arguments.out, arguments.force)
+    progress = ProgressLine("fit", enabled=not arguments.quiet)
+    try:
+        alignment, report = fit_file(
+            arguments.data,
+            reference=arguments.reference,
+            sensor=arguments.sensor,
+            model=arguments.model,
+            method=arguments.method,
+            unit=arguments.unit,
+            columns=_columns(arguments),
+            skip_rows=arguments.skip_rows,
+            progress=progress,
+        )
+    finally:
+        progress.close()
+    save(alignment, arguments.out)
+    if arguments.output == "json":
+        document = alignment.to_dict()
+        document["rows"] = {
+            "read": report.rows_read,
+            "used": report.rows_used,
+            "skipped": report.rows_skipped,
+        }
+        document["residual_rms_before"] = report.residual_rms_before.tolist()
+        print(json.dumps(document, indent=2))
+    else:
+        print(
+            alignment_summary(
+                alignment,
+                rows_read=report.rows_read,
+                rows_skipped=report.rows_skipped,
+                residual_rms_before=report.residual_rms_before,
+            )
+        )
+        print(f"wrote {arguments.out}")
+    return EXIT_OK
+
+
+def _run_apply(arguments: argparse.Namespace) -> int:
+    from magalign.calibration import Alignment, load
+    from magalign.io.files import apply_file
+    from magalign.progress import ProgressLine
+
+    calibration = load(arguments.calibration)
+    if not isinstance(calibration, Alignment):
+        raise ValueError(
+            f"{arguments.calibration!r} holds a {calibration.TYPE!r}, which apply cannot use."
+        )
+    progress = ProgressLine("apply", enabled=not arguments.quiet)
+    try:
+        report = apply_file(
+            arguments.data,
+            calibration,
+            arguments.out,
+            unit=arguments.unit,
+            columns=_columns(arguments),
+            skip_rows=arguments.skip_rows,
+            keep_original=arguments.keep_original,
+            drop_invalid=arguments.drop_invalid,
+            force=arguments.force,
+            progress=progress,
+        )
+    finally:
+        progress.close()
+    invalid = ""
+    if report.rows_invalid:
+        fate = "dropped" if arguments.drop_invalid else "kept with missing corrected values"
+        invalid = f"; {report.rows_invalid} rows with missing or non-finite values {fate}"
+    print(
+        f"wrote {arguments.out}: {report.rows_written} of {report.rows_read} rows, sensor "
+        f"{calibration.sensor_name!r} corrected into {calibration.reference_name!r}'s frame"
+        + invalid
+    )
+    return EXIT_OK
+
+
+def _run_info(arguments: argparse.Namespace) -> int:
+    import json
+
+    from magalign.calibration import load
+    from magalign.report import alignment_summary
+
+    calibration = load(arguments.calibration)
+    if arguments.output == "json":
+        print(json.dumps(calibration.to_dict(), indent=2))
+    else:
+        print(
+            f"{arguments.calibration}: {calibration.TYPE}, format version "
+            f"{calibration.FORMAT_VERSION}, unit {calibration.unit}"
+        )
+        print(alignment_summary(calibration))
+    return EXIT_OK
 
 
 def _run_demo(arguments: argparse.Namespace) -> int:

@@ -24,7 +24,14 @@ from numpy.typing import ArrayLike, NDArray
 from magalign._validation import as_count, as_matrix, require_finite
 from magalign.rotation import euler_to_matrix
 
-__all__ = ["TABLE1_MATRIX", "Simulation", "SimulationTruth", "simulate"]
+__all__ = [
+    "TABLE1_MATRIX",
+    "SensorsSimulation",
+    "Simulation",
+    "SimulationTruth",
+    "simulate",
+    "simulate_sensors",
+]
 
 TABLE1_MATRIX = np.array([[0.8, 0.75, 0.55], [1.05, 0.95, 0.65], [0.3, 1.35, 0.45]])
 """The misalignment matrix of the paper's Table 1 ("True" row), a general linear map
@@ -182,3 +189,86 @@ def simulate(
         reference = reference + generator.normal(0.0, noise, size=reference.shape)
     truth = SimulationTruth(matrix, offset_vector, field_vector, float(noise))
     return Simulation(reference, sensor, truth)
+
+
+@dataclass(frozen=True, eq=False)
+class SensorsSimulation:
+    """A simulated recording of several sensors mounted together.
+
+    Attributes
+    ----------
+    readings : dict of str to numpy.ndarray
+        ``"s1"``, ``"s2"``, … to readings of shape ``(n, 3)``, nT. ``"s1"`` is the reference.
+    truths : dict of str to SimulationTruth
+        For each other sensor, ``reference = matrix @ sensor + offset`` before noise.
+    reference : str
+        Name of the reference sensor.
+    """
+
+    readings: dict[str, NDArray[np.float64]]
+    truths: dict[str, SimulationTruth]
+    reference: str
+
+
+# Without a given misalignment, each sensor is turned by up to this much about each axis: the
+# mounting tolerance of an ordinary array.
+_RANDOM_MISALIGNMENT_DEG = 1.0
+
+
+def simulate_sensors(
+    n: int,
+    *,
+    count: int = 2,
+    misalignment: ArrayLike | None = None,
+    noise: float = 0.0,
+    field: ArrayLike = 50_000.0,
+    rng: int | np.random.Generator | None = None,
+) -> SensorsSimulation:
+    """Simulate ``count`` sensors turned together through ``n`` orientations (§3, extended).
+
+    Sensor ``"s1"`` is the reference, exact; every other sensor ``"s<k>"`` reads
+    ``H_k⁻¹ @ f`` of the field ``f`` seen by the reference, so that ``s1 ≈ H_k @ s<k>``.
+
+    Parameters
+    ----------
+    n : int
+        Number of samples.
+    count : int, optional
+        Number of sensors, at least 2.
+    misalignment : array_like, optional
+        One ``(3, 3)`` matrix or three Euler angles (radians) for every other sensor. Default:
+        independent random turns of up to 1° about each axis.
+    noise : float, optional
+        Standard deviation added to every component of every sensor, nT.
+    field : float or array_like, optional
+        As for :func:`simulate`.
+    rng : int or numpy.random.Generator, optional
+        Seed or generator.
+
+    Returns
+    -------
+    SensorsSimulation
+    """
+    n = as_count(n, "n")
+    count = as_count(count, "count", minimum=2)
+    if not (np.isfinite(noise) and noise >= 0.0):
+        raise ValueError(f"Expected `noise` to be a standard deviation >= 0 in nT, got {noise!r}.")
+    field_vector = _field_vector(field)
+    generator = np.random.default_rng(rng)
+    orientations = random_rotations(n, generator)
+    seen = np.einsum("nji,j->ni", orientations, field_vector)  # the field in the array frame
+    readings = {"s1": seen + generator.normal(0.0, noise, seen.shape) if noise else seen.copy()}
+    truths = {}
+    for index in range(2, count + 1):
+        if misalignment is None:
+            angles = generator.uniform(-1.0, 1.0, 3) * np.deg2rad(_RANDOM_MISALIGNMENT_DEG)
+            matrix = euler_to_matrix(*angles)
+        else:
+            matrix = _misalignment_matrix(misalignment)
+        values = np.linalg.solve(matrix, seen.T).T  # s1 = H s  →  s = H⁻¹ s1
+        if noise:
+            values = values + generator.normal(0.0, noise, values.shape)
+        name = f"s{index}"
+        readings[name] = values
+        truths[name] = SimulationTruth(matrix, np.zeros(3), field_vector, float(noise))
+    return SensorsSimulation(readings, truths, "s1")

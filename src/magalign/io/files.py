@@ -1,0 +1,282 @@
+"""Fit from and apply to files of any size, streaming: constant memory, no row lost.
+
+:func:`fit_file` reads only the two sensors' columns, batch by batch, through the reduction of
+:mod:`magalign.moments`; rows with a missing or non-finite value are skipped and counted.
+:func:`apply_file` corrects every batch and writes it at once, all other columns written
+through unchanged, the row count and order kept; the output appears under its name only when
+complete (:func:`magalign.io.tables.open_writer`).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from magalign.align import alignment_moments, solve_alignment
+from magalign.calibration import Alignment
+from magalign.io.columns import sensor_columns
+from magalign.io.tables import numeric_columns, open_table, open_writer
+from magalign.io.units import normalise_unit, scale_between
+from magalign.moments import reduce_chunks
+
+__all__ = ["ApplyReport", "FitReport", "apply_file", "fit_file", "write_columns"]
+
+Progress = Callable[[int], None]
+"""Called with the number of rows processed so far."""
+
+
+@dataclass(frozen=True)
+class FitReport:
+    """What :func:`fit_file` read.
+
+    Attributes
+    ----------
+    rows_read : int
+        Data rows in the file.
+    rows_used : int
+        Rows whose six sensor values were all finite.
+    rows_skipped : int
+        Rows with a missing, NaN or infinite sensor value, left out of the fit.
+    residual_rms_before : numpy.ndarray
+        RMS of ``reference - sensor`` per component over the rows used, in the data's unit:
+        the misalignment that the calibration removes.
+    """
+
+    rows_read: int
+    rows_used: int
+    rows_skipped: int
+    residual_rms_before: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class ApplyReport:
+    """What :func:`apply_file` wrote.
+
+    Attributes
+    ----------
+    rows_read, rows_written : int
+        Data rows in and out (equal unless ``drop_invalid``).
+    rows_invalid : int
+        Rows whose sensor values were missing or non-finite: left missing in the output, or
+        dropped with ``drop_invalid``.
+    """
+
+    rows_read: int
+    rows_written: int
+    rows_invalid: int
+
+
+def fit_file(
+    path: str | os.PathLike[str],
+    *,
+    reference: str,
+    sensor: str,
+    model: str = "linear",
+    method: str = "lstsq",
+    unit: str = "nT",
+    columns: Mapping[str, Sequence[str]] | None = None,
+    skip_rows: int = 0,
+    progress: Progress | None = None,
+) -> tuple[Alignment, FitReport]:
+    """Fit ``reference ≈ H @ sensor (+ offset)`` to two sensors of a CSV or Parquet file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The recording (``.csv``, ``.parquet``).
+    reference, sensor : str
+        Sensor names, found by the naming convention of :mod:`magalign.io.columns` or in
+        ``columns``.
+    model, method : str
+        As for :func:`magalign.fit_alignment`.
+    unit : str, optional
+        Unit of the sensor columns; the calibration is made and recorded in it.
+    columns : mapping, optional
+        Explicit column triplets by sensor name, e.g. ``{"s1": ("bx1", "by1", "bz1")}``.
+    skip_rows : int, optional
+        Lines before the header row.
+    progress : callable, optional
+        Called with the number of rows read so far.
+
+    Returns
+    -------
+    (Alignment, FitReport)
+    """
+    unit = normalise_unit(unit)
+    from_chunk = alignment_moments(model, method)
+    with open_table(path, skip_rows=skip_rows) as table:
+        reference_columns = sensor_columns(table.column_names, reference, columns)
+        sensor_columns_ = sensor_columns(table.column_names, sensor, columns)
+        if reference == sensor:
+            raise ValueError("`--reference` and `--sensor` name the same sensor; name two.")
+        counts = {"read": 0, "used": 0}
+        before = np.zeros(3)
+
+        def chunks() -> Iterator[tuple[NDArray, NDArray, None]]:
+            nonlocal before
+            wanted = [*reference_columns, *sensor_columns_]
+            for batch in table.batches(columns=wanted, float_columns=wanted):
+                values = numeric_columns(batch, wanted)
+                valid = np.isfinite(values).all(axis=1)
+                counts["read"] += len(values)
+                if not valid.all():
+                    values = values[valid]
+                counts["used"] += len(values)
+                reference_values = np.ascontiguousarray(values[:, :3])
+                sensor_values = np.ascontiguousarray(values[:, 3:])
+                before += np.sum((reference_values - sensor_values) ** 2, axis=0)
+                if progress is not None:
+                    progress(counts["read"])
+                if len(values):
+                    yield reference_values, sensor_values, None
+
+        moments = reduce_chunks(from_chunk, chunks())
+    skipped = counts["read"] - counts["used"]
+    if moments is None:
+        raise ValueError(
+            f"No usable rows in {os.fspath(path)!r}: {counts['read']} read, {skipped} with a "
+            "missing or non-finite sensor value."
+        )
+    if not moments.is_finite():
+        raise ValueError("The readings are too large to be summed in float64; check the unit.")
+    alignment = solve_alignment(
+        moments,
+        model=model,
+        method=method,
+        unit=unit,
+        reference_name=reference,
+        sensor_name=sensor,
+    )
+    report = FitReport(
+        rows_read=counts["read"],
+        rows_used=counts["used"],
+        rows_skipped=skipped,
+        residual_rms_before=np.sqrt(before / max(counts["used"], 1)),
+    )
+    return alignment, report
+
+
+def apply_file(
+    path: str | os.PathLike[str],
+    calibration: Alignment,
+    out: str | os.PathLike[str],
+    *,
+    unit: str | None = None,
+    columns: Mapping[str, Sequence[str]] | None = None,
+    skip_rows: int = 0,
+    keep_original: bool = False,
+    drop_invalid: bool = False,
+    force: bool = False,
+    progress: Progress | None = None,
+) -> ApplyReport:
+    """Correct the calibrated sensor of a file into the reference frame, writing a new file.
+
+    The sensor's three columns are replaced, under the same names and in the same places, by
+    ``calibration.apply`` of their values; every other column is written through unchanged, in
+    the same order, row for row. Rows with a missing or non-finite sensor value keep missing
+    values there (or are dropped with ``drop_invalid``).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The recording to correct; never modified.
+    calibration : Alignment
+        A calibration with ``sensor_name`` set (as written by ``magalign fit``).
+    out : str or os.PathLike
+        Output file; its extension chooses the format. Written atomically.
+    unit : str, optional
+        Unit of the data (default: the calibration's). A physical unit other than the
+        calibration's converts the offset; ``counts`` against a physical unit is refused.
+    columns : mapping, optional
+        Explicit column triplets by sensor name.
+    skip_rows : int, optional
+        Lines before the header row.
+    keep_original : bool, optional
+        Also keep the uncorrected values, as ``<column>_uncorrected`` beside the corrected ones.
+    drop_invalid : bool, optional
+        Drop rows whose sensor values are missing or non-finite (counted in the report).
+    force : bool, optional
+        Replace an existing ``out``.
+    progress : callable, optional
+        Called with the number of rows processed so far.
+
+    Returns
+    -------
+    ApplyReport
+    """
+    import pyarrow as pa
+
+    if calibration.sensor_name is None:
+        raise ValueError(
+            "The calibration names no sensor (it was not fitted on a file); "
+            "fit it with `magalign fit` to record the sensor's name."
+        )
+    data_unit = calibration.unit if unit is None else normalise_unit(unit)
+    offset = calibration.offset * scale_between(calibration.unit, data_unit)
+    rows_read = rows_written = rows_invalid = 0
+    with open_table(path, skip_rows=skip_rows) as table:
+        names = sensor_columns(table.column_names, calibration.sensor_name, columns)
+        schema = table.schema
+        output_fields = []
+        for field in schema:
+            if field.name in names:
+                output_fields.append(pa.field(field.name, pa.float64()))
+                if keep_original:
+                    output_fields.append(field.with_name(f"{field.name}_uncorrected"))
+            else:
+                output_fields.append(field)
+        output_schema = pa.schema(output_fields)
+        with open_writer(out, output_schema, force=force, inputs=[path]) as writer:
+            for batch in table.batches(float_columns=names):
+                values = numeric_columns(batch, names)
+                valid = np.isfinite(values).all(axis=1)
+                corrected = values @ calibration.matrix.T + offset
+                rows_read += batch.num_rows
+                rows_invalid += int(np.count_nonzero(~valid))
+                arrays = []
+                for field in schema:
+                    column = batch.column(field.name)
+                    if field.name in names:
+                        component = names.index(field.name)
+                        arrays.append(pa.array(corrected[:, component], mask=~valid))
+                        if keep_original:
+                            arrays.append(column)
+                    else:
+                        arrays.append(column)
+                output = pa.RecordBatch.from_arrays(arrays, schema=output_schema)
+                if drop_invalid and not valid.all():
+                    output = output.filter(pa.array(valid))
+                rows_written += output.num_rows
+                writer.write_batch(output)
+                if progress is not None:
+                    progress(rows_read)
+    return ApplyReport(rows_read, rows_written, rows_invalid)
+
+
+def write_columns(
+    path: str | os.PathLike[str],
+    columns: Mapping[str, NDArray[np.float64]],
+    *,
+    force: bool = False,
+) -> None:
+    """Write equal-length 1-D arrays as the columns of a CSV or Parquet file, atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Output file; its extension chooses the format.
+    columns : mapping of str to numpy.ndarray
+        Column name to values, in the order given.
+    force : bool, optional
+        Replace an existing file.
+    """
+    import pyarrow as pa
+
+    table = pa.table({name: pa.array(values) for name, values in columns.items()})
+    with open_writer(path, table.schema, force=force) as writer:
+        for batch in table.to_batches(max_chunksize=1 << 16):
+            writer.write_batch(batch)

@@ -1,0 +1,806 @@
+"""Tables on disk, CSV and Parquet, read and written in record batches through pyarrow.
+
+Files of any size go through here without being held in memory: :func:`open_table` opens a
+file and :meth:`TableReader.batches` streams it as ``pyarrow.RecordBatch`` objects of at most
+about ``batch_rows`` rows (CSV: also at most about 1 MiB of text, where pyarrow's memory and
+speed are best); :func:`open_writer` writes batches to a temporary file beside the output
+and renames it into place only when every batch is written, so that an interrupted run leaves
+nothing under the output's name (DESIGN.md §5).
+
+The format follows the extension (:data:`TABLE_FORMATS`). CSV files are comma-separated UTF-8
+text with one row of column names, optionally after ``skip_rows`` lines of other text (a
+logger's header: sample rate, start time). The column types of a CSV file are inferred from its
+first block of rows (up to 1 MiB of text) and then held for the whole file, so that every
+batch has the schema :attr:`TableReader.schema`; columns empty in the first block are read as
+text. Columns read as sensor values (``float_columns``) are always float64. The usual spellings
+of missing values (empty, ``NA``, ``NaN``, ``null``, ...) are missing (null).
+
+Every problem with a file is a one-line :class:`ValueError` that names the file and, where it
+can, the line and column: missing or unreadable file, unknown extension, a file that is not CSV
+or Parquet, a ragged CSV row, a value that is not a number in a sensor column, an empty or
+header-only file, an output that exists.
+
+pyarrow is imported inside the functions, so that ``import magalign`` does not load it.
+"""
+
+from __future__ import annotations
+
+import codecs
+import contextlib
+import os
+import re
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Self
+
+import numpy as np
+from numpy.typing import NDArray
+
+from magalign._atomic import atomic_path
+from magalign.io.columns import list_columns
+
+if TYPE_CHECKING:
+    import pyarrow as pa
+
+__all__ = [
+    "DEFAULT_BATCH_ROWS",
+    "TABLE_FORMATS",
+    "TableReader",
+    "TableWriter",
+    "numeric_columns",
+    "open_table",
+    "open_writer",
+    "table_format",
+]
+
+TABLE_FORMATS: dict[str, str] = {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}
+"""File extension (lower case) to table format."""
+
+DEFAULT_BATCH_ROWS = 65_536
+"""Rows per batch: large enough that per-batch Python work is negligible beside the data's,
+small enough that a batch of a wide table (a hundred float64 columns: 50 MiB) fits in memory."""
+
+# Bytes read from the start of a CSV file to check it is text and to estimate its row length.
+_SAMPLE_BYTES = 1 << 16
+# Bounds of a CSV block, the unit pyarrow parses and converts at once (and infers the column
+# types from, for the first block). Measured on a 400 MB file read into Parquet: blocks of
+# 0.25 to 2 MiB run equally fast (about 180 MB/s), larger ones slower, and peak memory grows
+# with the block (64 MB for pyarrow alone; 140 MB at 1 MiB, 270 MB at 4 MiB, 470 MB at
+# 8.5 MiB). Below 64 KiB pyarrow's per-block work would show.
+_MIN_BLOCK_BYTES = 1 << 16
+_MAX_BLOCK_BYTES = 1 << 20
+# A ragged row this early in a file is most likely a logger's header above the column names.
+_HEADER_LINES_HINT = 10
+# Characters of a row's text quoted in a message.
+_QUOTED_CHARACTERS = 40
+
+_RAGGED = re.compile(r"Row #(\d+): Expected (\d+) columns, got (\d+): (.*)", re.DOTALL)
+_RAGGED_NO_ROW = re.compile(r"Expected (\d+) columns, got (\d+)", re.DOTALL)
+_CONVERSION = re.compile(
+    r"In CSV column #(\d+): (?:Row #(\d+): )?CSV conversion error to (\S+): "
+    r"invalid value '(.*)'",
+    re.DOTALL,
+)
+
+
+def table_format(path: str | os.PathLike[str]) -> str:
+    """The format of a table file, from its extension: ``"csv"`` or ``"parquet"``.
+
+    Raises
+    ------
+    ValueError
+        For an extension not in :data:`TABLE_FORMATS`.
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix not in TABLE_FORMATS:
+        known = ", ".join(TABLE_FORMATS)
+        found = f"extension {suffix!r}" if suffix else "no extension"
+        raise ValueError(
+            f"{_quoted(path)} has {found}; magalign reads and writes tables named {known}."
+        )
+    return TABLE_FORMATS[suffix]
+
+
+def numeric_columns(batch: pa.RecordBatch | pa.Table, names: Sequence[str]) -> NDArray[np.float64]:
+    """Columns of a batch or table as one float64 array, missing values NaN.
+
+    Parameters
+    ----------
+    batch : pyarrow.RecordBatch or pyarrow.Table
+        The data.
+    names : sequence of str
+        Columns to take, of integer, floating-point or decimal type.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(n_rows, len(names))``, float64, a new array.
+
+    Raises
+    ------
+    ValueError
+        For a column of another type (text, dates, ...).
+    """
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    values = np.empty((batch.num_rows, len(names)), dtype=np.float64)
+    for index, name in enumerate(names):
+        column = batch.column(name)
+        _require_numeric_type(name, column.type, None)
+        if column.type != pa.float64():
+            column = pc.cast(column, pa.float64())
+        if column.null_count:
+            column = pc.fill_null(column, np.nan)
+        values[:, index] = column.to_numpy()
+    return values
+
+
+def _require_numeric_type(name: str, kind: Any, path: Path | None) -> None:
+    import pyarrow as pa
+
+    if not (
+        pa.types.is_integer(kind)
+        or pa.types.is_floating(kind)
+        or pa.types.is_decimal(kind)
+        or pa.types.is_null(kind)
+    ):
+        where = f" of {_quoted(path)}" if path is not None else ""
+        raise ValueError(f"Column {name!r}{where} holds {kind} values, not numbers.")
+
+
+class TableReader:
+    """An open CSV or Parquet table, read in record batches; made by :func:`open_table`.
+
+    Use it as a context manager, or call :meth:`close`.
+
+    Attributes
+    ----------
+    path : pathlib.Path
+        The file.
+    format : str
+        ``"csv"`` or ``"parquet"``.
+    column_names : list of str
+        The columns, in the file's order.
+    schema : pyarrow.Schema
+        The columns' types; every batch of :meth:`batches` has these (for the columns asked
+        for), except ``float_columns``, which are float64. For CSV, inferred from the first
+        block of rows.
+    skip_rows : int
+        Lines skipped before the column names (CSV).
+    batch_rows : int
+        Rows per batch (CSV: at most about as many, and about 1 MiB of text at most: batches
+        follow blocks of text).
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        kind: str,
+        schema: pa.Schema,
+        *,
+        skip_rows: int,
+        batch_rows: int,
+        block_bytes: int,
+        parquet: Any = None,
+    ):
+        self.path = path
+        self.format = kind
+        self.schema = schema
+        self.column_names: list[str] = list(schema.names)
+        self.skip_rows = skip_rows
+        self.batch_rows = batch_rows
+        self._block_bytes = block_bytes
+        self._parquet = parquet
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return (
+            f"<TableReader {self.format} {os.fspath(self.path)!r}, "
+            f"{len(self.column_names)} columns>"
+        )
+
+    def close(self) -> None:
+        """Release the file (batches are no longer available)."""
+        if self._parquet is not None:
+            self._parquet.close()
+            self._parquet = None
+
+    def batches(
+        self,
+        columns: Sequence[str] | None = None,
+        *,
+        float_columns: Sequence[str] = (),
+        column_types: Mapping[str, pa.DataType] | None = None,
+    ) -> Iterator[pa.RecordBatch]:
+        """Stream the table as record batches, in file order, reading only ``columns``.
+
+        Parameters
+        ----------
+        columns : sequence of str, optional
+            Columns to read, in the order wanted in the batches; all, in the file's order, by
+            default.
+        float_columns : sequence of str, optional
+            Columns (among those read) whose values must be numbers; they come as float64, with
+            missing values null. In a CSV file a value that is not a number there is an error
+            that names its line.
+        column_types : mapping of str to pyarrow.DataType, optional
+            Types for columns read, in place of those of :attr:`schema` (CSV: read as such,
+            e.g. ``pyarrow.string()`` to pass a column through as its text; Parquet: cast).
+            ``float_columns`` take precedence.
+
+        Yields
+        ------
+        pyarrow.RecordBatch
+            Non-empty batches of at most about :attr:`batch_rows` rows (Parquet: exactly that
+            many but the last; CSV: fewer where 1 MiB of text holds fewer rows).
+
+        Raises
+        ------
+        ValueError
+            For an unknown column (at once), or a problem in the file met while reading it.
+        """
+        wanted = self._columns(columns)
+        floats = list(float_columns)
+        unknown = [name for name in floats if name not in wanted]
+        if unknown:
+            raise ValueError(
+                f"`float_columns` {', '.join(map(repr, unknown))} are not among the columns read."
+            )
+        overrides = dict(column_types or {})
+        unknown = [name for name in overrides if name not in wanted]
+        if unknown:
+            raise ValueError(
+                f"`column_types` {', '.join(map(repr, unknown))} are not among the columns read."
+            )
+        if self.format == "parquet":
+            return self._parquet_batches(wanted, floats, overrides)
+        return self._csv_batches(wanted, floats, overrides)
+
+    numeric_columns = staticmethod(numeric_columns)
+
+    def _columns(self, columns: Sequence[str] | None) -> list[str]:
+        if columns is None:
+            return list(self.column_names)
+        wanted = list(columns)
+        known = set(self.column_names)
+        missing = [name for name in wanted if name not in known]
+        if missing:
+            raise ValueError(
+                f"No column {missing[0]!r} in {_quoted(self.path)} "
+                f"(columns: {list_columns(self.column_names)})."
+            )
+        if len(set(wanted)) != len(wanted):
+            raise ValueError(f"Columns asked for twice: {', '.join(wanted)}.")
+        return wanted
+
+    def _parquet_batches(
+        self, wanted: list[str], floats: list[str], overrides: dict[str, Any]
+    ) -> Iterator[pa.RecordBatch]:
+        import pyarrow as pa
+
+        if self._parquet is None:
+            raise ValueError(f"{_quoted(self.path)} is closed.")
+        for name in floats:
+            _require_numeric_type(name, self.schema.field(name).type, self.path)
+        casts = {**overrides, **{name: pa.float64() for name in floats}}
+        casts = {name: kind for name, kind in casts.items() if self.schema.field(name).type != kind}
+        return self._parquet_stream(wanted, casts)
+
+    def _parquet_stream(self, wanted: list[str], casts: dict[str, Any]) -> Iterator[pa.RecordBatch]:
+        import pyarrow as pa
+        import pyarrow.compute as pc
+
+        try:
+            for batch in self._parquet.iter_batches(batch_size=self.batch_rows, columns=wanted):
+                if batch.num_rows == 0:
+                    continue
+                if batch.schema.names != wanted:
+                    batch = batch.select(wanted)
+                if casts:
+                    arrays = [
+                        pc.cast(column, casts[name]) if name in casts else column
+                        for name, column in zip(wanted, batch.columns, strict=True)
+                    ]
+                    batch = pa.RecordBatch.from_arrays(arrays, names=wanted)
+                yield batch
+        except (pa.ArrowException, OSError) as error:
+            raise ValueError(f"Cannot read {_quoted(self.path)}: {_one_line(error)}.") from None
+
+    def _csv_batches(
+        self, wanted: list[str], floats: list[str], overrides: dict[str, Any]
+    ) -> Iterator[pa.RecordBatch]:
+        import pyarrow as pa
+        import pyarrow.csv as csv
+
+        # The types found at opening, so that every batch has the same schema.
+        types = {name: self.schema.field(name).type for name in wanted}
+        types.update(overrides)
+        types.update({name: pa.float64() for name in floats})
+        convert = csv.ConvertOptions(include_columns=wanted, column_types=types)
+        rows = 0
+        try:
+            with pa.input_stream(str(self.path)) as stream:
+                reader = csv.open_csv(
+                    stream, read_options=self._read_options(), convert_options=convert
+                )
+                while True:
+                    try:
+                        batch = reader.read_next_batch()
+                    except StopIteration:
+                        break
+                    if batch.num_rows:
+                        rows += batch.num_rows
+                        yield batch
+        except pa.ArrowInvalid as error:
+            raise self._csv_error(error, floats, rows) from None
+        except (pa.ArrowException, OSError) as error:
+            raise ValueError(f"Cannot read {_quoted(self.path)}: {_one_line(error)}.") from None
+
+    def _read_options(self) -> Any:
+        import pyarrow.csv as csv
+
+        # One thread: pyarrow then knows the line of a ragged row, and measured no slower.
+        return csv.ReadOptions(
+            skip_rows=self.skip_rows, block_size=self._block_bytes, use_threads=False
+        )
+
+    def _csv_error(self, error: Exception, floats: list[str], rows_before: int) -> ValueError:
+        """A one-line message for pyarrow's complaint about this CSV file."""
+        text = str(error)
+        where = _quoted(self.path)
+        ragged = _RAGGED.search(text)
+        if ragged:
+            line, expected, got, row_text = ragged.groups()
+            hint = ""
+            if int(line) <= self.skip_rows + _HEADER_LINES_HINT:
+                hint = (
+                    "; if lines above the column names hold other text (a logger's header), "
+                    "skip them (skip_rows, --skip-rows)"
+                )
+            return ValueError(
+                f"Cannot read {where}: line {line} has {_fields(got)}, expected {expected} as in "
+                f"the column names (line {self.skip_rows + 1}): "
+                f"{_excerpt(row_text)}{hint}."
+            )
+        ragged = _RAGGED_NO_ROW.search(text)
+        if ragged:
+            expected, got = ragged.groups()
+            return ValueError(
+                f"Cannot read {where}: a row has {_fields(got)}, expected {expected} as in the "
+                "column names."
+            )
+        conversion = _CONVERSION.search(text)
+        if conversion:
+            index, line, kind, value = conversion.groups()
+            name = self.column_names[int(index)] if int(index) < len(self.column_names) else "?"
+            if line is None:
+                # Older pyarrow names no row: find it by reading the column again, as text.
+                row = self._find_value(name, value, rows_before)
+                line = None if row is None else str(self.skip_rows + 2 + row)
+            place = f"line {line} " if line is not None else ""
+            if name in floats:
+                return ValueError(
+                    f"Cannot read {where}: {place}holds {value!r} in column {name!r}, which "
+                    "is not a number."
+                )
+            return ValueError(
+                f"Cannot read {where}: {place}holds {value!r} in column {name!r}, which is "
+                f"not of the type {kind} that the first rows of the column suggest (a CSV "
+                "column's type is inferred from its first rows)."
+            )
+        if "Could not skip initial" in text:
+            return ValueError(
+                f"{where} has fewer than {self.skip_rows + 1} lines: nothing is left for the "
+                f"column names after skipping {self.skip_rows} (check skip_rows, --skip-rows)."
+            )
+        if "Empty CSV file" in text:
+            if self.skip_rows:
+                return ValueError(
+                    f"{where} has nothing after the {self.skip_rows} lines skipped: no column "
+                    "names."
+                )
+            return ValueError(f"{where} is empty: no column names.")
+        return ValueError(f"Cannot read {where}: {_one_line(error)}.")
+
+    def _find_value(self, name: str, value: str, start: int) -> int | None:
+        """The 0-based data row of the first ``value`` in column ``name`` at or after ``start``.
+
+        Only for messages: pyarrow names the bad value but not its row, so the column is read
+        again as text. ``None`` if that fails.
+        """
+        import pyarrow as pa
+        import pyarrow.compute as pc
+        import pyarrow.csv as csv
+
+        convert = csv.ConvertOptions(include_columns=[name], column_types={name: pa.string()})
+        rows = 0
+        try:
+            with pa.input_stream(str(self.path)) as stream:
+                reader = csv.open_csv(
+                    stream, read_options=self._read_options(), convert_options=convert
+                )
+                for batch in reader:
+                    if rows + batch.num_rows > start:
+                        hits = pc.equal(batch.column(0), value)
+                        index = pc.index(hits, True).as_py()
+                        if index >= 0 and rows + index >= start:
+                            return rows + index
+                    rows += batch.num_rows
+        except (pa.ArrowException, OSError):
+            return None
+        return None
+
+
+def open_table(
+    path: str | os.PathLike[str], *, skip_rows: int = 0, batch_rows: int = DEFAULT_BATCH_ROWS
+) -> TableReader:
+    """Open a CSV or Parquet table for reading in batches.
+
+    Reads only the start of the file (CSV: the first block of rows, for the column types;
+    Parquet: the footer).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A ``.csv``, ``.parquet`` or ``.pq`` file.
+    skip_rows : int, optional
+        CSV only: lines before the column names to skip (e.g. 2 for a logger that writes
+        ``Fs,50.00`` and ``Initialization time,60`` above ``mx,my,mz``).
+    batch_rows : int, optional
+        Rows per batch of :meth:`TableReader.batches` (CSV: at most about as many).
+
+    Returns
+    -------
+    TableReader
+
+    Raises
+    ------
+    ValueError
+        For a missing, unreadable, empty or header-only file, an unknown extension, a file that
+        is not of its format, a ragged CSV row among the first, or repeated column names.
+    """
+    if isinstance(skip_rows, bool) or int(skip_rows) != skip_rows or skip_rows < 0:
+        raise ValueError(f"Expected `skip_rows` to be a whole number >= 0, got {skip_rows!r}.")
+    if isinstance(batch_rows, bool) or int(batch_rows) != batch_rows or batch_rows < 1:
+        raise ValueError(f"Expected `batch_rows` to be a whole number >= 1, got {batch_rows!r}.")
+    file_path = Path(path)
+    kind = table_format(file_path)
+    if not file_path.exists():
+        raise ValueError(f"{_quoted(path)} does not exist.")
+    if file_path.is_dir():
+        raise ValueError(f"{_quoted(path)} is a folder, not a {kind.upper()} file.")
+    if kind == "parquet":
+        if skip_rows:
+            raise ValueError(
+                f"`skip_rows` applies to CSV files only; {_quoted(path)} is a Parquet file."
+            )
+        return _open_parquet(file_path, int(batch_rows))
+    return _open_csv(file_path, int(skip_rows), int(batch_rows))
+
+
+def _open_parquet(path: Path, batch_rows: int) -> TableReader:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    if path.stat().st_size == 0:
+        raise ValueError(f"{_quoted(path)} is empty.")
+    try:
+        parquet = pq.ParquetFile(str(path))
+    except PermissionError as error:
+        raise ValueError(f"Cannot read {_quoted(path)}: {error.strerror}.") from None
+    except (pa.ArrowException, OSError) as error:
+        raise ValueError(
+            f"{_quoted(path)} is not a Parquet file, or is damaged: {_one_line(error)}."
+        ) from None
+    schema = parquet.schema_arrow
+    reader = TableReader(
+        path, "parquet", schema, skip_rows=0, batch_rows=batch_rows, block_bytes=0, parquet=parquet
+    )
+    try:
+        _require_unique(schema.names, path)
+        if parquet.metadata.num_rows == 0:
+            raise ValueError(f"{_quoted(path)} has column names but no rows.")
+    except ValueError:
+        reader.close()
+        raise
+    return reader
+
+
+def _open_csv(path: Path, skip_rows: int, batch_rows: int) -> TableReader:
+    import pyarrow as pa
+    import pyarrow.csv as csv
+
+    try:
+        with path.open("rb") as handle:
+            sample = handle.read(_SAMPLE_BYTES)
+    except OSError as error:
+        raise ValueError(f"Cannot read {_quoted(path)}: {error.strerror}.") from None
+    if not sample:
+        raise ValueError(f"{_quoted(path)} is empty: no column names.")
+    if sample.startswith(b"PAR1"):
+        raise ValueError(f"{_quoted(path)} is a Parquet file, not CSV; name it .parquet.")
+    if b"\0" in sample or not _is_utf8(sample):
+        raise ValueError(f"{_quoted(path)} is not a CSV file: it is not UTF-8 text.")
+    block_bytes = _block_bytes(sample, skip_rows, batch_rows)
+    # The schema is set below, once the first block has been read through this reader's options.
+    reader = TableReader(
+        path,
+        "csv",
+        pa.schema([]),
+        skip_rows=skip_rows,
+        batch_rows=batch_rows,
+        block_bytes=block_bytes,
+    )
+    # Infer the types from the first block, and make sure there is a data row.
+    try:
+        with pa.input_stream(str(path)) as stream:
+            streaming = csv.open_csv(stream, read_options=reader._read_options())
+            schema = streaming.schema
+            has_rows = any(batch.num_rows for batch in _first_batches(streaming))
+    except pa.ArrowInvalid as error:
+        raise reader._csv_error(error, [], 0) from None
+    except (pa.ArrowException, OSError) as error:
+        raise ValueError(f"Cannot read {_quoted(path)}: {_one_line(error)}.") from None
+    _require_unique(schema.names, path)
+    if not has_rows:
+        raise ValueError(f"{_quoted(path)} has column names but no rows.")
+    # A column empty in the first block has no type yet; text holds whatever comes later.
+    schema = pa.schema(
+        [
+            field.with_type(pa.string()) if pa.types.is_null(field.type) else field
+            for field in schema
+        ]
+    )
+    reader.schema = schema
+    reader.column_names = list(schema.names)
+    return reader
+
+
+def _first_batches(streaming: Any) -> Iterator[Any]:
+    """The batches of a reader up to the first non-empty one."""
+    for batch in streaming:
+        yield batch
+        if batch.num_rows:
+            return
+
+
+def _block_bytes(sample: bytes, skip_rows: int, batch_rows: int) -> int:
+    """CSV block size for batches of about ``batch_rows`` rows, within the bounds above."""
+    lines = sample.split(b"\n")[skip_rows + 1 : -1]  # data rows wholly inside the sample
+    row_bytes = (sum(len(line) + 1 for line in lines) / len(lines)) if lines else 64.0
+    return int(min(max(batch_rows * row_bytes, _MIN_BLOCK_BYTES), _MAX_BLOCK_BYTES))
+
+
+def _is_utf8(sample: bytes) -> bool:
+    """Whether ``sample``, perhaps cut inside a character at its end, is UTF-8."""
+    try:
+        codecs.getincrementaldecoder("utf-8")().decode(sample, final=False)
+    except UnicodeDecodeError:
+        return False
+    return True
+
+
+class TableWriter:
+    """A CSV or Parquet file being written; made by :func:`open_writer`.
+
+    Batches go to a temporary file beside :attr:`path`, which is renamed onto :attr:`path` by
+    :meth:`close` (or at the end of a ``with`` block without an exception). On an exception in
+    the block, or :meth:`abort`, the temporary file is removed and :attr:`path` is untouched.
+
+    Attributes
+    ----------
+    path : pathlib.Path
+        The output file.
+    format : str
+        ``"csv"`` or ``"parquet"``.
+    schema : pyarrow.Schema
+        The columns every batch must have.
+    rows_written : int
+        Rows written so far.
+    """
+
+    def __init__(self, path: Path, kind: str, schema: pa.Schema):
+        self.path = path
+        self.format = kind
+        self.schema = schema
+        self.rows_written = 0
+        self._stack = contextlib.ExitStack()
+        self._writer: Any = None
+
+    def _start(self) -> None:
+        """Create the temporary file and the pyarrow writer on it."""
+        import pyarrow as pa
+        import pyarrow.csv as csv
+        import pyarrow.parquet as pq
+
+        temporary = self._stack.enter_context(atomic_path(self.path))
+        if self.format == "parquet":
+            self._writer = pq.ParquetWriter(str(temporary), self.schema)
+            return
+        sink = self._stack.enter_context(pa.OSFile(str(temporary), "wb"))
+        # The column names as a person writes them (pyarrow would quote every one).
+        sink.write((",".join(_csv_field(name) for name in self.schema.names) + "\n").encode())
+        options = csv.WriteOptions(include_header=False, quoting_style="needed")
+        self._writer = csv.CSVWriter(sink, self.schema, write_options=options)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, *rest: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+    def __repr__(self) -> str:
+        state = "open" if self._writer is not None else "closed"
+        return f"<TableWriter {self.format} {os.fspath(self.path)!r}, {state}>"
+
+    def write_batch(self, batch: pa.RecordBatch) -> None:
+        """Append a record batch with the writer's schema."""
+        self._write(batch, "write_batch")
+
+    def write_table(self, table: pa.Table) -> None:
+        """Append a table with the writer's schema."""
+        self._write(table, "write_table")
+
+    def _write(self, data: Any, method: str) -> None:
+        import pyarrow as pa
+
+        if self._writer is None:
+            raise ValueError(f"Output {_quoted(self.path)} is already closed.")
+        if not data.schema.equals(self.schema):
+            raise ValueError(
+                f"Data for {_quoted(self.path)} have the columns {_describe(data.schema)}, "
+                f"not {_describe(self.schema)}."
+            )
+        try:
+            getattr(self._writer, method)(data)
+        except (pa.ArrowException, OSError) as error:
+            self.abort()
+            raise ValueError(f"Cannot write {_quoted(self.path)}: {_one_line(error)}.") from None
+        self.rows_written += data.num_rows
+
+    def close(self) -> None:
+        """Finish the file and rename it onto :attr:`path`."""
+        import pyarrow as pa
+
+        if self._writer is None:
+            return
+        writer, self._writer = self._writer, None
+        try:
+            writer.close()
+        except (pa.ArrowException, OSError) as error:
+            self._stack.__exit__(type(error), error, None)
+            raise ValueError(f"Cannot write {_quoted(self.path)}: {_one_line(error)}.") from None
+        self._stack.close()
+
+    def abort(self) -> None:
+        """Remove the temporary file; :attr:`path` is not touched."""
+        writer, self._writer = self._writer, None
+        if writer is not None:
+            with contextlib.suppress(Exception):
+                writer.close()
+        # Leaving the stack as if by an exception: atomic_path then skips the rename.
+        self._stack.__exit__(RuntimeError, RuntimeError("aborted"), None)
+
+
+def open_writer(
+    path: str | os.PathLike[str],
+    schema: pa.Schema,
+    *,
+    force: bool = False,
+    inputs: Sequence[str | os.PathLike[str]] = (),
+) -> TableWriter:
+    """Open a CSV or Parquet file for writing record batches, atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The output; its extension chooses the format (:data:`TABLE_FORMATS`).
+    schema : pyarrow.Schema
+        The columns of every batch to be written.
+    force : bool, optional
+        Replace an existing ``path``. Never an input.
+    inputs : sequence of str or os.PathLike, optional
+        Files being read; ``path`` may be none of them, even with ``force``.
+
+    Returns
+    -------
+    TableWriter
+        Use it as a context manager: the file appears under ``path`` when the block ends
+        without an exception.
+
+    Raises
+    ------
+    ValueError
+        For an unknown extension, a missing folder, an existing output without ``force``, or
+        an output that is an input.
+    """
+    import pyarrow as pa
+
+    target = Path(path)
+    kind = table_format(target)
+    for source in inputs:
+        if _same_file(target, Path(source)):
+            raise ValueError(
+                f"Output {_quoted(path)} is the input file; write the output to another file "
+                "(the input is never overwritten)."
+            )
+    folder = target.parent
+    if not folder.is_dir():
+        raise ValueError(
+            f"Cannot write {_quoted(path)}: the folder {_quoted(folder)} does not exist."
+        )
+    if target.is_dir():
+        raise ValueError(f"Cannot write {_quoted(path)}: it is a folder.")
+    if target.exists() and not force:
+        raise ValueError(f"Output {_quoted(path)} exists; pass --force to replace it.")
+    writer = TableWriter(target, kind, schema)
+    try:
+        writer._start()
+    except (pa.ArrowException, OSError) as error:
+        writer.abort()
+        raise ValueError(f"Cannot write {_quoted(path)}: {_one_line(error)}.") from None
+    except BaseException:
+        writer.abort()
+        raise
+    return writer
+
+
+def _require_unique(names: Sequence[str], path: Path) -> None:
+    seen: set[str] = set()
+    for name in names:
+        if name in seen:
+            raise ValueError(
+                f"{_quoted(path)} has two columns named {name!r}; column names must be unique."
+            )
+        seen.add(name)
+
+
+def _same_file(first: Path, second: Path) -> bool:
+    """Whether two paths name one file (also through links), existing or not."""
+    if first.resolve() == second.resolve():
+        return True
+    try:
+        return os.path.samefile(first, second)
+    except OSError:
+        return False
+
+
+def _csv_field(text: str) -> str:
+    """``text`` as a CSV field, quoted only where needed."""
+    if any(character in text for character in ',"\r\n') or text != text.strip():
+        return '"' + text.replace('"', '""') + '"'
+    return text
+
+
+def _quoted(path: str | os.PathLike[str]) -> str:
+    return repr(os.fspath(path))
+
+
+def _one_line(error: BaseException) -> str:
+    """An exception's message on one line, without a trailing full stop."""
+    return " ".join(str(error).split()).rstrip(".")
+
+
+def _fields(count: str) -> str:
+    return "1 field" if count == "1" else f"{count} fields"
+
+
+def _excerpt(text: str) -> str:
+    text = text.strip()
+    if len(text) > _QUOTED_CHARACTERS:
+        text = text[:_QUOTED_CHARACTERS] + "..."
+    return repr(text)
+
+
+def _describe(schema: pa.Schema) -> str:
+    """A schema on one line: ``name: type, ...``."""
+    return ", ".join(f"{field.name}: {field.type}" for field in schema)
