@@ -13,9 +13,19 @@ from collections.abc import Iterator
 from pathlib import Path
 
 
+def require_folder(path: str | os.PathLike[str]) -> None:
+    """Refuse, in one line, an output whose folder does not exist."""
+    folder = Path(path).parent
+    if not folder.is_dir():
+        raise ValueError(
+            f"Cannot write {os.fspath(path)!r}: the folder {os.fspath(folder)!r} does not exist."
+        )
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` if the block succeeds."""
+    require_folder(path)
     target = Path(path)
     handle, temporary = tempfile.mkstemp(
         prefix=f".{target.name}.", suffix=".partial", dir=target.parent or Path(".")

@@ -336,7 +336,7 @@ def _run_simulate(arguments: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from magalign._atomic import write_text_atomically
+    from magalign._atomic import require_folder, write_text_atomically
     from magalign.io.files import write_columns
     from magalign.rotation import matrix_to_euler
     from magalign.simulation import simulate_sensors
@@ -345,9 +345,10 @@ def _run_simulate(arguments: argparse.Namespace) -> int:
         raise ValueError("`--sensors` must be at least 2: a reference and a sensor to align.")
     if not arguments.rate > 0.0:
         raise ValueError("`--rate` must be positive (samples per second).")
-    _refuse_existing(arguments.out, arguments.force)
-    if arguments.truth:
-        _refuse_existing(arguments.truth, arguments.force)
+    # Check both outputs before writing either, so that a bad second one leaves nothing behind.
+    for path in filter(None, (arguments.out, arguments.truth)):
+        _refuse_existing(path, arguments.force)
+        require_folder(path)
     simulation = simulate_sensors(
         arguments.samples,
         count=arguments.sensors,
@@ -396,12 +397,14 @@ def _columns(arguments: argparse.Namespace) -> dict[str, tuple[str, str, str]] |
 def _run_fit(arguments: argparse.Namespace) -> int:
     import json
 
+    from magalign._atomic import require_folder
     from magalign.calibration import save
     from magalign.io.files import fit_file
     from magalign.progress import ProgressLine
     from magalign.report import alignment_summary
 
     _refuse_existing(arguments.out, arguments.force)
+    require_folder(arguments.out)  # before the fit, not after it
     progress = ProgressLine("fit", enabled=not arguments.quiet)
     try:
         alignment, report = fit_file(
