@@ -614,3 +614,20 @@ def test_unknown_columns_are_refused_before_any_reading(tmp_path):
             reader.batches(["a", "a"])
         (batch,) = reader.batches()
         assert reader.numeric_columns(batch, ["b", "a"]).tolist() == [[2.0, 1.0]]
+
+
+def test_small_batches_are_gathered_into_large_parquet_row_groups(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from magalign.io.tables import PARQUET_ROW_GROUP_ROWS, open_writer
+
+    schema = pa.schema([("x", pa.float64())])
+    batch = pa.RecordBatch.from_arrays([pa.array(np.arange(7_000.0))], schema=schema)
+    count = PARQUET_ROW_GROUP_ROWS // 7_000 + 2  # a little more than one row group's worth
+    with open_writer(tmp_path / "out.parquet", schema) as writer:
+        for _ in range(count):
+            writer.write_batch(batch)
+    metadata = pq.ParquetFile(tmp_path / "out.parquet").metadata
+    assert metadata.num_rows == 7_000 * count
+    assert metadata.num_row_groups == 2

@@ -586,6 +586,13 @@ def _is_utf8(sample: bytes) -> bool:
     return True
 
 
+# Parquet row groups of about this many rows (or bytes, whichever comes first): every write
+# starts a row group, and the ~8,000-row batches of a CSV reader would make a file of thousands
+# of tiny ones, slow to read back. The bytes bound keeps the memory of a wide table small.
+PARQUET_ROW_GROUP_ROWS = 1 << 20
+PARQUET_ROW_GROUP_BYTES = 64 << 20
+
+
 class TableWriter:
     """A CSV or Parquet file being written; made by :func:`open_writer`.
 
@@ -612,6 +619,8 @@ class TableWriter:
         self.rows_written = 0
         self._stack = contextlib.ExitStack()
         self._writer: Any = None
+        self._pending: list[Any] = []  # Parquet batches gathered into the next row group
+        self._pending_rows = self._pending_bytes = 0
 
     def _start(self) -> None:
         """Create the temporary file and the pyarrow writer on it."""
@@ -651,7 +660,6 @@ class TableWriter:
         self._write(table, "write_table")
 
     def _write(self, data: Any, method: str) -> None:
-        import pyarrow as pa
 
         if self._writer is None:
             raise ValueError(f"Output {_quoted(self.path)} is already closed.")
@@ -660,12 +668,36 @@ class TableWriter:
                 f"Data for {_quoted(self.path)} have the columns {_describe(data.schema)}, "
                 f"not {_describe(self.schema)}."
             )
+        if self.format == "parquet":
+            self._pending.extend(data.to_batches() if method == "write_table" else [data])
+            self._pending_rows += data.num_rows
+            self._pending_bytes += data.nbytes
+            if (
+                self._pending_rows >= PARQUET_ROW_GROUP_ROWS
+                or self._pending_bytes >= PARQUET_ROW_GROUP_BYTES
+            ):
+                self._flush()
+        else:
+            self._call(method, data)
+        self.rows_written += data.num_rows
+
+    def _flush(self) -> None:
+        """Write the gathered Parquet batches as one row group."""
+        import pyarrow as pa
+
+        if self._pending:
+            table = pa.Table.from_batches(self._pending, schema=self.schema)
+            self._pending, self._pending_rows, self._pending_bytes = [], 0, 0
+            self._call("write_table", table, row_group_size=table.num_rows)
+
+    def _call(self, method: str, data: Any, **options: Any) -> None:
+        import pyarrow as pa
+
         try:
-            getattr(self._writer, method)(data)
+            getattr(self._writer, method)(data, **options)
         except (pa.ArrowException, OSError) as error:
             self.abort()
             raise ValueError(f"Cannot write {_quoted(self.path)}: {_one_line(error)}.") from None
-        self.rows_written += data.num_rows
 
     def close(self) -> None:
         """Finish the file and rename it onto :attr:`path`."""
@@ -673,6 +705,7 @@ class TableWriter:
 
         if self._writer is None:
             return
+        self._flush()
         writer, self._writer = self._writer, None
         try:
             writer.close()
@@ -683,6 +716,7 @@ class TableWriter:
 
     def abort(self) -> None:
         """Remove the temporary file; :attr:`path` is not touched."""
+        self._pending = []
         writer, self._writer = self._writer, None
         if writer is not None:
             with contextlib.suppress(Exception):
