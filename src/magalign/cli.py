@@ -475,7 +475,7 @@ def _run_apply(arguments: argparse.Namespace) -> int:
         invalid = f"; {report.rows_invalid} rows with missing or non-finite values {fate}"
     print(
         f"wrote {arguments.out}: {report.rows_written} of {report.rows_read} rows, sensor "
-        f"{calibration.sensor_name!r} corrected into {calibration.reference_name!r}'s frame"
+        f"{calibration.sensor_name!r} corrected into the frame of {calibration.reference_name!r}"
         + invalid
     )
     return EXIT_OK
