@@ -25,11 +25,16 @@ from magalign._validation import as_count, as_matrix, require_finite
 from magalign.rotation import euler_to_matrix
 
 __all__ = [
+    "CONFIGURATIONS",
     "TABLE1_MATRIX",
+    "ArraySimulation",
+    "SensorTruth",
     "SensorsSimulation",
     "Simulation",
     "SimulationTruth",
+    "array_positions",
     "simulate",
+    "simulate_array",
     "simulate_sensors",
 ]
 
@@ -272,3 +277,225 @@ def simulate_sensors(
         readings[name] = values
         truths[name] = SimulationTruth(matrix, np.zeros(3), field_vector, float(noise))
     return SensorsSimulation(readings, truths, "s1")
+
+
+CONFIGURATIONS = ("line", "triangle", "square", "tetrahedron", "cross", "cube")
+"""Array layouts: the paper's cross, square, triangle and right tetrahedron, a two-sensor
+gradiometer line and a cube of eight."""
+
+_DEFAULT_CONFIGURATION = {2: "line", 3: "triangle", 4: "tetrahedron", 5: "cross", 8: "cube"}
+_MU0_OVER_4PI = 1e-7  # T·m/A
+
+
+def array_positions(configuration: str, *, spacing: float = 0.5) -> NDArray[np.float64]:
+    """Sensor positions of a layout, ``(K, 3)`` in metres, the first sensor at the origin.
+
+    Parameters
+    ----------
+    configuration : str
+        One of :data:`CONFIGURATIONS`.
+    spacing : float, optional
+        Edge or arm length, metres.
+    """
+    d = float(spacing)
+    layouts = {
+        "line": [[0, 0, 0], [d, 0, 0]],
+        "triangle": [[0, 0, 0], [d, 0, 0], [d / 2, d * np.sqrt(3) / 2, 0]],
+        "square": [[0, 0, 0], [d, 0, 0], [d, d, 0], [0, d, 0]],
+        "tetrahedron": [[0, 0, 0], [d, 0, 0], [0, d, 0], [0, 0, d]],  # right tetrahedron
+        "cross": [[0, 0, 0], [d, 0, 0], [-d, 0, 0], [0, d, 0], [0, -d, 0]],
+        "cube": [[x, y, z] for z in (0, d) for y in (0, d) for x in (0, d)],
+    }
+    if configuration not in layouts:
+        listed = ", ".join(CONFIGURATIONS)
+        raise ValueError(
+            f"Unknown array configuration {configuration!r}; expected one of {listed}."
+        )
+    return np.array(layouts[configuration], dtype=np.float64)
+
+
+@dataclass(frozen=True, eq=False)
+class SensorTruth:
+    """How one simulated array sensor reads the field ``b`` of the array frame (nT).
+
+    ``raw = distortion @ misalignment.T @ b + offset + noise``.
+
+    Attributes
+    ----------
+    offset : numpy.ndarray
+        Hard-iron offset, ``(3,)`` nT.
+    distortion : numpy.ndarray
+        Gains times non-orthogonality, ``(3, 3)``.
+    misalignment : numpy.ndarray
+        Rotation of the sensor's nominal axes in the array frame, ``(3, 3)``.
+    intrinsic_matrix : numpy.ndarray
+        The symmetric calibration ``(distortion distortionᵀ)^(-1/2)``: with it,
+        ``intrinsic_matrix @ (raw - offset)`` has the field's magnitude.
+    alignment : numpy.ndarray
+        The rotation from this sensor's intrinsically calibrated frame to the reference's.
+    """
+
+    offset: NDArray[np.float64]
+    distortion: NDArray[np.float64]
+    misalignment: NDArray[np.float64]
+    intrinsic_matrix: NDArray[np.float64]
+    alignment: NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class ArraySimulation:
+    """A simulated raw recording of a whole array.
+
+    Attributes
+    ----------
+    readings : dict of str to numpy.ndarray
+        Raw readings ``(n, 3)`` of sensors ``"s1"`` … ``"sK"``, nT.
+    positions : dict of str to numpy.ndarray
+        Sensor positions ``(3,)``, metres.
+    truth : dict of str to SensorTruth
+        Per-sensor errors; ``"s1"`` is the reference.
+    fields : dict of str to numpy.ndarray
+        The true field at each sensor in the array frame, ``(n, 3)`` nT (equal for all
+        sensors in a uniform field).
+    reference : str
+        The reference sensor.
+    """
+
+    readings: dict[str, NDArray[np.float64]]
+    positions: dict[str, NDArray[np.float64]]
+    truth: dict[str, SensorTruth]
+    fields: dict[str, NDArray[np.float64]]
+    reference: str
+
+
+def _symmetric_inverse_root(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
+    values, vectors = np.linalg.eigh(matrix)
+    return (vectors / np.sqrt(values)) @ vectors.T
+
+
+def _axes_with_nonorthogonality(angles: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rows: the sensing axes of a sensor whose y and z axes lean by small angles (radians)."""
+    a, b, c = angles
+    return np.array(
+        [
+            [1.0, 0.0, 0.0],
+            [np.sin(a), np.cos(a), 0.0],
+            [np.sin(b) * np.cos(c), np.sin(c), np.cos(b) * np.cos(c)],
+        ]
+    )
+
+
+def simulate_array(
+    n: int,
+    *,
+    sensors: int = 4,
+    configuration: str | None = None,
+    spacing: float = 0.5,
+    offset_max: float = 500.0,
+    gain_error: float = 0.02,
+    nonorthogonality_deg: float = 1.0,
+    misalignment_deg: float = 1.0,
+    noise: float = 0.1,
+    field: ArrayLike = 50_000.0,
+    dipole: tuple[ArrayLike, ArrayLike] | None = None,
+    rng: int | np.random.Generator | None = None,
+) -> ArraySimulation:
+    """Simulate an array of raw sensors, each with its own errors, turned in a uniform field.
+
+    Sensor ``s1`` is the reference of the alignment (its nominal axes are the array frame, but
+    it has offset, gain and non-orthogonality errors like every other sensor).
+
+    Parameters
+    ----------
+    n : int
+        Number of orientations (samples).
+    sensors : int, optional
+        Number of sensors ``K``.
+    configuration : str, optional
+        Layout (:data:`CONFIGURATIONS`); by default a line for 2, triangle for 3, right
+        tetrahedron for 4, cross for 5, cube for 8 sensors.
+    spacing : float, optional
+        Edge length of the layout, metres.
+    offset_max : float, optional
+        Offsets drawn uniformly in ``±offset_max`` per axis, nT.
+    gain_error : float, optional
+        Gains drawn uniformly in ``1 ± gain_error``.
+    nonorthogonality_deg, misalignment_deg : float, optional
+        Non-orthogonality and misalignment angles drawn uniformly in ``±`` this, degrees.
+    noise : float, optional
+        Noise standard deviation on every raw component, nT.
+    field : float or array_like, optional
+        The uniform field (as for :func:`simulate`).
+    dipole : (moment, position), optional
+        A magnetic dipole fixed in the earth frame: moment ``(3,)`` in A·m², position ``(3,)``
+        in metres from the array's centre of rotation (the first sensor), to make a gradient.
+    rng : int or numpy.random.Generator, optional
+        Seed or generator.
+
+    Returns
+    -------
+    ArraySimulation
+    """
+    n = as_count(n, "n")
+    sensors = as_count(sensors, "sensors", minimum=2)
+    if configuration is None:
+        if sensors not in _DEFAULT_CONFIGURATION:
+            raise ValueError(
+                f"No default layout for {sensors} sensors; give `configuration` "
+                f"(one of {', '.join(CONFIGURATIONS)})."
+            )
+        configuration = _DEFAULT_CONFIGURATION[sensors]
+    layout = array_positions(configuration, spacing=spacing)
+    if len(layout) != sensors:
+        raise ValueError(f"The {configuration!r} layout has {len(layout)} sensors, not {sensors}.")
+    field_vector = _field_vector(field)
+    generator = np.random.default_rng(rng)
+    orientations = random_rotations(n, generator)
+    uniform = np.einsum("nji,j->ni", orientations, field_vector)  # Qᵀ f, the array frame
+    names = [f"s{index}" for index in range(1, sensors + 1)]
+    positions = dict(zip(names, layout, strict=True))
+    fields = {}
+    for name, position in positions.items():
+        seen = uniform
+        if dipole is not None:
+            moment, source = (np.asarray(value, dtype=np.float64) for value in dipole)
+            where = np.einsum("nij,j->ni", orientations, position)  # sensor in the earth frame
+            offset_vector = where - source
+            distance = np.linalg.norm(offset_vector, axis=1, keepdims=True)
+            unit = offset_vector / distance
+            earth = (
+                _MU0_OVER_4PI
+                * (3.0 * (unit @ moment)[:, None] * unit - moment)
+                / distance**3
+                * 1e9  # T → nT
+            )
+            seen = uniform + np.einsum("nji,nj->ni", orientations, earth)
+        fields[name] = seen
+    readings, truth = {}, {}
+    for index, name in enumerate(names):
+        offset = generator.uniform(-offset_max, offset_max, 3)
+        gains = 1.0 + generator.uniform(-gain_error, gain_error, 3)
+        lean = np.deg2rad(generator.uniform(-nonorthogonality_deg, nonorthogonality_deg, 3))
+        distortion = gains[:, None] * _axes_with_nonorthogonality(lean)
+        if index == 0:
+            misalignment = np.eye(3)
+        else:
+            angles = np.deg2rad(generator.uniform(-misalignment_deg, misalignment_deg, 3))
+            misalignment = euler_to_matrix(*angles)
+        raw = fields[name] @ (distortion @ misalignment.T).T + offset
+        if noise > 0.0:
+            raw = raw + generator.normal(0.0, noise, raw.shape)
+        intrinsic = _symmetric_inverse_root(distortion @ distortion.T)
+        readings[name] = raw
+        truth[name] = SensorTruth(offset, distortion, misalignment, intrinsic, np.eye(3))
+    # The alignment of each calibrated sensor to the calibrated reference: W_ref R_k W_kᵀ with
+    # W = intrinsic_matrix @ distortion (a rotation).
+    reference_turn = truth["s1"].intrinsic_matrix @ truth["s1"].distortion
+    for name in names:
+        own = truth[name]
+        turn = own.intrinsic_matrix @ own.distortion
+        alignment = reference_turn @ own.misalignment @ turn.T
+        truth[name] = SensorTruth(
+            own.offset, own.distortion, own.misalignment, own.intrinsic_matrix, alignment
+        )
+    return ArraySimulation(readings, positions, truth, fields, "s1")
