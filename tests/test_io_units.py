@@ -6,7 +6,7 @@ import re
 
 import pytest
 
-from magalign.io.units import UNITS, normalise_unit, scale_between
+from magalign.units import UNITS, normalise_unit, scale_between
 
 
 def test_units_table_is_nanotesla_per_unit():

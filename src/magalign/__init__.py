@@ -11,30 +11,47 @@ field, and correct the data: ``reference ≈ H @ sensor (+ offset)``.
 
 from magalign._version import __version__
 from magalign.align import fit_alignment, solve_alignment
-from magalign.calibration import PARAMETER_NAMES, Alignment, load, save
+from magalign.array import ArrayCalibration, fit_array
+from magalign.calibration import PARAMETER_NAMES, Alignment, Intrinsic, load, save
 from magalign.errors import CalibrationWarning, DegenerateDataError, FitError
+from magalign.gradient import baseline_gradients, gradient_tensor, uniform_gradient_rms
+from magalign.intrinsic import fit_intrinsic
 from magalign.io import Recording, read_sensors
 from magalign.rotation import euler_to_matrix, matrix_to_euler, nearest_rotation
-from magalign.simulation import TABLE1_MATRIX, Simulation, SimulationTruth, simulate
+from magalign.simulation import (
+    TABLE1_MATRIX,
+    Simulation,
+    SimulationTruth,
+    simulate,
+    simulate_array,
+)
 
 __all__ = [
     "PARAMETER_NAMES",
     "TABLE1_MATRIX",
     "Alignment",
+    "ArrayCalibration",
     "CalibrationWarning",
     "DegenerateDataError",
     "FitError",
+    "Intrinsic",
     "Recording",
     "Simulation",
     "SimulationTruth",
     "__version__",
+    "baseline_gradients",
     "euler_to_matrix",
     "fit_alignment",
+    "fit_array",
+    "fit_intrinsic",
+    "gradient_tensor",
     "load",
     "matrix_to_euler",
     "nearest_rotation",
     "read_sensors",
     "save",
     "simulate",
+    "simulate_array",
     "solve_alignment",
+    "uniform_gradient_rms",
 ]

@@ -25,8 +25,18 @@ from magalign._atomic import write_text_atomically
 from magalign._validation import as_vector_or_vectors
 from magalign._version import __version__
 from magalign.rotation import matrix_to_euler
+from magalign.units import UNITS
 
-__all__ = ["METHODS", "PARAMETER_NAMES", "Alignment", "load", "save"]
+__all__ = [
+    "INTRINSIC_MODELS",
+    "INTRINSIC_PARAMETER_NAMES",
+    "METHODS",
+    "PARAMETER_NAMES",
+    "Alignment",
+    "Intrinsic",
+    "load",
+    "save",
+]
 
 MATRIX_NAMES = tuple(f"h{row}{column}" for row in (1, 2, 3) for column in (1, 2, 3))
 PARAMETER_NAMES: dict[str, tuple[str, ...]] = {
@@ -38,6 +48,18 @@ PARAMETER_NAMES: dict[str, tuple[str, ...]] = {
 
 METHODS = ("lstsq", "quadratic")
 """Estimation methods: direct least squares, and the paper's squared-row estimator."""
+
+_OFFSET_NAMES = ("o1", "o2", "o3")
+INTRINSIC_PARAMETER_NAMES: dict[str, tuple[str, ...]] = {
+    "ellipsoid": (*_OFFSET_NAMES, "m11", "m12", "m13", "m22", "m23", "m33"),
+    "diagonal": (*_OFFSET_NAMES, "g1", "g2", "g3"),
+    "sphere": (*_OFFSET_NAMES, "g"),
+}
+"""Order of the parameters (and of ``covariance``) of each intrinsic model: the offset, then the
+matrix's independent entries (upper triangle row by row; the diagonal; the one gain)."""
+
+INTRINSIC_MODELS = tuple(INTRINSIC_PARAMETER_NAMES)
+"""Intrinsic models: symmetric matrix (9 parameters), diagonal (6), multiple of identity (4)."""
 
 
 class Serialisable(Protocol):
@@ -123,6 +145,22 @@ def _array(document: dict[str, Any], name: str, shape: tuple[int, ...]) -> NDArr
     if not np.isfinite(array).all():
         raise ValueError(f"Calibration field {name!r} holds a non-finite value.")
     return array
+
+
+def _boolean(document: dict[str, Any], name: str) -> bool:
+    value = _field(document, name)
+    if not isinstance(value, bool):
+        raise ValueError(f"Calibration field {name!r} must be true or false, got {value!r}.")
+    return value
+
+
+def _unit(document: dict[str, Any]) -> str:
+    """The ``unit`` field: one of the units magalign knows (:data:`magalign.units.UNITS`)."""
+    value = _typed(document, "unit", str)
+    if value not in UNITS:
+        listed = ", ".join(UNITS)
+        raise ValueError(f"Calibration field 'unit' is {value!r}; expected one of {listed}.")
+    return value
 
 
 def _strings(document: dict[str, Any], name: str) -> tuple[str, ...]:
@@ -290,7 +328,7 @@ class Alignment:
             else _array(document, "covariance", (n_parameters, n_parameters)),
             condition_number=float(_typed(document, "condition_number", (int, float))),
             degrees_of_freedom=_typed(document, "degrees_of_freedom", int),
-            unit=_typed(document, "unit", str),
+            unit=_unit(document),
             reference_name=_typed(document, "reference_name", str, optional=True),
             sensor_name=_typed(document, "sensor_name", str, optional=True),
             warnings=_strings(document, "warnings"),
@@ -311,12 +349,222 @@ class Alignment:
     __hash__ = None  # type: ignore[assignment]  # holds arrays
 
 
+def _model_matrix(document: dict[str, Any], model: str) -> NDArray[np.float64]:
+    """The ``matrix`` field, which must have the structure of ``model``."""
+    matrix = _array(document, "matrix", (3, 3))
+    off_diagonal = matrix[~np.eye(3, dtype=bool)]
+    if model == "ellipsoid" and not np.array_equal(matrix, matrix.T):
+        raise ValueError("Calibration field 'matrix' of an 'ellipsoid' model must be symmetric.")
+    if model == "diagonal" and np.any(off_diagonal != 0.0):
+        raise ValueError("Calibration field 'matrix' of a 'diagonal' model must be diagonal.")
+    if model == "sphere" and (
+        np.any(off_diagonal != 0.0) or not np.all(np.diag(matrix) == matrix[0, 0])
+    ):
+        raise ValueError(
+            "Calibration field 'matrix' of a 'sphere' model must be a multiple of the identity."
+        )
+    return matrix
+
+
+@register
+@dataclass(frozen=True, eq=False)
+class Intrinsic:
+    r"""Intrinsic calibration of one sensor: ``calibrated = matrix @ (raw - offset)``.
+
+    For readings as ``(N, 3)`` rows, ``calibrated = (raw - offset) @ matrix.T``. The calibrated
+    readings of a uniform field have the magnitude :attr:`field` (1 where it is None). The
+    matrix is fixed by the readings only up to a rotation; it is the symmetric
+    positive-definite one (see :mod:`magalign.intrinsic`), and the rotation that remains is
+    what an alignment to another frame estimates.
+
+    Attributes
+    ----------
+    matrix : numpy.ndarray
+        ``M``, shape ``(3, 3)``: symmetric positive definite (``"ellipsoid"``), diagonal with
+        positive gains (``"diagonal"``), or a positive multiple of the identity (``"sphere"``).
+        Dimensionless where :attr:`field` is given, per :attr:`unit` where it is None.
+    offset : numpy.ndarray
+        Shape ``(3,)``, in :attr:`unit`: the raw reading of a zero field (hard iron included).
+    model : str
+        ``"ellipsoid"`` (9 parameters), ``"diagonal"`` (6) or ``"sphere"`` (4).
+    field : float or None
+        The field magnitude the readings were calibrated to, in :attr:`unit`; None for unit
+        magnitude (counts, or a field not known).
+    n_samples : int
+        Readings used (those with a positive weight).
+    residual_rms : float
+        RMS of ``|calibrated| - field`` (weighted RMS for a weighted fit), in :attr:`unit`;
+        relative (dimensionless) where :attr:`field` is None.
+    covariance : numpy.ndarray or None
+        Covariance of the parameters, shape ``(p, p)``, in the order of
+        :attr:`parameter_names`: ``o1 o2 o3`` (:attr:`unit`), then the matrix's independent
+        entries, ``m11 m12 m13 m22 m23 m33`` (ellipsoid, upper triangle row by row),
+        ``g1 g2 g3`` (diagonal) or ``g`` (sphere). The Gauss-Newton normal matrix's inverse
+        times the residual variance: residuals independent, zero mean, of one variance, to
+        first order in the noise over the field. ``None`` where no degree of freedom is left.
+    degrees_of_freedom : int
+        Readings minus parameters, used to estimate the residual variance.
+    condition_number : float
+        Of the information against that of a recording spread evenly over the sphere (see
+        :mod:`magalign.intrinsic`): 1 for such a recording, large where some combination of
+        the parameters was barely seen.
+    magnitude_spread : float
+        Standard deviation of ``|calibrated|`` over its mean (weighted), dimensionless: what
+        the calibration leaves of the magnitude's variation.
+    coverage : float
+        Fraction of the cells of an equal-area grid of 100 cells on the sphere of directions
+        into which the calibrated readings fell: 1 for a full tumble.
+    converged : bool
+        Whether the maximum-likelihood refinement converged.
+    iterations : int
+        Passes over the data that the refinement made after its start.
+    unit : str
+        Unit of the raw readings (``"nT"`` unless told); the offset is in it.
+    sensor_name : str or None
+        Name of the sensor in the recording, where known.
+    warnings : tuple of str
+        What the fit found questionable (also emitted as :class:`CalibrationWarning`).
+    """
+
+    TYPE: ClassVar[str] = "intrinsic"
+    FORMAT_VERSION: ClassVar[int] = 1
+
+    matrix: NDArray[np.float64]
+    offset: NDArray[np.float64]
+    model: str
+    field: float | None
+    n_samples: int
+    residual_rms: float
+    covariance: NDArray[np.float64] | None
+    degrees_of_freedom: int
+    condition_number: float
+    magnitude_spread: float
+    coverage: float
+    converged: bool
+    iterations: int
+    unit: str = "nT"
+    sensor_name: str | None = None
+    warnings: tuple[str, ...] = field(default=())
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        """Names of the estimated parameters, in the order of :attr:`covariance`."""
+        return INTRINSIC_PARAMETER_NAMES[self.model]
+
+    @property
+    def parameters(self) -> NDArray[np.float64]:
+        """Estimated parameter values, in the order of :attr:`parameter_names`."""
+        if self.model == "sphere":
+            gains = self.matrix[:1, 0]
+        elif self.model == "diagonal":
+            gains = np.diag(self.matrix)
+        else:
+            gains = self.matrix[np.triu_indices(3)]
+        return np.concatenate([self.offset, gains])
+
+    @property
+    def stderr(self) -> NDArray[np.float64] | None:
+        """Standard errors of :attr:`parameters` (square roots of the covariance diagonal)."""
+        if self.covariance is None:
+            return None
+        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+
+    def apply(self, raw: ArrayLike) -> NDArray[np.float64]:
+        """Calibrate raw readings: ``matrix @ (raw - offset)``.
+
+        Parameters
+        ----------
+        raw : array_like
+            Raw readings of the sensor, shape ``(N, 3)`` or ``(3,)``, in :attr:`unit`.
+
+        Returns
+        -------
+        numpy.ndarray
+            The same shape: calibrated readings, in :attr:`unit` (of magnitude :attr:`field`),
+            or of unit magnitude where :attr:`field` is None.
+        """
+        readings = as_vector_or_vectors(raw, "raw")
+        return (readings - self.offset) @ self.matrix.T
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as plain JSON-ready values, with ``type`` and ``format_version``."""
+        return {
+            "type": self.TYPE,
+            "format_version": self.FORMAT_VERSION,
+            "magalign_version": __version__,
+            "direction": "calibrated = matrix @ (raw - offset)",
+            "model": self.model,
+            "unit": self.unit,
+            "field": self.field,
+            "sensor_name": self.sensor_name,
+            "matrix": self.matrix.tolist(),
+            "offset": self.offset.tolist(),
+            "n_samples": self.n_samples,
+            "degrees_of_freedom": self.degrees_of_freedom,
+            "residual_rms": self.residual_rms,
+            "magnitude_spread": self.magnitude_spread,
+            "coverage": self.coverage,
+            "condition_number": self.condition_number,
+            "converged": self.converged,
+            "iterations": self.iterations,
+            "parameter_names": list(self.parameter_names),
+            "covariance": None if self.covariance is None else self.covariance.tolist(),
+            "warnings": list(self.warnings),
+        }
+
+    def to_json(self) -> str:
+        """The calibration as a JSON document (floats written exactly, by their shortest repr)."""
+        return json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
+
+    @classmethod
+    def from_dict(cls, document: dict[str, Any]) -> Intrinsic:
+        """Rebuild from :meth:`to_dict`'s output, checking every field."""
+        model = _choice(document, "model", INTRINSIC_MODELS)
+        n_parameters = len(INTRINSIC_PARAMETER_NAMES[model])
+        covariance = _field(document, "covariance")
+        field_value = _typed(document, "field", (int, float), optional=True)
+        return cls(
+            matrix=_model_matrix(document, model),
+            offset=_array(document, "offset", (3,)),
+            model=model,
+            field=None if field_value is None else float(field_value),
+            n_samples=_typed(document, "n_samples", int),
+            residual_rms=float(_typed(document, "residual_rms", (int, float))),
+            covariance=None
+            if covariance is None
+            else _array(document, "covariance", (n_parameters, n_parameters)),
+            degrees_of_freedom=_typed(document, "degrees_of_freedom", int),
+            condition_number=float(_typed(document, "condition_number", (int, float))),
+            magnitude_spread=float(_typed(document, "magnitude_spread", (int, float))),
+            coverage=float(_typed(document, "coverage", (int, float))),
+            converged=_boolean(document, "converged"),
+            iterations=_typed(document, "iterations", int),
+            unit=_typed(document, "unit", str),
+            sensor_name=_typed(document, "sensor_name", str, optional=True),
+            warnings=_strings(document, "warnings"),
+        )
+
+    @classmethod
+    def from_json(cls, text: str) -> Intrinsic:
+        """Read a calibration written by :meth:`to_json`; refuse other types and versions."""
+        return cls.from_dict(read_document(text, expected_type=cls.TYPE))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Intrinsic):
+            return NotImplemented
+        return all(
+            _same(getattr(self, name), getattr(other, name)) for name in self.__dataclass_fields__
+        )
+
+    __hash__ = None  # type: ignore[assignment]  # holds arrays
+
+
 def save(calibration: Serialisable, path: str | os.PathLike[str]) -> None:
     """Write a calibration object to ``path`` as JSON, atomically.
 
     Parameters
     ----------
-    calibration : Alignment
+    calibration : Alignment or Intrinsic
         Any magalign calibration object.
     path : str or os.PathLike
         Destination; an existing file is replaced only once the new one is complete.
@@ -338,5 +586,8 @@ def load(path: str | os.PathLike[str]) -> Any:
         raise ValueError(f"Cannot read calibration file {str(path)!r}: {error.strerror}.") from None
     except UnicodeDecodeError:
         raise ValueError(f"Calibration file {str(path)!r} is not UTF-8 text.") from None
-    document = read_document(text)
-    return _TYPES[document["type"]].from_dict(document)
+    try:
+        document = read_document(text)
+        return _TYPES[document["type"]].from_dict(document)
+    except ValueError as error:
+        raise ValueError(f"{os.fspath(path)!r}: {error}") from None

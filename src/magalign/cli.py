@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from collections.abc import Sequence
 
 from magalign._version import __version__
-from magalign.errors import FitError
+from magalign.errors import CalibrationWarning, FitError
 
 __all__ = ["main"]
 
@@ -214,13 +215,35 @@ def _add_fit(commands: argparse._SubParsersAction) -> None:
         ),
     )
     command.add_argument("data", metavar="DATA", help="recording (.csv or .parquet)")
-    command.add_argument("--reference", required=True, metavar="NAME", help="reference sensor")
-    command.add_argument("--sensor", required=True, metavar="NAME", help="sensor to align")
+    command.add_argument(
+        "--reference", metavar="NAME", help="reference sensor (with --array: the first found)"
+    )
+    command.add_argument("--sensor", metavar="NAME", help="sensor to align (not with --array)")
+    command.add_argument(
+        "--array",
+        action="store_true",
+        help="calibrate every sensor found from raw readings (intrinsic calibration, then "
+        "alignment to the reference); reads the recording into memory",
+    )
+    command.add_argument(
+        "--intrinsic",
+        choices=("sphere", "diagonal", "ellipsoid"),
+        default="ellipsoid",
+        help="with --array: model of each sensor's own errors (default: %(default)s)",
+    )
+    command.add_argument(
+        "--field",
+        type=float,
+        metavar="NT",
+        help="with --array: the local field magnitude in nT (in counts for --unit counts); "
+        "default: calibrate to unit magnitude",
+    )
     command.add_argument(
         "--model",
         choices=MODELS,
-        default="linear",
-        help="linear (9 parameters), affine (12) or rotation (3); default: %(default)s",
+        default=None,
+        help="linear (9 parameters), affine (12) or rotation (3); "
+        "default: linear, or rotation with --array",
     )
     command.add_argument(
         "--method",
@@ -298,6 +321,8 @@ def _add_info(commands: argparse._SubParsersAction) -> None:
 def _refuse_existing(path: str, force: bool) -> None:
     from pathlib import Path
 
+    if Path(path).is_dir():
+        raise ValueError(f"Output {path!r} is a folder; give a file name.")
     if Path(path).exists() and not force:
         raise ValueError(f"Output {path!r} exists; pass --force to replace it.")
 
@@ -405,13 +430,19 @@ def _run_fit(arguments: argparse.Namespace) -> int:
 
     _refuse_existing(arguments.out, arguments.force)
     require_folder(arguments.out)  # before the fit, not after it
+    if arguments.array:
+        return _run_fit_array(arguments)
+    if arguments.sensor is None or arguments.reference is None:
+        raise ValueError(
+            "`fit` needs --reference and --sensor (or --array to calibrate every sensor)."
+        )
     progress = ProgressLine("fit", enabled=not arguments.quiet)
     try:
         alignment, report = fit_file(
             arguments.data,
             reference=arguments.reference,
             sensor=arguments.sensor,
-            model=arguments.model,
+            model=arguments.model or "linear",
             method=arguments.method,
             unit=arguments.unit,
             columns=_columns(arguments),
@@ -443,13 +474,64 @@ def _run_fit(arguments: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _run_fit_array(arguments: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+
+    from magalign.array import fit_array
+    from magalign.calibration import save
+    from magalign.io.recording import read_sensors
+    from magalign.report import array_summary
+
+    if arguments.sensor is not None:
+        raise ValueError("`--sensor` does not go with --array, which calibrates every sensor.")
+    if arguments.method != "lstsq":
+        raise ValueError("`--array` aligns by least squares only; drop --method.")
+    recording = read_sensors(
+        arguments.data,
+        sensors=_columns(arguments),
+        unit=arguments.unit,
+        skip_rows=arguments.skip_rows,
+    )
+    names = list(recording.sensors)
+    if len(names) < 2:
+        raise ValueError(
+            f"`--array` needs two or more sensors; found {', '.join(names) or 'none'}."
+        )
+    reference = arguments.reference or names[0]
+    valid = np.logical_and.reduce(
+        [np.isfinite(values).all(axis=1) for values in recording.sensors.values()]
+    )
+    readings = {name: values[valid] for name, values in recording.sensors.items()}
+    calibration = fit_array(
+        readings,
+        reference=reference,
+        field=arguments.field,
+        intrinsic=arguments.intrinsic,
+        alignment=arguments.model or "rotation",
+        unit=recording.field_unit,
+    )
+    save(calibration, arguments.out)
+    skipped = int(np.count_nonzero(~valid))
+    if arguments.output == "json":
+        document = calibration.to_dict()
+        document["rows"] = {"read": len(valid), "used": int(valid.sum()), "skipped": skipped}
+        print(json.dumps(document, indent=2))
+    else:
+        print(array_summary(calibration, rows_read=len(valid), rows_skipped=skipped))
+        print(f"wrote {arguments.out}")
+    return EXIT_OK
+
+
 def _run_apply(arguments: argparse.Namespace) -> int:
+    from magalign.array import ArrayCalibration
     from magalign.calibration import Alignment, load
     from magalign.io.files import apply_file
     from magalign.progress import ProgressLine
 
     calibration = load(arguments.calibration)
-    if not isinstance(calibration, Alignment):
+    if not isinstance(calibration, Alignment | ArrayCalibration):
         raise ValueError(
             f"{arguments.calibration!r} holds a {calibration.TYPE!r}, which apply cannot use."
         )
@@ -473,10 +555,17 @@ def _run_apply(arguments: argparse.Namespace) -> int:
     if report.rows_invalid:
         fate = "dropped" if arguments.drop_invalid else "kept with missing corrected values"
         invalid = f"; {report.rows_invalid} rows with missing or non-finite values {fate}"
+    if isinstance(calibration, ArrayCalibration):
+        what = f"sensors {', '.join(calibration.sensors)} corrected into the frame of " + repr(
+            calibration.reference
+        )
+    else:
+        what = (
+            f"sensor {calibration.sensor_name!r} corrected into the frame of "
+            f"{calibration.reference_name!r}"
+        )
     print(
-        f"wrote {arguments.out}: {report.rows_written} of {report.rows_read} rows, sensor "
-        f"{calibration.sensor_name!r} corrected into the frame of {calibration.reference_name!r}"
-        + invalid
+        f"wrote {arguments.out}: {report.rows_written} of {report.rows_read} rows, {what}{invalid}"
     )
     return EXIT_OK
 
@@ -484,18 +573,23 @@ def _run_apply(arguments: argparse.Namespace) -> int:
 def _run_info(arguments: argparse.Namespace) -> int:
     import json
 
-    from magalign.calibration import load
-    from magalign.report import alignment_summary
+    from magalign.array import ArrayCalibration
+    from magalign.calibration import Alignment, load
+    from magalign.report import alignment_summary, array_summary, intrinsic_summary
 
     calibration = load(arguments.calibration)
     if arguments.output == "json":
         print(json.dumps(calibration.to_dict(), indent=2))
-    else:
-        print(
-            f"{arguments.calibration}: {calibration.TYPE}, format version "
-            f"{calibration.FORMAT_VERSION}, unit {calibration.unit}"
-        )
+        return EXIT_OK
+    print(
+        f"{arguments.calibration}: {calibration.TYPE}, format version {calibration.FORMAT_VERSION}"
+    )
+    if isinstance(calibration, ArrayCalibration):
+        print(array_summary(calibration))
+    elif isinstance(calibration, Alignment):
         print(alignment_summary(calibration))
+    else:
+        print(intrinsic_summary(calibration))
     return EXIT_OK
 
 
@@ -525,7 +619,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return EXIT_BAD_INPUT
     try:
-        return arguments.handler(arguments)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", CalibrationWarning)
+            code = arguments.handler(arguments)
+        # Each warning once, as one line: the summary on standard output carries them too.
+        for message in dict.fromkeys(str(warning.message) for warning in caught):
+            print(f"magalign: warning: {message}", file=sys.stderr)
+        return code
     except FitError as error:
         print(f"magalign: fit failed: {error}", file=sys.stderr)
         return EXIT_FIT_FAILED

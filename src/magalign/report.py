@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import NDArray
 
-from magalign.calibration import Alignment
+from magalign.calibration import Alignment, Intrinsic
 
-__all__ = ["alignment_summary"]
+if TYPE_CHECKING:
+    from magalign.array import ArrayCalibration
+
+__all__ = ["alignment_summary", "array_summary", "intrinsic_summary"]
 
 _DIRECTIONS = {
     "linear": "reference = H @ sensor",
@@ -97,3 +102,76 @@ def alignment_summary(
     for warning in alignment.warnings:
         lines.append(f"  warning: {warning}")
     return "\n".join(lines)
+
+
+def intrinsic_summary(intrinsic: Intrinsic) -> str:
+    """Human summary of one sensor's intrinsic calibration."""
+    target = (
+        "unit magnitude" if intrinsic.field is None else f"{intrinsic.field:g} {intrinsic.unit}"
+    )
+    offset = ", ".join(f"{value:+.3f}" for value in intrinsic.offset)
+    lines = [
+        f"Intrinsic calibration: {intrinsic.model} model, calibrated = M @ (raw - offset), "
+        f"to {target}",
+        f"  samples used: {intrinsic.n_samples}; converged: {intrinsic.converged} "
+        f"after {intrinsic.iterations} iteration(s)",
+        f"  offset: ({offset}) {intrinsic.unit}",
+        "  matrix M:",
+        *_matrix_lines(intrinsic.matrix, None),
+        f"  relative spread of the calibrated magnitude: {intrinsic.magnitude_spread:.3e}",
+        f"  coverage of the sphere of directions: {intrinsic.coverage:.0%}",
+        f"  condition number: {intrinsic.condition_number:.3g}",
+    ]
+    lines += [f"  warning: {warning}" for warning in intrinsic.warnings]
+    return "\n".join(lines)
+
+
+def array_summary(
+    calibration: ArrayCalibration,
+    *,
+    rows_read: int | None = None,
+    rows_skipped: int | None = None,
+) -> str:
+    """Per-sensor table of an array calibration: offsets, gains, spread, coverage, angles."""
+    lines = [
+        f"Array calibration: {len(calibration.sensors)} sensors, reference "
+        f"{calibration.reference!r}"
+    ]
+    if rows_read is not None:
+        skipped = "" if not rows_skipped else f", {rows_skipped} skipped (missing or non-finite)"
+        lines.append(f"  rows: {rows_read} read{skipped}")
+    header = (
+        f"  {'sensor':<10} {'model':<9} {'offset (x, y, z)':>30} {'gains (x, y, z)':>24} "
+        f"{'spread':>9} {'cover':>6} {'alignment α, β, γ (°)':>30} {'± (°)':>8}"
+    )
+    lines += [header, "  " + "-" * (len(header) - 2)]
+    for name in calibration.sensors:
+        intrinsic = calibration.intrinsics[name]
+        offset = ", ".join(f"{value:+.2f}" for value in intrinsic.offset)
+        gains = ", ".join(f"{value:.5f}" for value in np.linalg.svd(intrinsic.matrix)[1])
+        if name == calibration.reference:
+            angles, error = "reference", ""
+        else:
+            alignment = calibration.alignments[name]
+            angles = ", ".join(f"{value:+.4f}" for value in np.rad2deg(alignment.euler))
+            error = "" if alignment.stderr is None else f"{np.rad2deg(alignment.stderr.max()):.1e}"
+        lines.append(
+            f"  {name:<10} {intrinsic.model:<9} {offset:>30} {gains:>24} "
+            f"{intrinsic.magnitude_spread:>9.2e} {intrinsic.coverage:>6.0%} {angles:>30} "
+            f"{error:>8}"
+        )
+    warnings = [
+        f"  warning ({name}): {text}"
+        for name in calibration.sensors
+        for text in calibration.intrinsics[name].warnings
+    ]
+    warnings += [
+        f"  warning ({name}): {text}"
+        for name, alignment in calibration.alignments.items()
+        for text in alignment.warnings
+    ]
+    lines.append(
+        f"  offsets in {calibration.intrinsics[calibration.reference].unit}; "
+        "gains are the singular values of M"
+    )
+    return "\n".join(lines + warnings)

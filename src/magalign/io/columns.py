@@ -30,7 +30,7 @@ Rules, in the order they apply:
 
 Explicit columns
 ----------------
-A mapping ``{"s1": ("bx1", "by1", "bz1")}`` (on the command line ``--sensor s1=bx1,by1,bz1``,
+A mapping ``{"s1": ("bx1", "by1", "bz1")}`` (on the command line ``--columns s1=bx1,by1,bz1``,
 read by :func:`parse_sensor_option`) replaces the convention: exactly the sensors it names,
 in its order. Each column must exist (its exact spelling, or else the one column that matches
 without regard to case), appear once in its triplet and belong to one sensor only.
@@ -148,7 +148,7 @@ def sensor_columns(
     raise ValueError(
         f"No sensor {name!r} in the data: no columns are named {CONVENTION} (columns: "
         f"{columns}).{hint} Name the columns so, or give them explicitly, e.g. "
-        f"--sensor {name}=bx,by,bz (in Python: sensors={{{name!r}: ('bx', 'by', 'bz')}})."
+        f"--columns {name}=bx,by,bz (in Python: sensors={{{name!r}: ('bx', 'by', 'bz')}})."
     )
 
 
@@ -233,7 +233,7 @@ def _discover(column_names: Sequence[str]) -> _Discovery:
                 result.ambiguous[folded] = (
                     f"Columns {doubled} are both axis {axis} of sensor {name!r} (names are "
                     f"compared without regard to case); give the sensor's columns explicitly, "
-                    f"e.g. --sensor {name}=X,Y,Z."
+                    f"e.g. --columns {name}=X,Y,Z."
                 )
         position, x_column = group["x"][0]
         triplet = (x_column, group["y"][0][1], group["z"][0][1])
@@ -246,7 +246,7 @@ def _discover(column_names: Sequence[str]) -> _Discovery:
             name = candidates[0][1]
             result.ambiguous[folded] = (
                 f"Two sets of columns name sensor {name!r}: {sets}; give the one you mean "
-                f"explicitly, e.g. --sensor {name}={','.join(candidates[0][2])}."
+                f"explicitly, e.g. --columns {name}={','.join(candidates[0][2])}."
             )
             continue
         _, name, triplet = candidates[0]

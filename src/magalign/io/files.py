@@ -17,11 +17,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from magalign.align import alignment_moments, solve_alignment
+from magalign.array import ArrayCalibration
 from magalign.calibration import Alignment
 from magalign.io.columns import sensor_columns
 from magalign.io.tables import numeric_columns, open_table, open_writer
-from magalign.io.units import normalise_unit, scale_between
 from magalign.moments import reduce_chunks
+from magalign.units import normalise_unit, scale_between
 
 __all__ = ["ApplyReport", "FitReport", "apply_file", "fit_file", "write_columns"]
 
@@ -111,7 +112,7 @@ def fit_file(
     with open_table(path, skip_rows=skip_rows) as table:
         reference_columns = sensor_columns(table.column_names, reference, columns)
         sensor_columns_ = sensor_columns(table.column_names, sensor, columns)
-        if reference == sensor:
+        if set(reference_columns) == set(sensor_columns_):
             raise ValueError("`--reference` and `--sensor` name the same sensor; name two.")
         counts = {"read": 0, "used": 0}
         before = np.zeros(3)
@@ -134,7 +135,8 @@ def fit_file(
                 if len(values):
                     yield reference_values, sensor_values, None
 
-        moments = reduce_chunks(from_chunk, chunks())
+        with np.errstate(over="ignore", invalid="ignore"):  # non-finite sums: reported below
+            moments = reduce_chunks(from_chunk, chunks())
     skipped = counts["read"] - counts["used"]
     if moments is None:
         raise ValueError(
@@ -160,9 +162,39 @@ def fit_file(
     return alignment, report
 
 
+def _correctors(
+    calibration: Alignment | ArrayCalibration, data_unit: str | None
+) -> dict[str, Callable[[NDArray[np.float64]], NDArray[np.float64]]]:
+    """For each sensor the calibration corrects, a map from its raw values to corrected ones.
+
+    Values come and go in the data's unit: an alignment's offset is scaled to it; an array
+    calibration's readings are scaled to its unit and back (a calibration to unit magnitude,
+    ``field=None``, gives magnitudes near 1 whatever the unit).
+    """
+    if isinstance(calibration, ArrayCalibration):
+        units = {part.unit for part in calibration.intrinsics.values()}
+        unit_of_fit = units.pop() if len(units) == 1 else "nT"
+        into_fit = scale_between(data_unit or unit_of_fit, unit_of_fit)
+
+        def corrector(name: str) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
+            def correct(values: NDArray[np.float64]) -> NDArray[np.float64]:
+                return calibration.apply({name: values * into_fit})[name] / into_fit
+
+            return correct
+
+        return {name: corrector(name) for name in calibration.sensors}
+    if calibration.sensor_name is None:
+        raise ValueError(
+            "The calibration names no sensor (it was not fitted on a file); "
+            "fit it with `magalign fit` to record the sensor's name."
+        )
+    offset = calibration.offset * scale_between(calibration.unit, data_unit or calibration.unit)
+    return {calibration.sensor_name: lambda values: values @ calibration.matrix.T + offset}
+
+
 def apply_file(
     path: str | os.PathLike[str],
-    calibration: Alignment,
+    calibration: Alignment | ArrayCalibration,
     out: str | os.PathLike[str],
     *,
     unit: str | None = None,
@@ -173,24 +205,25 @@ def apply_file(
     force: bool = False,
     progress: Progress | None = None,
 ) -> ApplyReport:
-    """Correct the calibrated sensor of a file into the reference frame, writing a new file.
+    """Correct the calibrated sensors of a file into the reference frame, writing a new file.
 
-    The sensor's three columns are replaced, under the same names and in the same places, by
-    ``calibration.apply`` of their values; every other column is written through unchanged, in
-    the same order, row for row. Rows with a missing or non-finite sensor value keep missing
-    values there (or are dropped with ``drop_invalid``).
+    Each corrected sensor's three columns are replaced, under the same names and in the same
+    places, by the calibration's correction of their values; every other column is written
+    through unchanged, in the same order, row for row. A sensor's values that are missing or
+    non-finite in a row stay missing there (or the row is dropped with ``drop_invalid``).
 
     Parameters
     ----------
     path : str or os.PathLike
         The recording to correct; never modified.
-    calibration : Alignment
-        A calibration with ``sensor_name`` set (as written by ``magalign fit``).
+    calibration : Alignment or ArrayCalibration
+        An alignment with ``sensor_name`` set (as written by ``magalign fit``), which corrects
+        that sensor; or an array calibration, which corrects every sensor it names.
     out : str or os.PathLike
         Output file; its extension chooses the format. Written atomically.
     unit : str, optional
         Unit of the data (default: the calibration's). A physical unit other than the
-        calibration's converts the offset; ``counts`` against a physical unit is refused.
+        calibration's is converted; ``counts`` against a physical unit is refused.
     columns : mapping, optional
         Explicit column triplets by sensor name.
     skip_rows : int, optional
@@ -198,7 +231,7 @@ def apply_file(
     keep_original : bool, optional
         Also keep the uncorrected values, as ``<column>_uncorrected`` beside the corrected ones.
     drop_invalid : bool, optional
-        Drop rows whose sensor values are missing or non-finite (counted in the report).
+        Drop rows with a missing or non-finite value of a corrected sensor (counted).
     force : bool, optional
         Replace an existing ``out``.
     progress : callable, optional
@@ -210,20 +243,16 @@ def apply_file(
     """
     import pyarrow as pa
 
-    if calibration.sensor_name is None:
-        raise ValueError(
-            "The calibration names no sensor (it was not fitted on a file); "
-            "fit it with `magalign fit` to record the sensor's name."
-        )
-    data_unit = calibration.unit if unit is None else normalise_unit(unit)
-    offset = calibration.offset * scale_between(calibration.unit, data_unit)
+    data_unit = None if unit is None else normalise_unit(unit)
+    correctors = _correctors(calibration, data_unit)
     rows_read = rows_written = rows_invalid = 0
     with open_table(path, skip_rows=skip_rows) as table:
-        names = sensor_columns(table.column_names, calibration.sensor_name, columns)
+        triplets = {name: sensor_columns(table.column_names, name, columns) for name in correctors}
+        owner = {column: name for name, triplet in triplets.items() for column in triplet}
         schema = table.schema
         output_fields = []
         for field in schema:
-            if field.name in names:
+            if field.name in owner:
                 output_fields.append(pa.field(field.name, pa.float64()))
                 if keep_original:
                     output_fields.append(field.with_name(f"{field.name}_uncorrected"))
@@ -231,25 +260,31 @@ def apply_file(
                 output_fields.append(field)
         output_schema = pa.schema(output_fields)
         with open_writer(out, output_schema, force=force, inputs=[path]) as writer:
-            for batch in table.batches(float_columns=names):
-                values = numeric_columns(batch, names)
-                valid = np.isfinite(values).all(axis=1)
-                corrected = values @ calibration.matrix.T + offset
+            for batch in table.batches(float_columns=list(owner)):
+                corrected, valid = {}, {}
+                for name, triplet in triplets.items():
+                    values = numeric_columns(batch, triplet)
+                    valid[name] = good = np.isfinite(values).all(axis=1)
+                    corrected[name] = np.full_like(values, np.nan)
+                    if good.any():
+                        corrected[name][good] = correctors[name](values[good])
+                every = np.logical_and.reduce(list(valid.values()))
                 rows_read += batch.num_rows
-                rows_invalid += int(np.count_nonzero(~valid))
+                rows_invalid += int(np.count_nonzero(~every))
                 arrays = []
                 for field in schema:
                     column = batch.column(field.name)
-                    if field.name in names:
-                        component = names.index(field.name)
-                        arrays.append(pa.array(corrected[:, component], mask=~valid))
+                    if field.name in owner:
+                        name = owner[field.name]
+                        component = triplets[name].index(field.name)
+                        arrays.append(pa.array(corrected[name][:, component], mask=~valid[name]))
                         if keep_original:
                             arrays.append(column)
                     else:
                         arrays.append(column)
                 output = pa.RecordBatch.from_arrays(arrays, schema=output_schema)
-                if drop_invalid and not valid.all():
-                    output = output.filter(pa.array(valid))
+                if drop_invalid and not every.all():
+                    output = output.filter(pa.array(every))
                 rows_written += output.num_rows
                 writer.write_batch(output)
                 if progress is not None:

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from magalign.io.columns import CONVENTION, Triplet, find_sensors, list_columns, sensor_columns
 from magalign.io.tables import numeric_columns, open_table
-from magalign.io.units import UNITS, normalise_unit
+from magalign.units import UNITS, normalise_unit
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -99,7 +99,7 @@ def read_sensors(
         by the names given); a mapping ``{"s1": ("bx1", "by1", "bz1")}`` gives the columns
         explicitly, in place of the convention.
     unit : str, optional
-        The unit of the sensor columns (:mod:`magalign.io.units`); readings are converted from
+        The unit of the sensor columns (:mod:`magalign.units`); readings are converted from
         it to nT, except counts, which stay counts.
     time : str, optional
         The time column. By default the first column named ``time``, ``t`` or ``timestamp``

@@ -491,7 +491,9 @@ def _open_parquet(path: Path, batch_rows: int) -> TableReader:
     if path.stat().st_size == 0:
         raise ValueError(f"{_quoted(path)} is empty.")
     try:
-        parquet = pq.ParquetFile(str(path))
+        # pre_buffer=False: stream row groups as read (the default buffers ahead, so memory
+        # grows with the file).
+        parquet = pq.ParquetFile(str(path), pre_buffer=False)
     except PermissionError as error:
         raise ValueError(f"Cannot read {_quoted(path)}: {error.strerror}.") from None
     except (pa.ArrowException, OSError) as error:
@@ -589,8 +591,8 @@ def _is_utf8(sample: bytes) -> bool:
 # Parquet row groups of about this many rows (or bytes, whichever comes first): every write
 # starts a row group, and the ~8,000-row batches of a CSV reader would make a file of thousands
 # of tiny ones, slow to read back. The bytes bound keeps the memory of a wide table small.
-PARQUET_ROW_GROUP_ROWS = 1 << 20
-PARQUET_ROW_GROUP_BYTES = 64 << 20
+PARQUET_ROW_GROUP_ROWS = 1 << 18
+PARQUET_ROW_GROUP_BYTES = 16 << 20
 
 
 class TableWriter:

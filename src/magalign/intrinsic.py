@@ -1,0 +1,1029 @@
+r"""Per-sensor intrinsic calibration: offset, gains, non-orthogonality and soft iron.
+
+A three-axis magnetometer turned in a uniform field of magnitude :math:`F` reads points on an
+ellipsoid, not on a sphere: its offset (hard iron) moves the centre, its gains, the
+non-orthogonality of its axes and nearby soft iron stretch and shear it. The calibration maps
+the raw readings :math:`x` back onto the sphere,
+
+.. math::
+
+    c = M (x - o), \qquad \lVert c \rVert = F,
+
+with :math:`o` the offset (in the unit of the data) and :math:`M` a 3×3 matrix. Three models:
+
+- ``"sphere"``, 4 parameters: :math:`M = g I` (offset and one gain);
+- ``"diagonal"``, 6 parameters: :math:`M = \operatorname{diag}(g_1, g_2, g_3)`;
+- ``"ellipsoid"``, 9 parameters: :math:`M` symmetric positive definite.
+
+The gauge. Only :math:`\lVert M (x - o) \rVert` is observed, so :math:`M` is fixed only up to a
+rotation: :math:`Q M` fits as well as :math:`M` for every rotation :math:`Q`. Of all those
+matrices magalign reports the symmetric positive-definite one, the unique SPD square root of the
+ellipsoid's shape matrix :math:`M^T M` (for any :math:`M_0` that calibrates the sensor, the
+factor :math:`P` of its polar decomposition :math:`M_0 = R P`). The rotation that remains,
+between this calibrated frame and any other (another sensor's, the vehicle's), is exactly what
+the alignment step (:func:`magalign.fit_alignment` with ``model="rotation"``) then estimates.
+
+Algebraic start. The readings satisfy the quadric
+:math:`z^T A z + 2 b^T z + d = 0`, linear in the ten coefficients
+:math:`v = (a, b, c, f, g, h, p, q, r, d)` of the design vector
+
+.. math::
+
+    D(z) = (z_1^2, z_2^2, z_3^2, 2 z_2 z_3, 2 z_1 z_3, 2 z_1 z_2, 2 z_1, 2 z_2, 2 z_3, 1),
+
+with :math:`z` the readings moved and scaled into a unit box. The fit minimises
+:math:`v^T S v` with the scatter :math:`S = \sum_i w_i D(z_i) D(z_i)^T` (10×10) under the
+constraint :math:`k J - I^2 = 1` with :math:`k = 4`, :math:`I = a + b + c`,
+:math:`J = ab + bc + ca - f^2 - g^2 - h^2`, which holds only for ellipsoids, so that a
+hyperboloid is never returned (Li and Griffiths [1]_; the constraint can be met by every
+ellipsoid whose shortest axis is at least half its longest, and for a more elongated one the
+start is a nearby ellipsoid that the refinement carries the rest of the way). With :math:`S`
+split into its quadratic (6) and linear-and-constant (4) blocks, the quadratic coefficients
+:math:`v_1` solve the generalised eigenproblem
+
+.. math::
+
+    (S_{11} - S_{12} S_{22}^{-1} S_{12}^T)\, v_1 = \mu\, C_1 v_1,
+    \qquad v_2 = -S_{22}^{-1} S_{12}^T v_1,
+
+of which the one eigenvector with :math:`v_1^T C_1 v_1 > 0` is taken (:math:`C_1` is the
+constraint's matrix). Then :math:`o = -A^{-1} b` and :math:`M = F (A / \kappa)^{1/2}` with
+:math:`\kappa = b^T A^{-1} b - d`. The diagonal and sphere models restrict :math:`v` to
+:math:`f = g = h = 0` and to :math:`a = b = c` (the latter is Kåsa's sphere fit [2]_).
+:math:`S` is a sufficient statistic: each chunk of readings gives its own, in the box of its
+readings; two merge by moving both into the box of their union (an affine change of
+coordinates, :math:`z' = \alpha z + \beta`, under which the design vector transforms linearly,
+:math:`D(z') = T D(z)`, so :math:`S' = T S T^T`) and adding. The same scatter gives the mean
+and covariance of the readings, from which a recording that never left one plane (a turn about
+one axis only: the field then sweeps a circle or a cone) is refused before any fit.
+
+Not an ellipsoid. Where the quadric that fits the readings best without the constraint (the
+eigenvector of :math:`S`'s smallest eigenvalue) is not an ellipsoid and leaves less than
+1/:data:`NON_ELLIPSOID_RESIDUAL_RATIO` of the algebraic residual of the ellipsoid found, the
+readings lie on a hyperboloid (or are too few and noisy to tell one from an ellipsoid), and the
+fit is refused with :class:`~magalign.errors.FitError`, whatever the model. So is a refinement
+that ends on a matrix that is not positive definite, or whose axes differ by more than
+:data:`MAX_AXIS_RATIO` (an unbounded fit).
+
+Refinement. The algebraic fit minimises an algebraic distance that weights the readings
+unevenly; it is refined by maximum likelihood for readings whose noise is independent, zero-mean
+and isotropic in the calibrated frame, i.e. by least squares on
+
+.. math::
+
+    r_i(\theta) = \lVert M (x_i - o) \rVert - F, \qquad \min_\theta \sum_i w_i r_i^2,
+
+by Levenberg-Marquardt [3]_ with Marquardt's diagonal scaling. Each iteration is one pass over
+the data in chunks, accumulating :math:`J^T W J`, :math:`J^T W r` and :math:`\sum w r^2` (with
+:math:`u = M (x - o) / \lVert M (x - o) \rVert`, :math:`\partial r / \partial o = -u^T M` and
+:math:`\partial r / \partial M_{jk} = u_j (x - o)_k`). It stops when the Gauss-Newton step would
+move the parameters by less than :data:`STEP_TOLERANCE` of their standard errors (or by less
+than the rounding of float64).
+
+Uncertainty. The covariance of :math:`\theta` is :math:`\hat\sigma^2 (J^T W J)^{-1}` at the
+solution with :math:`\hat\sigma^2 = \sum w r^2 / (n - p)`: the Gauss-Newton approximation, to
+first order in the noise over the field.
+
+Excitation. The information of the fit, :math:`J^T W J`, is compared with what a recording of
+the same weight whose directions were spread evenly over the sphere would give,
+:math:`H_0 = \sum w \cdot \overline{J^T J}` (the mean over the 12 vertices of an icosahedron, a
+spherical 5-design [4]_, which is exact for the degree-4 polynomials :math:`J^T J` of the
+direction). The eigenvalues :math:`\lambda` of :math:`J^T W J\, v = \lambda H_0 v` are each 1
+for such a recording; their ratio :math:`\lambda_{max} / \lambda_{min}` is the reported
+condition number. Below :data:`~magalign.excitation.DEGENERATE_EXCITATION_RATIO` for
+:math:`\sqrt{\lambda_{min} / \lambda_{max}}` the fit is refused with the combination of
+parameters that is not determined (two turns about two axes, for example, leave one); below
+:data:`~magalign.excitation.WEAK_EXCITATION_RATIO` it is made with a warning.
+
+References
+----------
+.. [1] Q. Li and J. G. Griffiths, "Least squares ellipsoid specific fitting", Geometric Modeling
+   and Processing 2004, IEEE, pp. 335-340.
+.. [2] I. Kåsa, "A circle fitting procedure and its error analysis", IEEE Trans. Instrumentation
+   and Measurement 25(1), 1976.
+.. [3] D. W. Marquardt, "An algorithm for least-squares estimation of nonlinear parameters",
+   J. SIAM 11(2), 1963.
+.. [4] P. Delsarte, J. M. Goethals, J. J. Seidel, "Spherical codes and designs", Geometriae
+   Dedicata 6, 1977.
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import ArrayLike, NDArray
+
+from magalign._validation import as_choice, as_vectors, as_weights, require_finite
+from magalign.calibration import INTRINSIC_MODELS, INTRINSIC_PARAMETER_NAMES, Intrinsic
+from magalign.errors import CalibrationWarning, DegenerateDataError, FitError
+from magalign.excitation import (
+    DEGENERATE_EXCITATION_RATIO,
+    WEAK_EXCITATION_RATIO,
+    _direction_name,
+)
+
+__all__ = [
+    "COVERAGE_CELLS",
+    "MAX_ITERATIONS",
+    "POOR_COVERAGE",
+    "QuadricScatter",
+    "RefinementSums",
+    "fit_intrinsic",
+]
+
+# Rows per chunk of the in-memory loop: the Jacobian of a chunk (65,536 × 9 float64, 4.5 MiB)
+# and its few temporaries stay small whatever the number of samples.
+CHUNK_ROWS = 1 << 16
+# Readings and their variation must lie within these magnitudes: the refinement's normal matrix
+# holds products of up to four readings over the squared field, which overflow float64 (about
+# 1.8e308) beyond them. No unit of a real field comes near either end.
+_LARGEST_VALUE = 1e60
+_SMALLEST_VALUE = 1e-60
+# Levenberg-Marquardt passes at most. From the algebraic start a tumbled sensor converges in 0
+# (the start is already within STEP_TOLERANCE) to about 10; more mean a recording the model does
+# not describe, reported as not converged.
+MAX_ITERATIONS = 30
+# Converged when the Gauss-Newton step moves the parameters by less than this many of their own
+# standard errors (Mahalanobis length): further iterations change nothing that the noise lets
+# one see.
+STEP_TOLERANCE = 1e-3
+# ... or when every parameter moves by less than this fraction of its scale (the data's radius
+# for the offset, the matrix's norm for its entries): the rounding of float64, a few thousand
+# ulps. Exact data stop here.
+ROUNDING_STEP = 1e-12
+# Marquardt's damping: start, and the factor by which a rejected (accepted) step raises
+# (lowers) it. Above the largest damping no step, however short, lowers the cost: the iteration
+# stops there.
+INITIAL_DAMPING = 1e-3
+DAMPING_FACTOR = 10.0
+MIN_DAMPING = 1e-12
+MAX_DAMPING = 1e12
+# Where no step lowers the cost any more, the fit counts as converged if the Gauss-Newton step
+# is below this fraction of each parameter's scale: the sum of squares, rounded in its last
+# digits, cannot see a smaller one. A larger step that no damping makes useful is a stall.
+STALL_STEP = 1e-9
+# The fitted ellipsoid's longest axis over its shortest: no magnetometer, even beside soft iron,
+# is a hundred times as sensitive along one axis as along another. A fit beyond that has run
+# off along a direction the data hardly constrain: an unbounded fit, refused.
+MAX_AXIS_RATIO = 100.0
+# Refused as not an ellipsoid: the quadric that fits the readings best, unconstrained, is not
+# an ellipsoid, and the best ellipsoid leaves more than this many times its algebraic residual
+# (a hyperboloid's readings: 18 at 5% noise, 400 at 1%). For an ellipsoid's noisy readings the
+# best quadric is an ellipsoid itself wherever they cover a cap of 90° or more (measured up to
+# 10% noise); on a cap of 60° or less noise can make it a hyperboloid that fits 4 to 30 times
+# better: such readings cannot tell the two apart, and the message says so.
+NON_ELLIPSOID_RESIDUAL_RATIO = 4.0
+# An algebraic residual below this fraction of the scatter's largest eigenvalue is rounding: the
+# quadric passes through the readings exactly (a few hundred ulps of the eigenvalues).
+_EXACT_RESIDUAL = 1e-13
+# Coverage of the sphere of directions: the calibrated directions fall into the cells of an
+# equal-area grid of 10 bands of equal height in z (equal areas, by Archimedes' hat-box theorem)
+# by 10 sectors of longitude. A recording that misses half of them (all readings on one side of
+# the sensor) determines the ellipsoid's far side only by extrapolation: warned.
+COVERAGE_BANDS = 10
+COVERAGE_SECTORS = 10
+COVERAGE_CELLS = COVERAGE_BANDS * COVERAGE_SECTORS
+POOR_COVERAGE = 0.5
+
+_MODEL_PARAMETERS = {model: len(names) for model, names in INTRINSIC_PARAMETER_NAMES.items()}
+# Upper-triangular entries (row, column) of the ellipsoid's matrix, in parameter order.
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+# Entries of the design vector: the six quadratic monomials (i, j) with their factors, the
+# three linear ones (factor 2), and the constant.
+_QUADRATIC = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
+_QUADRATIC_FACTOR = (1.0, 1.0, 1.0, 2.0, 2.0, 2.0)
+
+
+# --- The algebraic fit's statistic -----------------------------------------------------------
+
+
+def _design(z: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``D(z)`` for rows ``z`` of shape ``(m, 3)``: shape ``(m, 10)``."""
+    x, y, w = z[:, 0], z[:, 1], z[:, 2]
+    return np.stack(
+        [
+            x * x,
+            y * y,
+            w * w,
+            2 * y * w,
+            2 * x * w,
+            2 * x * y,
+            2 * x,
+            2 * y,
+            2 * w,
+            np.ones_like(x),
+        ],
+        axis=1,
+    )
+
+
+def _design_map(alpha: float, beta: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``T`` with ``D(alpha z + beta) = T @ D(z)`` for every ``z`` (exact)."""
+    transform = np.zeros((10, 10))
+    for row, ((i, j), factor) in enumerate(zip(_QUADRATIC, _QUADRATIC_FACTOR, strict=True)):
+        # factor (α z_i + β_i)(α z_j + β_j) = factor α² z_i z_j + factor α β_j z_i
+        #                                     + factor α β_i z_j + factor β_i β_j
+        transform[row, row] = alpha * alpha
+        transform[row, 6 + i] += factor * alpha * beta[j] / 2.0
+        transform[row, 6 + j] += factor * alpha * beta[i] / 2.0
+        transform[row, 9] = factor * beta[i] * beta[j]
+    for i in range(3):
+        transform[6 + i, 6 + i] = alpha
+        transform[6 + i, 9] = 2.0 * beta[i]
+    transform[9, 9] = 1.0
+    return transform
+
+
+def _box_frame(
+    low: NDArray[np.float64], high: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], float]:
+    """Centre and half-size of the smallest cube about the box ``[low, high]``."""
+    centre = 0.5 * (low + high)
+    scale = 0.5 * float(np.max(high - low))
+    return centre, scale if scale > 0.0 else 1.0
+
+
+@dataclass(frozen=True, eq=False)
+class QuadricScatter:
+    r"""The scatter :math:`S = \sum w D(z) D(z)^T` of the quadric design vector of a recording.
+
+    Readings :math:`x` enter as :math:`z = (x - \text{centre}) / \text{scale}`, coordinates in
+    the cube about the box of the readings, so that every entry of :math:`D` is at most 2 in
+    magnitude and :math:`S` keeps its digits whatever the offset and unit.
+
+    Attributes
+    ----------
+    count : int
+        Readings with a positive weight.
+    low, high : numpy.ndarray
+        Componentwise minimum and maximum of those readings, shape ``(3,)``, unit of the data.
+    centre : numpy.ndarray
+        Shape ``(3,)``, unit of the data: the middle of the box.
+    scale : float
+        Half the longest side of the box, unit of the data (1 where the box is a point).
+    scatter : numpy.ndarray
+        :math:`S`, shape ``(10, 10)``, dimensionless (times the weights' unit).
+    """
+
+    count: int
+    low: NDArray[np.float64]
+    high: NDArray[np.float64]
+    centre: NDArray[np.float64]
+    scale: float
+    scatter: NDArray[np.float64]
+
+    @classmethod
+    def from_chunk(
+        cls, readings: NDArray[np.float64], weights: NDArray[np.float64] | None = None
+    ) -> QuadricScatter:
+        """Statistic of one chunk: readings ``(m, 3)`` and optional weights ``(m,)``."""
+        if weights is not None:
+            keep = weights > 0.0
+            readings, weights = readings[keep], weights[keep]
+        if readings.shape[0] == 0:
+            return cls(
+                0, np.full(3, np.inf), np.full(3, -np.inf), np.zeros(3), 1.0, np.zeros((10, 10))
+            )
+        low, high = readings.min(axis=0), readings.max(axis=0)
+        centre, scale = _box_frame(low, high)
+        design = _design((readings - centre) / scale)
+        weighted = design if weights is None else design * weights[:, None]
+        scatter = weighted.T @ design
+        return cls(readings.shape[0], low, high, centre, scale, 0.5 * (scatter + scatter.T))
+
+    def moved(self, centre: NDArray[np.float64], scale: float) -> NDArray[np.float64]:
+        """The scatter in the coordinates ``(x - centre) / scale``."""
+        transform = _design_map(self.scale / scale, (self.centre - centre) / scale)
+        moved = transform @ self.scatter @ transform.T
+        return 0.5 * (moved + moved.T)
+
+    def merge(self, other: QuadricScatter) -> QuadricScatter:
+        """Statistic of both chunks: both moved into the box of their union, and added."""
+        if other.count == 0:
+            return self
+        if self.count == 0:
+            return other
+        low, high = np.minimum(self.low, other.low), np.maximum(self.high, other.high)
+        centre, scale = _box_frame(low, high)
+        scatter = self.moved(centre, scale) + other.moved(centre, scale)
+        return QuadricScatter(self.count + other.count, low, high, centre, scale, scatter)
+
+    __add__ = merge
+
+    def is_finite(self) -> bool:
+        """Whether every entry is finite (false after a NaN or inf in the data)."""
+        return bool(np.isfinite(self.scatter).all() and np.isfinite(self.centre).all())
+
+    @property
+    def weight(self) -> float:
+        """Sum of the weights."""
+        return float(self.scatter[9, 9])
+
+    def spread(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Mean ``(3,)`` and covariance ``(3, 3)`` of the readings, unit of the data (squared)."""
+        weight = self.weight
+        mean = self.scatter[6:9, 9] / (2.0 * weight)
+        second = self.scatter[6:9, 6:9] / (4.0 * weight)
+        covariance = second - np.outer(mean, mean)
+        return self.centre + self.scale * mean, self.scale**2 * 0.5 * (covariance + covariance.T)
+
+
+# --- The refinement's statistic --------------------------------------------------------------
+
+
+def matrix_of(model: str, gains: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The ``(3, 3)`` matrix of a model from its matrix parameters (after the offset's three)."""
+    if model == "sphere":
+        return gains[0] * np.eye(3)
+    if model == "diagonal":
+        return np.diag(gains)
+    matrix = np.empty((3, 3))
+    for value, (row, column) in zip(gains, _UPPER, strict=True):
+        matrix[row, column] = matrix[column, row] = value
+    return matrix
+
+
+def parameters_of(model: str, offset: NDArray, matrix: NDArray) -> NDArray[np.float64]:
+    """The parameter vector (order of ``INTRINSIC_PARAMETER_NAMES[model]``) of a calibration."""
+    if model == "sphere":
+        gains = [matrix[0, 0]]
+    elif model == "diagonal":
+        gains = np.diag(matrix)
+    else:
+        gains = [matrix[row, column] for row, column in _UPPER]
+    return np.concatenate([offset, gains]).astype(np.float64)
+
+
+def _jacobian(
+    model: str,
+    directions: NDArray[np.float64],
+    centred: NDArray[np.float64],
+    matrix: NDArray[np.float64],
+    out: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
+    """``∂r/∂θ``, shape ``(m, p)``, for unit calibrated directions ``u`` and ``d = x - o``.
+
+    Written into the first ``p`` columns of ``out`` where given (shape ``(m, p + k)``).
+    """
+    u, d = directions, centred
+    if out is None:
+        out = np.empty((u.shape[0], _MODEL_PARAMETERS[model]))
+    np.matmul(u, -matrix, out=out[:, :3])  # ∂r/∂o = -uᵀ M
+    if model == "sphere":
+        np.einsum("ij,ij->i", u, d, out=out[:, 3])
+    elif model == "diagonal":
+        np.multiply(u, d, out=out[:, 3:6])
+    else:
+        for column, (j, k) in enumerate(_UPPER, start=3):
+            np.multiply(u[:, j], d[:, k], out=out[:, column])
+            if j != k:
+                out[:, column] += u[:, k] * d[:, j]
+    return out[:, : _MODEL_PARAMETERS[model]]
+
+
+@dataclass(frozen=True, eq=False)
+class RefinementSums:
+    r"""One pass of the refinement at parameters :math:`\theta`: sums that merge by addition.
+
+    Attributes
+    ----------
+    count : int
+        Readings with a positive weight.
+    weight : float
+        :math:`\sum w`.
+    cost : float
+        :math:`\sum w r^2`, unit of the data squared (1 where the target is unit magnitude).
+    residual_sum : float
+        :math:`\sum w r`.
+    normal : numpy.ndarray
+        :math:`J^T W J`, shape ``(p, p)``.
+    gradient : numpy.ndarray
+        :math:`J^T W r`, shape ``(p,)``.
+    hits : numpy.ndarray
+        Boolean, shape ``(COVERAGE_CELLS,)``: which cells of directions the calibrated readings
+        fell into.
+    """
+
+    count: int
+    weight: float
+    cost: float
+    residual_sum: float
+    normal: NDArray[np.float64]
+    gradient: NDArray[np.float64]
+    hits: NDArray[np.bool_]
+
+    @classmethod
+    def from_chunk(
+        cls,
+        readings: NDArray[np.float64],
+        weights: NDArray[np.float64] | None,
+        *,
+        model: str,
+        parameters: NDArray[np.float64],
+        target: float,
+    ) -> RefinementSums:
+        """Sums over one chunk of readings ``(m, 3)`` and optional weights ``(m,)``."""
+        if weights is not None:
+            keep = weights > 0.0
+            readings, weights = readings[keep], weights[keep]
+        offset, matrix = parameters[:3], matrix_of(model, parameters[3:])
+        centred = readings - offset
+        calibrated = centred @ matrix.T
+        magnitude = np.sqrt(np.einsum("ij,ij->i", calibrated, calibrated))
+        # A reading exactly at the offset has no direction: its residual is -F, its gradient 0.
+        directions = np.divide(
+            calibrated,
+            magnitude[:, None],
+            out=np.zeros_like(calibrated),
+            where=magnitude[:, None] > 0,
+        )
+        # The columns [J, r], so that one matrix product gives JᵀWJ, JᵀWr and rᵀWr together
+        # (separate BLAS calls on a busy machine cost more in threading than in arithmetic).
+        n_parameters = _MODEL_PARAMETERS[model]
+        columns = np.empty((readings.shape[0], n_parameters + 1))
+        _jacobian(model, directions, centred, matrix, out=columns)
+        np.subtract(magnitude, target, out=columns[:, n_parameters])
+        weighted = columns if weights is None else columns * weights[:, None]
+        products = weighted.T @ columns
+        products = 0.5 * (products + products.T)
+        return cls(
+            count=readings.shape[0],
+            weight=float(readings.shape[0] if weights is None else weights.sum()),
+            cost=float(products[-1, -1]),
+            residual_sum=float(weighted[:, -1].sum()),
+            normal=products[:-1, :-1].copy(),
+            gradient=products[:-1, -1].copy(),
+            hits=_cells_hit(directions[magnitude > 0]),
+        )
+
+    def merge(self, other: RefinementSums) -> RefinementSums:
+        """Sums of both chunks."""
+        return RefinementSums(
+            self.count + other.count,
+            self.weight + other.weight,
+            self.cost + other.cost,
+            self.residual_sum + other.residual_sum,
+            self.normal + other.normal,
+            self.gradient + other.gradient,
+            self.hits | other.hits,
+        )
+
+    __add__ = merge
+
+
+def _cells_hit(directions: NDArray[np.float64]) -> NDArray[np.bool_]:
+    """Which cells of the equal-area grid the unit ``directions`` ``(m, 3)`` fall into."""
+    band = np.minimum(
+        ((directions[:, 2] + 1.0) * (COVERAGE_BANDS / 2.0)).astype(np.int64), COVERAGE_BANDS - 1
+    )
+    longitude = np.arctan2(directions[:, 1], directions[:, 0])  # [-π, π]
+    sector = np.minimum(
+        ((longitude + np.pi) * (COVERAGE_SECTORS / (2.0 * np.pi))).astype(np.int64),
+        COVERAGE_SECTORS - 1,
+    )
+    hits = np.zeros(COVERAGE_CELLS, dtype=bool)
+    hits[np.clip(band, 0, COVERAGE_BANDS - 1) * COVERAGE_SECTORS + sector] = True
+    return hits
+
+
+# --- Chunks ----------------------------------------------------------------------------------
+
+
+def _chunks(
+    readings: NDArray[np.float64], weights: NDArray[np.float64] | None
+) -> Iterator[tuple[NDArray[np.float64], NDArray[np.float64] | None]]:
+    """Views of ``CHUNK_ROWS`` rows (read at each call, so that tests can make them small)."""
+    rows = CHUNK_ROWS
+    for start in range(0, max(readings.shape[0], 1), rows):
+        stop = start + rows
+        yield readings[start:stop], None if weights is None else weights[start:stop]
+
+
+def _scatter_of(readings: NDArray, weights: NDArray | None) -> QuadricScatter:
+    total = None
+    for chunk, chunk_weights in _chunks(readings, weights):
+        part = QuadricScatter.from_chunk(chunk, chunk_weights)
+        total = part if total is None else total.merge(part)
+    return total
+
+
+def _refinement_pass(
+    readings: NDArray, weights: NDArray | None, model: str, parameters: NDArray, target: float
+) -> RefinementSums:
+    total = None
+    for chunk, chunk_weights in _chunks(readings, weights):
+        part = RefinementSums.from_chunk(
+            chunk, chunk_weights, model=model, parameters=parameters, target=target
+        )
+        total = part if total is None else total.merge(part)
+    return total
+
+
+# --- The public fit --------------------------------------------------------------------------
+
+
+def fit_intrinsic(
+    readings: ArrayLike,
+    *,
+    field: float | None = None,
+    model: str = "ellipsoid",
+    weights: ArrayLike | None = None,
+    unit: str = "nT",
+) -> Intrinsic:
+    r"""Estimate a sensor's offset and matrix from readings taken while it turns in a uniform field.
+
+    Finds :math:`o` and :math:`M` such that ``calibrated = matrix @ (raw - offset)`` has the
+    magnitude ``field`` for every reading (see the module's notes for the algebraic start, the
+    maximum-likelihood refinement and the symmetric gauge of :math:`M`).
+
+    Parameters
+    ----------
+    readings : array_like
+        Raw readings of one sensor, shape ``(N, 3)``, in any unit (nT, counts, ...), while the
+        sensor was tumbled through as many orientations as possible in a uniform field.
+    field : float, optional
+        Magnitude of the local field, in the unit of ``readings`` when that is physical: the
+        calibrated readings then have this magnitude and are in the same unit. ``None``
+        (default) calibrates to unit magnitude, for counts or an unknown field.
+    model : {"ellipsoid", "diagonal", "sphere"}, optional
+        ``M`` symmetric positive definite (9 parameters with the offset: gains,
+        non-orthogonality, soft iron), diagonal (6: three gains), or a multiple of the identity
+        (4: one gain).
+    weights : array_like, optional
+        Non-negative weight of each reading, shape ``(N,)``: relative inverse noise variances.
+        A zero weight drops the reading.
+    unit : str, optional
+        Unit of ``readings``, recorded in the result (the offset is in it).
+
+    Returns
+    -------
+    Intrinsic
+        The calibration, with its residuals, covariance, excitation condition, coverage of the
+        sphere of directions and convergence.
+
+    Raises
+    ------
+    ValueError
+        For readings of the wrong shape, NaN or inf, a field that is not a positive number, an
+        unknown model, or invalid weights.
+    DegenerateDataError
+        If the readings do not determine the model: fewer readings than parameters, readings
+        all in one plane (a turn about one axis only), or a combination of parameters that the
+        directions seen leave free; the message says which, and the motion that is missing.
+    FitError
+        If no ellipsoid fits the readings (they lie on a hyperboloid, say), or the refinement
+        ends on an unbounded or not positive-definite matrix: such a fit is never returned.
+
+    Warns
+    -----
+    CalibrationWarning
+        For weak excitation, poor coverage of the sphere of directions (below
+        :data:`POOR_COVERAGE`), a refinement that did not converge, or no degree of freedom
+        left for the covariance.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import magalign as ma
+    >>> rng = np.random.default_rng(0)
+    >>> directions = rng.standard_normal((2000, 3))
+    >>> field = 50_000.0 * directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    >>> raw = field @ np.diag([1.02, 0.99, 1.01]) + [300.0, -120.0, 45.0]
+    >>> fit = ma.fit_intrinsic(raw, field=50_000.0)
+    >>> bool(np.allclose(fit.offset, [300.0, -120.0, 45.0]))
+    True
+    >>> bool(abs(np.linalg.norm(fit.apply(raw), axis=1) - 50_000.0).max() < 1e-6)
+    True
+    """
+    as_choice(model, "model", INTRINSIC_MODELS)
+    target = _as_field(field)
+    if not isinstance(unit, str) or not unit:
+        raise ValueError(
+            f"Expected `unit` to be a unit name such as 'nT' or 'counts', got {unit!r}."
+        )
+    raw = as_vectors(readings, "readings", check_finite=False)
+    weight_array = as_weights(weights, raw.shape[0])
+    n_parameters = _MODEL_PARAMETERS[model]
+    count = raw.shape[0] if weight_array is None else int(np.count_nonzero(weight_array))
+    if count < n_parameters:
+        raise DegenerateDataError(
+            f"The {model} model has {n_parameters} parameters and needs at least as many "
+            f"readings (with a positive weight), got {count}; record the sensor while turning "
+            "it through many orientations."
+        )
+    with np.errstate(over="ignore", invalid="ignore"):  # non-finite data: reported below
+        scatter = _scatter_of(raw, weight_array)
+    if not scatter.is_finite():
+        require_finite(raw, "readings")
+    largest = float(np.max(np.abs([scatter.low, scatter.high])))
+    if not (largest <= _LARGEST_VALUE and scatter.scale >= _SMALLEST_VALUE):
+        raise ValueError(
+            f"The readings (up to {largest:.3g} in magnitude, varying by {scatter.scale:.3g}) "
+            f"are outside {_SMALLEST_VALUE:g} to {_LARGEST_VALUE:g}, where the squares of "
+            "the Jacobian's entries stay within float64; express them in another unit."
+        )
+    _require_spread(scatter, model, unit)
+    start = _algebraic_fit(scatter, model, target)
+    parameters, sums, converged, iterations = _refine(raw, weight_array, model, start, target)
+    return _result(
+        model, parameters, sums, target, field, unit, converged, iterations, n_parameters
+    )
+
+
+def _as_field(field: float | None) -> float:
+    """The target magnitude: ``field`` checked, or 1 for ``None``."""
+    if field is None:
+        return 1.0
+    if isinstance(field, bool):
+        raise ValueError(f"Expected `field` to be a positive number or None, got {field!r}.")
+    try:
+        value = float(field)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"Expected `field` to be a positive number or None, got {field!r}."
+        ) from None
+    if not (np.isfinite(value) and _SMALLEST_VALUE <= value <= _LARGEST_VALUE):
+        raise ValueError(
+            f"Expected `field` to be a positive, finite number or None, got {field!r}."
+        )
+    return value
+
+
+def _turn_advice(axis: int | None) -> str:
+    if axis is None:
+        return "turn the sensor about more than one axis so that the field sweeps every direction"
+    others = " or ".join(name for index, name in enumerate("xyz") if index != axis)
+    return f"turn the sensor about its {others} axis as well, so that the field sweeps all axes"
+
+
+def _require_spread(scatter: QuadricScatter, model: str, unit: str) -> None:
+    """Refuse readings confined to a plane: a turn about one axis, which no model survives."""
+    _, covariance = scatter.spread()
+    eigenvalues, eigenvectors = np.linalg.eigh(covariance / scatter.scale**2)
+    eigenvalues = np.clip(eigenvalues, 0.0, None)
+    if not eigenvalues[-1] > 0.0:
+        raise DegenerateDataError(
+            "The readings are all the same: nothing can be determined; record the sensor "
+            "while turning it through many orientations."
+        )
+    ratio = float(np.sqrt(eigenvalues[0] / eigenvalues[-1]))
+    if ratio >= DEGENERATE_EXCITATION_RATIO:
+        return
+    name, axis = _direction_name(eigenvectors[:, 0])
+    rms = scatter.scale * np.sqrt(eigenvalues)
+    gains = {
+        "sphere": "the offset along it",
+        "diagonal": "the offset along it and the gain of the axis nearest to it",
+        "ellipsoid": "the offset along it and the matrix entries that scale and skew it",
+    }[model]
+    raise DegenerateDataError(
+        f"The readings do not determine the {model} model: they hardly vary along {name} "
+        f"(spread {rms[0]:.3g} {unit} RMS against {rms[-1]:.3g} {unit} along the strongest "
+        f"direction), so they all lie in one plane, as a turn about one axis only gives (the "
+        f"field then sweeps a circle or a cone about that axis); {gains} cannot be "
+        f"determined; {_turn_advice(axis)}."
+    )
+
+
+# --- Algebraic start (Li and Griffiths) ------------------------------------------------------
+
+
+def _constraint_matrix() -> NDArray[np.float64]:
+    """``C`` with ``vᵀ C v = 4J - I²`` for the quadratic coefficients ``(a, b, c, f, g, h)``."""
+    constraint = np.zeros((6, 6))
+    constraint[:3, :3] = np.ones((3, 3)) - 2.0 * np.eye(3)  # k/2 - 1 = 1 off, -1 on the diagonal
+    constraint[3:, 3:] = -4.0 * np.eye(3)  # -k
+    return constraint
+
+
+def _model_basis(model: str) -> tuple[NDArray[np.float64], int]:
+    """``L`` with the full coefficients ``v = L v_model``, and the model's quadratic count."""
+    if model == "ellipsoid":
+        return np.eye(10), 6
+    if model == "diagonal":
+        return np.eye(10)[:, [0, 1, 2, 6, 7, 8, 9]], 3
+    basis = np.zeros((10, 5))
+    basis[:3, 0] = 1.0  # a = b = c
+    basis[6:, 1:] = np.eye(4)
+    return basis, 1
+
+
+def _quadric(coefficients: NDArray[np.float64]) -> tuple[NDArray, NDArray, float]:
+    """``(A, b, d)`` of ``zᵀ A z + 2 bᵀ z + d`` from the ten coefficients."""
+    a, b, c, f, g, h, p, q, r, d = coefficients
+    return np.array([[a, h, g], [h, b, f], [g, f, c]]), np.array([p, q, r]), float(d)
+
+
+def _ellipsoid_of(coefficients: NDArray[np.float64]) -> tuple[NDArray, NDArray] | None:
+    """Centre and shape ``(z - c)ᵀ E (z - c) = 1`` of a quadric, or None if no real ellipsoid."""
+    shape, linear, constant = _quadric(coefficients)
+    try:
+        centre = -np.linalg.solve(shape, linear)
+    except np.linalg.LinAlgError:
+        return None
+    kappa = float(-linear @ centre) - constant  # bᵀ A⁻¹ b - d
+    if not (np.isfinite(kappa) and kappa != 0.0):
+        return None
+    normalised = shape / kappa
+    if not np.all(np.linalg.eigvalsh(normalised) > 0.0):
+        return None
+    return centre, normalised
+
+
+def _algebraic_fit(scatter: QuadricScatter, model: str, target: float) -> NDArray[np.float64]:
+    """Li and Griffiths' ellipsoid-specific fit: the start of the refinement (parameters)."""
+    basis, n_quadratic = _model_basis(model)
+    reduced_basis = basis[:6, :n_quadratic]
+    constraint = reduced_basis.T @ _constraint_matrix() @ reduced_basis
+    s = basis.T @ scatter.scatter @ basis
+    s11, s12, s22 = (
+        s[:n_quadratic, :n_quadratic],
+        s[:n_quadratic, n_quadratic:],
+        s[n_quadratic:, n_quadratic:],
+    )
+    linear_solve = np.linalg.solve(s22, s12.T)  # S22 is regular: the readings are not planar
+    reduced = s11 - s12 @ linear_solve
+    reduced = 0.5 * (reduced + reduced.T)
+    eigenvalues, eigenvectors = scipy.linalg.eig(reduced, constraint)
+    best = None
+    for value, vector in zip(eigenvalues, eigenvectors.T, strict=True):
+        vector = np.real(vector)
+        size = float(vector @ constraint @ vector)
+        if not (np.isfinite(value) and size > 1e-12 * float(vector @ vector)):
+            continue
+        cost = float(vector @ reduced @ vector) / size
+        if best is None or cost < best[0]:
+            best = (cost, vector / np.sqrt(size))
+    if best is None:
+        raise FitError(
+            "The algebraic fit found no ellipsoid through the readings (no solution satisfies "
+            "the ellipsoid constraint 4J - I² > 0): the readings do not lie on an ellipsoid."
+        )
+    quadratic = best[1]
+    coefficients = basis @ np.concatenate([quadratic, -linear_solve @ quadratic])
+    ellipsoid = _ellipsoid_of(coefficients)
+    if ellipsoid is None:
+        raise FitError(
+            "The ellipsoid-constrained algebraic fit gave an imaginary or degenerate quadric: "
+            "the readings do not lie on an ellipsoid."
+        )
+    _refuse_non_ellipsoid(scatter.scatter, coefficients)
+    centre, shape = ellipsoid
+    # Back from the box coordinates z = (x - centre) / scale.
+    offset = scatter.centre + scatter.scale * centre
+    eigenvalues, eigenvectors = np.linalg.eigh(shape)
+    matrix = target / scatter.scale * (eigenvectors * np.sqrt(eigenvalues)) @ eigenvectors.T
+    return parameters_of(model, offset, 0.5 * (matrix + matrix.T))
+
+
+def _refuse_non_ellipsoid(scatter: NDArray, coefficients: NDArray) -> None:
+    """FitError where the best quadric is not an ellipsoid and fits far better than the one found.
+
+    Both in the full ten coefficients, whatever the model (a sphere fitted to the readings of a
+    hyperboloid is refused too), with the algebraic residual ``vᵀ S v`` of a coefficient vector
+    of unit length.
+    """
+    eigenvalues, eigenvectors = np.linalg.eigh(scatter)
+    best_quadric = eigenvectors[:, 0]
+    if _ellipsoid_of(best_quadric) is not None:
+        return
+    ellipsoid_residual = float(coefficients @ scatter @ coefficients) / float(
+        coefficients @ coefficients
+    )
+    if ellipsoid_residual <= _EXACT_RESIDUAL * eigenvalues[-1]:
+        return  # the ellipsoid fits exactly, as other quadrics may (readings along curves)
+    quadric_residual = max(float(eigenvalues[0]), 0.0)
+    if ellipsoid_residual > NON_ELLIPSOID_RESIDUAL_RATIO * quadric_residual:
+        shape, _, _ = _quadric(best_quadric)
+        signs = np.sign(np.linalg.eigvalsh(shape))
+        kind = "a hyperboloid" if signs.min() < 0 < signs.max() else "a non-ellipsoid quadric"
+        ratio = ellipsoid_residual / quadric_residual if quadric_residual > 0 else np.inf
+        raise FitError(
+            f"The readings lie on {kind}, not on an ellipsoid: the best ellipsoid leaves "
+            f"{ratio:.3g} times the algebraic residual of the best quadric. Either they do "
+            "not come from one sensor turned in a uniform field (a field that changed while "
+            "the recording was made, iron that moved with the sensor, mixed-up axes), or they "
+            "cover too small a part of the sphere for its curvature to show through the "
+            "noise (tumble the sensor through more orientations). No calibration is returned."
+        )
+
+
+# --- Refinement (Levenberg-Marquardt) --------------------------------------------------------
+
+
+def _scales(model: str, parameters: NDArray, target: float) -> NDArray[np.float64]:
+    """Natural size of each parameter: the data's radius for the offset, |M| for the matrix."""
+    matrix = matrix_of(model, parameters[3:])
+    singular = np.linalg.svd(matrix, compute_uv=False)
+    radius = target / singular[-1] if singular[-1] > 0 else np.inf
+    return np.concatenate([np.full(3, radius), np.full(parameters.size - 3, singular[0])])
+
+
+def _solve_scaled(normal: NDArray, rhs: NDArray, damping: float) -> NDArray[np.float64]:
+    """``(N + damping · diag N) x = rhs``, solved with unit-diagonal scaling."""
+    diagonal = np.diag(normal).copy()
+    scale = np.where(diagonal > 0.0, 1.0 / np.sqrt(np.where(diagonal > 0.0, diagonal, 1.0)), 0.0)
+    scaled = normal * scale[:, None] * scale[None, :] + damping * np.eye(normal.shape[0])
+    try:
+        solution = np.linalg.solve(scaled, rhs * scale)
+    except np.linalg.LinAlgError:
+        solution = np.linalg.lstsq(scaled, rhs * scale, rcond=None)[0]
+    if not np.all(np.isfinite(solution)):
+        solution = np.linalg.lstsq(scaled, rhs * scale, rcond=None)[0]
+    return solution * scale
+
+
+def _step_is_negligible(
+    step: NDArray, sums: RefinementSums, scales: NDArray, n_parameters: int
+) -> bool:
+    """Whether the Gauss-Newton ``step`` changes nothing the noise or float64 can resolve."""
+    if np.all(np.abs(step) <= ROUNDING_STEP * scales):
+        return True
+    dof = sums.count - n_parameters
+    if dof <= 0:
+        return False
+    variance = sums.cost / dof
+    decrease = float(step @ sums.normal @ step)  # Mahalanobis length² times the variance
+    return variance > 0.0 and decrease <= STEP_TOLERANCE**2 * variance
+
+
+def _refine(
+    raw: NDArray, weights: NDArray | None, model: str, start: NDArray, target: float
+) -> tuple[NDArray, RefinementSums, bool, int]:
+    """Levenberg-Marquardt from ``start``: parameters, their sums, converged, passes made."""
+    n_parameters = start.size
+    parameters = start
+    sums = _refinement_pass(raw, weights, model, parameters, target)
+    if not np.isfinite(sums.cost):
+        raise FitError(
+            "The algebraic start gives non-finite residuals: no calibration can be made."
+        )
+    damping = INITIAL_DAMPING
+    iterations = 0
+    while iterations < MAX_ITERATIONS:
+        scales = _scales(model, parameters, target)
+        gauss_newton = _solve_scaled(sums.normal, -sums.gradient, 0.0)
+        if _step_is_negligible(gauss_newton, sums, scales, n_parameters):
+            return parameters, sums, True, iterations
+        while True:
+            step = _solve_scaled(sums.normal, -sums.gradient, damping)
+            trial = parameters + step
+            trial_sums = _refinement_pass(raw, weights, model, trial, target)
+            iterations += 1
+            if np.isfinite(trial_sums.cost) and trial_sums.cost <= sums.cost:
+                parameters, sums = trial, trial_sums
+                damping = max(damping / DAMPING_FACTOR, MIN_DAMPING)
+                break
+            damping *= DAMPING_FACTOR
+            if damping > MAX_DAMPING or iterations >= MAX_ITERATIONS:
+                # No step, however short, lowers the cost: a minimum to the rounding of the
+                # sums where the Gauss-Newton step is tiny, otherwise a stall.
+                stalled_at_minimum = bool(np.all(np.abs(gauss_newton) <= STALL_STEP * scales))
+                return parameters, sums, stalled_at_minimum, iterations
+    gauss_newton = _solve_scaled(sums.normal, -sums.gradient, 0.0)
+    converged = _step_is_negligible(
+        gauss_newton, sums, _scales(model, parameters, target), n_parameters
+    )
+    return parameters, sums, converged, iterations
+
+
+# --- Excitation and the result ---------------------------------------------------------------
+
+
+def _icosahedron() -> NDArray[np.float64]:
+    """The 12 unit vertices of an icosahedron: a spherical 5-design."""
+    golden = (1.0 + np.sqrt(5.0)) / 2.0
+    vertices = []
+    for a in (-1.0, 1.0):
+        for b in (-golden, golden):
+            vertices += [(0.0, a, b), (a, b, 0.0), (b, 0.0, a)]
+    vertices = np.array(vertices)
+    return vertices / np.linalg.norm(vertices, axis=1, keepdims=True)
+
+
+def _uniform_information(model: str, matrix: NDArray, weight: float, target: float) -> NDArray:
+    """``H₀``: ``JᵀWJ`` of readings of the same weight spread evenly over the sphere."""
+    directions = _icosahedron()
+    centred = target * np.linalg.solve(matrix, directions.T).T  # d = F M⁻¹ u
+    jacobian = _jacobian(model, directions, centred, matrix)
+    return weight / directions.shape[0] * (jacobian.T @ jacobian)
+
+
+def _excitation(
+    model: str, parameters: NDArray, sums: RefinementSums, target: float, coverage: float
+) -> tuple[float, float]:
+    """Condition number and weakest ratio of the information; refuse what is not determined."""
+    matrix = matrix_of(model, parameters[3:])
+    uniform = _uniform_information(model, matrix, sums.weight, target)
+    scale = 1.0 / np.sqrt(np.diag(uniform))
+    eigenvalues, eigenvectors = scipy.linalg.eigh(
+        sums.normal * scale[:, None] * scale[None, :], uniform * scale[:, None] * scale[None, :]
+    )
+    eigenvalues = np.clip(eigenvalues, 0.0, None)
+    strongest = eigenvalues[-1]
+    ratio = float(np.sqrt(eigenvalues[0] / strongest)) if strongest > 0 else 0.0
+    condition = float(strongest / eigenvalues[0]) if eigenvalues[0] > 0 else float("inf")
+    if ratio < DEGENERATE_EXCITATION_RATIO:
+        names = INTRINSIC_PARAMETER_NAMES[model]
+        # The weakest combination, each parameter in units of 1/sqrt(H₀ᵢᵢ): its standard error
+        # from a full tumble, were it the only parameter fitted (the eigenproblem's scaling).
+        weakest = eigenvectors[:, 0].copy()
+        weakest /= weakest[np.argmax(np.abs(weakest))]  # largest component +1
+        involved = [
+            f"{weight:+.2f} {names[i]}" for i, weight in enumerate(weakest) if abs(weight) >= 0.1
+        ]
+        raise DegenerateDataError(
+            f"The readings do not determine the {model} model: the combination "
+            f"{' '.join(involved)} (in standard errors of a full tumble) is not determined "
+            f"(the directions seen give {eigenvalues[0]:.2g} of a full tumble's information "
+            f"about it, against {strongest:.3g} along the best-seen combination; they cover "
+            f"{coverage:.0%} of the sphere). Turns about two axes only, or readings from one "
+            "side of the sphere only, leave such a combination free: tumble the sensor so "
+            "that every axis points up, down and sideways at some time."
+        )
+    return condition, ratio
+
+
+def _result(
+    model: str,
+    parameters: NDArray,
+    sums: RefinementSums,
+    target: float,
+    field: float | None,
+    unit: str,
+    converged: bool,
+    iterations: int,
+    n_parameters: int,
+) -> Intrinsic:
+    if not (np.all(np.isfinite(parameters)) and np.isfinite(sums.cost)):
+        raise FitError("The refinement diverged to non-finite parameters: no calibration.")
+    offset, matrix = parameters[:3].copy(), matrix_of(model, parameters[3:])
+    eigenvalues = np.linalg.eigvalsh(matrix)
+    if not eigenvalues[0] > 0.0:
+        raise FitError(
+            "The refinement ended on a matrix that is not positive definite (eigenvalues "
+            f"{', '.join(f'{value:.3g}' for value in eigenvalues)}): no calibration."
+        )
+    coverage = float(np.count_nonzero(sums.hits)) / COVERAGE_CELLS
+    condition, ratio = _excitation(model, parameters, sums, target, coverage)
+    axis_ratio = float(eigenvalues[-1] / eigenvalues[0])
+    if axis_ratio > MAX_AXIS_RATIO:
+        raise FitError(
+            f"The fit is unbounded: its ellipsoid's axes differ by a factor {axis_ratio:.3g} "
+            f"(more than {MAX_AXIS_RATIO:g}), beyond any sensor; the readings do not constrain "
+            "the ellipsoid's extent along some direction."
+        )
+    notes = []
+    if ratio < WEAK_EXCITATION_RATIO:
+        notes.append(
+            f"Weak excitation: some combination of the parameters gets only {1 / condition:.2g} "
+            "of the information of the best-seen one, and is poorly determined; tumble the "
+            "sensor so that every axis points up, down and sideways."
+        )
+    if coverage < POOR_COVERAGE:
+        notes.append(
+            f"Poor coverage: the calibrated readings point into {coverage:.0%} of the sphere of "
+            f"directions (below {POOR_COVERAGE:.0%}); the far side of the ellipsoid is "
+            "extrapolated. Tumble the sensor through more orientations."
+        )
+    if not converged:
+        notes.append(
+            f"The refinement did not converge in {iterations} iterations: the readings may not "
+            "follow the model (a field that changed, iron that moved with the sensor)."
+        )
+    dof = sums.count - n_parameters
+    covariance = None
+    if dof > 0:
+        variance = sums.cost / dof
+        diagonal = np.sqrt(np.diag(sums.normal))
+        inverse = np.linalg.inv(sums.normal / diagonal[:, None] / diagonal[None, :])
+        covariance = variance * inverse / diagonal[:, None] / diagonal[None, :]
+        covariance = 0.5 * (covariance + covariance.T)
+    else:
+        notes.append("No degree of freedom is left to estimate the noise: covariance is None.")
+    for note in notes:
+        warnings.warn(note, CalibrationWarning, stacklevel=3)
+    mean_residual = sums.residual_sum / sums.weight
+    mean_magnitude = target + mean_residual
+    variance_magnitude = max(sums.cost / sums.weight - mean_residual**2, 0.0)
+    return Intrinsic(
+        matrix=matrix,
+        offset=offset,
+        model=model,
+        field=None if field is None else target,
+        n_samples=sums.count,
+        residual_rms=float(np.sqrt(sums.cost / sums.weight)),
+        covariance=covariance,
+        degrees_of_freedom=max(dof, 0),
+        condition_number=condition,
+        magnitude_spread=float(np.sqrt(variance_magnitude) / mean_magnitude),
+        coverage=coverage,
+        converged=converged,
+        iterations=iterations,
+        unit=unit,
+        warnings=tuple(notes),
+    )
