@@ -111,6 +111,18 @@ def _euler_triplet(text: str) -> tuple[float, float, float]:
     return values  # type: ignore[return-value]
 
 
+def _location(text: str) -> tuple[float, float, float]:
+    try:
+        values = tuple(float(part) for part in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(
+            f"expected LAT,LON,ALT (degrees, degrees, metres), got {text!r}"
+        )
+    return values  # type: ignore[return-value]
+
+
 def _column_mapping(text: str) -> tuple[str, tuple[str, str, str]]:
     from magalign.io.columns import parse_sensor_option
 
@@ -238,6 +250,14 @@ def _add_fit(commands: argparse._SubParsersAction) -> None:
         help="with --array: the local field magnitude in nT (in counts for --unit counts); "
         "default: calibrate to unit magnitude",
     )
+    command.add_argument(
+        "--location",
+        type=_location,
+        metavar="LAT,LON,ALT",
+        help="with --array, instead of --field: the IGRF field magnitude at this place "
+        "(degrees, degrees, metres) on --date; needs magalign[igrf]",
+    )
+    command.add_argument("--date", metavar="YYYY-MM-DD", help="the date for --location")
     command.add_argument(
         "--model",
         choices=MODELS,
@@ -432,6 +452,8 @@ def _run_fit(arguments: argparse.Namespace) -> int:
     require_folder(arguments.out)  # before the fit, not after it
     if arguments.array:
         return _run_fit_array(arguments)
+    if any(value is not None for value in (arguments.field, arguments.location, arguments.date)):
+        raise ValueError("`--field`, `--location` and `--date` go with --array.")
     if arguments.sensor is None or arguments.reference is None:
         raise ValueError(
             "`fit` needs --reference and --sensor (or --array to calibrate every sensor)."
@@ -500,6 +522,18 @@ def _run_fit_array(arguments: argparse.Namespace) -> int:
             f"`--array` needs two or more sensors; found {', '.join(names) or 'none'}."
         )
     reference = arguments.reference or names[0]
+    field = arguments.field
+    if arguments.location is not None or arguments.date is not None:
+        from magalign.geomagnetic import field_magnitude
+
+        if field is not None:
+            raise ValueError("Give either --field or --location with --date, not both.")
+        if arguments.location is None or arguments.date is None:
+            raise ValueError("`--location` and `--date` go together.")
+        if recording.field_unit == "counts":
+            raise ValueError("A field from --location is in nT; it cannot scale data in counts.")
+        field = field_magnitude(*arguments.location, arguments.date)
+        print(f"IGRF field magnitude at {arguments.location} on {arguments.date}: {field:.1f} nT")
     valid = np.logical_and.reduce(
         [np.isfinite(values).all(axis=1) for values in recording.sensors.values()]
     )
@@ -507,7 +541,7 @@ def _run_fit_array(arguments: argparse.Namespace) -> int:
     calibration = fit_array(
         readings,
         reference=reference,
-        field=arguments.field,
+        field=field,
         intrinsic=arguments.intrinsic,
         alignment=arguments.model or "rotation",
         unit=recording.field_unit,

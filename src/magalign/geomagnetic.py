@@ -1,0 +1,72 @@
+"""The local field magnitude from a geomagnetic model (IGRF), for intrinsic calibration.
+
+An intrinsic calibration scales each sensor so that the calibrated magnitude equals the local
+field. Where it has not been measured, the International Geomagnetic Reference Field gives it
+from a location and a date to within a few hundred nT away from local anomalies [1]_. The model
+comes from the optional package ``ppigrf``, which carries its coefficients (install
+``magalign[igrf]``); nothing is downloaded at run time.
+
+References
+----------
+.. [1] P. Alken et al., "International Geomagnetic Reference Field: the thirteenth
+   generation", Earth, Planets and Space 73, 49 (2021).
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+
+import numpy as np
+
+__all__ = ["field_magnitude"]
+
+
+def field_magnitude(
+    latitude: float, longitude: float, altitude: float, date: dt.date | str
+) -> float:
+    """Magnitude of the IGRF main field at a place and date, nT.
+
+    Parameters
+    ----------
+    latitude, longitude : float
+        Geodetic coordinates, degrees (north and east positive).
+    altitude : float
+        Height above the WGS-84 ellipsoid, metres.
+    date : datetime.date or str
+        The date, or ``"YYYY-MM-DD"``.
+
+    Returns
+    -------
+    float
+        ``|B|`` in nT.
+
+    Raises
+    ------
+    ValueError
+        For coordinates out of range, a malformed date, or the model package missing.
+    """
+    if not (-90.0 <= latitude <= 90.0 and -180.0 <= longitude <= 360.0):
+        raise ValueError(
+            f"Expected latitude in [-90, 90] and longitude in [-180, 360] degrees, got "
+            f"{latitude}, {longitude}."
+        )
+    if not np.isfinite(altitude) or not -1e4 <= altitude <= 6e5:
+        raise ValueError(
+            f"Expected an altitude in metres between -10 km and 600 km, got {altitude}."
+        )
+    if isinstance(date, str):
+        try:
+            date = dt.date.fromisoformat(date)
+        except ValueError:
+            raise ValueError(f"Expected a date as YYYY-MM-DD, got {date!r}.") from None
+    try:
+        import ppigrf
+    except ImportError:
+        raise ValueError(
+            "A field from a location and date needs the IGRF model: "
+            "pip install 'magalign[igrf]' (or give the field magnitude in nT)."
+        ) from None
+    east, north, up = ppigrf.igrf(
+        longitude, latitude, altitude / 1000.0, dt.datetime(date.year, date.month, date.day)
+    )
+    return float(np.sqrt(np.square(east) + np.square(north) + np.square(up)).squeeze())
