@@ -265,8 +265,10 @@ def apply_file(
                 for name, triplet in triplets.items():
                     values = numeric_columns(batch, triplet)
                     valid[name] = good = np.isfinite(values).all(axis=1)
-                    corrected[name] = np.full_like(values, np.nan)
-                    if good.any():
+                    if good.all():
+                        corrected[name] = correctors[name](values)
+                    else:  # correct the valid rows only: an array calibration refuses NaN
+                        corrected[name] = np.full_like(values, np.nan)
                         corrected[name][good] = correctors[name](values[good])
                 every = np.logical_and.reduce(list(valid.values()))
                 rows_read += batch.num_rows
