@@ -178,9 +178,23 @@ def _same(first: Any, second: Any) -> bool:
     return bool(first == second)
 
 
+class _ArrayRecord:
+    """Equality of dataclasses that hold arrays: field by field, arrays compared exactly."""
+
+    def __eq__(self, other: object) -> bool:
+        if type(other) is not type(self):
+            return NotImplemented
+        return all(
+            _same(getattr(self, name), getattr(other, name))
+            for name in self.__dataclass_fields__  # type: ignore[attr-defined]
+        )
+
+    __hash__ = None  # type: ignore[assignment]  # holds arrays
+
+
 @register
 @dataclass(frozen=True, eq=False)
-class Alignment:
+class Alignment(_ArrayRecord):
     r"""Misalignment of a sensor relative to a reference sensor, and how well it is known.
 
     The model is ``reference ≈ matrix @ sensor + offset`` for readings as column vectors,
@@ -339,15 +353,6 @@ class Alignment:
         """Read a calibration written by :meth:`to_json`; refuse other types and versions."""
         return cls.from_dict(read_document(text, expected_type=cls.TYPE))
 
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, Alignment):
-            return NotImplemented
-        return all(
-            _same(getattr(self, name), getattr(other, name)) for name in self.__dataclass_fields__
-        )
-
-    __hash__ = None  # type: ignore[assignment]  # holds arrays
-
 
 def _model_matrix(document: dict[str, Any], model: str) -> NDArray[np.float64]:
     """The ``matrix`` field, which must have the structure of ``model``."""
@@ -368,7 +373,7 @@ def _model_matrix(document: dict[str, Any], model: str) -> NDArray[np.float64]:
 
 @register
 @dataclass(frozen=True, eq=False)
-class Intrinsic:
+class Intrinsic(_ArrayRecord):
     r"""Intrinsic calibration of one sensor: ``calibrated = matrix @ (raw - offset)``.
 
     For readings as ``(N, 3)`` rows, ``calibrated = (raw - offset) @ matrix.T``. The calibrated
@@ -539,7 +544,7 @@ class Intrinsic:
             coverage=float(_typed(document, "coverage", (int, float))),
             converged=_boolean(document, "converged"),
             iterations=_typed(document, "iterations", int),
-            unit=_typed(document, "unit", str),
+            unit=_unit(document),
             sensor_name=_typed(document, "sensor_name", str, optional=True),
             warnings=_strings(document, "warnings"),
         )
@@ -548,15 +553,6 @@ class Intrinsic:
     def from_json(cls, text: str) -> Intrinsic:
         """Read a calibration written by :meth:`to_json`; refuse other types and versions."""
         return cls.from_dict(read_document(text, expected_type=cls.TYPE))
-
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, Intrinsic):
-            return NotImplemented
-        return all(
-            _same(getattr(self, name), getattr(other, name)) for name in self.__dataclass_fields__
-        )
-
-    __hash__ = None  # type: ignore[assignment]  # holds arrays
 
 
 def save(calibration: Serialisable, path: str | os.PathLike[str]) -> None:
