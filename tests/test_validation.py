@@ -124,7 +124,7 @@ def test_no_samples_are_refused():
     [
         ({"model": "projective"}, "Unknown `model` 'projective'; expected one of 'linear', "),
         ({"model": "Linear"}, "Unknown `model` 'Linear'"),
-        ({"method": "svd"}, "Unknown `method` 'svd'; expected one of 'lstsq', 'quadratic'."),
+        ({"method": "svd"}, "Unknown `method` 'svd'; expected one of 'lstsq', 'quadratic', 'tls'."),
         (
             {"model": "affine", "method": "quadratic"},
             "estimates the linear model only, not model='affine'",

@@ -12,6 +12,7 @@ field, and correct the data: ``reference ≈ H @ sensor (+ offset)``.
 from magalign._version import __version__
 from magalign.align import fit_alignment, solve_alignment
 from magalign.array import ArrayCalibration, fit_array
+from magalign.bound import crlb
 from magalign.calibration import PARAMETER_NAMES, Alignment, Intrinsic, load, save
 from magalign.errors import CalibrationWarning, DegenerateDataError, FitError
 from magalign.gradient import baseline_gradients, gradient_tensor, uniform_gradient_rms
@@ -24,7 +25,9 @@ from magalign.simulation import (
     SimulationTruth,
     simulate,
     simulate_array,
+    simulate_turning,
 )
+from magalign.timing import DelayFit, fit_delay, resample
 
 __all__ = [
     "PARAMETER_NAMES",
@@ -33,6 +36,7 @@ __all__ = [
     "ArrayCalibration",
     "CalibrationWarning",
     "DegenerateDataError",
+    "DelayFit",
     "FitError",
     "Intrinsic",
     "Recording",
@@ -40,18 +44,22 @@ __all__ = [
     "SimulationTruth",
     "__version__",
     "baseline_gradients",
+    "crlb",
     "euler_to_matrix",
     "fit_alignment",
     "fit_array",
+    "fit_delay",
     "fit_intrinsic",
     "gradient_tensor",
     "load",
     "matrix_to_euler",
     "nearest_rotation",
     "read_sensors",
+    "resample",
     "save",
     "simulate",
     "simulate_array",
+    "simulate_turning",
     "solve_alignment",
     "uniform_gradient_rms",
 ]

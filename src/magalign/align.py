@@ -7,14 +7,20 @@ Three models of the map (the paper's Eq. 2 and its premise):
 - ``"rotation"``, 3 parameters: :math:`r = R s` with :math:`R \in SO(3)`, for two sensors that
   are each already orthogonal and equally scaled.
 
-And two methods:
+And three methods:
 
 - ``"lstsq"`` (default), direct least squares of the model,
   :math:`\min \sum_i w_i \lVert r_i - H s_i - o \rVert^2`, linear in the parameters; for the
   rotation model it is Wahba's problem [1]_, solved by the SVD of
   :math:`B = \sum w_i r_i s_i^T = U S V^T` as :math:`R = U \operatorname{diag}(1, 1,
   \det U V^T) V^T`, never a reflection [2]_;
-- ``"quadratic"``, the paper's estimator (Eq. 5-8, :mod:`magalign.paper`), linear model only.
+- ``"quadratic"``, the paper's estimator (Eq. 5-8, :mod:`magalign.paper`), linear model only;
+- ``"tls"``, errors in variables (:mod:`magalign.eiv`): the maximum-likelihood estimate when both
+  sensors are noisy, with the ratio of their noise levels known (equal by default), by total
+  least squares of the same moments. Least squares takes the sensor's readings as exact and
+  shrinks :math:`H` by about :math:`3\sigma_s^2 / F^2` (3e-4 at a noise of 1% of the field
+  :math:`F`); this does not. For the rotation model Wahba's solution is already the maximum
+  likelihood with isotropic noise on both sensors, and ``"tls"`` returns it.
 
 Every fit is a reduction (:mod:`magalign.moments`): one pass over the data into fixed-size
 moments, then a small solve in :func:`solve_alignment`, so that chunked files and distributed
@@ -27,7 +33,7 @@ zero-mean, with one 3×3 covariance :math:`\Sigma` estimated as :math:`S(\hat C)
 
 - linear and affine: :math:`\operatorname{Cov}(\operatorname{vec} C) = \Sigma \otimes G^{-1}`
   with :math:`G = \sum w x x^T` and :math:`x = s` or :math:`[s, 1]` (the Gauss-Markov result
-  for a multivariate regression);
+  for a multivariate regression; for ``"tls"`` the same, to first order, at its estimate);
 - rotation: the information of a small turn :math:`\delta\theta` of
   :math:`R = \exp([\delta\theta]_\times)\hat R` is
   :math:`J = \sum w_i [u_i]_\times^T \Sigma^{-1} [u_i]_\times` with :math:`u_i = \hat R s_i`,
@@ -58,13 +64,20 @@ from magalign._validation import (
     require_same_rows,
 )
 from magalign.calibration import METHODS, PARAMETER_NAMES, Alignment
+from magalign.eiv import DEFAULT_NOISE_RATIO, as_noise_ratio, solve_total_least_squares
 from magalign.errors import CalibrationWarning
 from magalign.excitation import assess
 from magalign.moments import AlignmentMoments, accumulate
 from magalign.paper import solve_squared_rows
 from magalign.rotation import GIMBAL_LOCK_COS_BETA, euler_rate_matrix, matrix_to_euler
 
-__all__ = ["METHODS", "MODELS", "alignment_moments", "fit_alignment", "solve_alignment"]
+__all__ = [
+    "METHODS",
+    "MODELS",
+    "alignment_moments",
+    "fit_alignment",
+    "solve_alignment",
+]
 
 MODELS = tuple(PARAMETER_NAMES)
 
@@ -74,6 +87,9 @@ _UNKNOWNS_PER_ROW = {
     ("affine", "lstsq"): 4,
     ("rotation", "lstsq"): 1,
     ("linear", "quadratic"): 6,
+    ("linear", "tls"): 3,
+    ("affine", "tls"): 4,
+    ("rotation", "tls"): 1,
 }
 # Solving needs at least this many samples even where the unknowns per row are fewer.
 _MINIMUM_SAMPLES = {key: max(unknowns, 2) for key, unknowns in _UNKNOWNS_PER_ROW.items()}
@@ -81,6 +97,18 @@ _MINIMUM_SAMPLES = {key: max(unknowns, 2) for key, unknowns in _UNKNOWNS_PER_ROW
 # Euler-angle covariance is not reported this close to gimbal lock: T is nearly singular there
 # and the angles' errors, though finite, no longer describe the rotation's.
 _COVARIANCE_GIMBAL_COS_BETA = max(GIMBAL_LOCK_COS_BETA, 1e-6)
+
+
+def _check_noise_ratio(method: str, noise_ratio: float | None) -> float:
+    """The noise ratio ``method="tls"`` assumes; refused for the methods that take none."""
+    if noise_ratio is None:
+        return DEFAULT_NOISE_RATIO
+    if method != "tls":
+        raise ValueError(
+            f"`noise_ratio` is the errors-in-variables assumption of method='tls'; "
+            f"method={method!r} takes the sensor's readings as exact and has none."
+        )
+    return as_noise_ratio(noise_ratio)
 
 
 def _check_model_method(model: str, method: str) -> None:
@@ -119,6 +147,7 @@ def fit_alignment(
     model: str = "linear",
     method: str = "lstsq",
     weights: ArrayLike | None = None,
+    noise_ratio: float | None = None,
 ) -> Alignment:
     r"""Estimate the map from ``sensor`` readings to ``reference`` readings.
 
@@ -133,11 +162,17 @@ def fit_alignment(
         Readings of the sensor to align, shape ``(N, 3)``, nT, row for row with ``reference``.
     model : {"linear", "affine", "rotation"}, optional
         ``H`` a general matrix (9 parameters), plus an offset (12), or a rotation (3).
-    method : {"lstsq", "quadratic"}, optional
-        Direct least squares (default), or the paper's squared-row estimator (Eq. 5-8,
-        linear model only).
+    method : {"lstsq", "quadratic", "tls"}, optional
+        Direct least squares (default), the paper's squared-row estimator (Eq. 5-8, linear
+        model only), or errors in variables (both sensors noisy: :mod:`magalign.eiv`), unbiased
+        where the noise is not small against the field (MEMS sensors).
     weights : array_like, optional
-        Non-negative weight of each sample, shape ``(N,)``: relative inverse noise variances.
+        Non-negative weight of each sample, shape ``(N,)``: relative inverse noise variances
+        (of both sensors for ``method="tls"``).
+    noise_ratio : float, optional
+        ``method="tls"`` only: the sensor's noise standard deviation over the reference's,
+        dimensionless, >= 0. Default 1 (two sensors of one type); 0 gives least squares. The
+        rotation's estimate does not depend on it.
 
     Returns
     -------
@@ -167,6 +202,7 @@ def fit_alignment(
     True
     """
     from_chunk = alignment_moments(model, method)
+    _check_noise_ratio(method, noise_ratio)
     reference_array = as_vectors(reference, "reference", check_finite=False)
     sensor_array = as_vectors(sensor, "sensor", check_finite=False)
     require_same_rows(reference_array, sensor_array, ("reference", "sensor"))
@@ -182,7 +218,7 @@ def fit_alignment(
             "The readings are too large for their squares to be summed in float64; "
             "express them in a larger unit."
         )
-    return solve_alignment(moments, model=model, method=method)
+    return solve_alignment(moments, model=model, method=method, noise_ratio=noise_ratio)
 
 
 def _require_samples(count: int, model: str, method: str) -> None:
@@ -202,6 +238,7 @@ def solve_alignment(
     unit: str = "nT",
     reference_name: str | None = None,
     sensor_name: str | None = None,
+    noise_ratio: float | None = None,
 ) -> Alignment:
     """Solve the alignment from reduced moments (the last step of :func:`fit_alignment`).
 
@@ -215,12 +252,15 @@ def solve_alignment(
         Unit of the data, recorded in the result.
     reference_name, sensor_name : str, optional
         Names of the sensors, recorded in the result.
+    noise_ratio : float, optional
+        As for :func:`fit_alignment` (``method="tls"`` only).
 
     Returns
     -------
     Alignment
     """
     _check_model_method(model, method)
+    ratio = _check_noise_ratio(method, noise_ratio)
     linear = moments.linear
     if linear.intercept != (model == "affine") or (moments.quadratic is None) != (
         method != "quadratic"
@@ -238,12 +278,16 @@ def solve_alignment(
         matrix = solve_squared_rows(moments.quadratic, linear.cross[:, :3])
         residual = linear.residual_at(matrix)
     elif model == "rotation":
+        # Wahba's solution is also the maximum likelihood of method="tls" (magalign.eiv).
         matrix = _wahba(linear.cross)
         residual = linear.residual_at(matrix)
         if dof > 0:
             covariance = _rotation_covariance(matrix, linear.gram, residual / dof, notes)
     else:
-        coefficients = linear.solution()
+        if method == "tls":
+            coefficients = solve_total_least_squares(linear, noise_ratio=ratio)
+        else:
+            coefficients = linear.solution()
         matrix = coefficients[:, :3].copy()
         if model == "affine":
             offset = coefficients[:, 3].copy()

@@ -46,8 +46,9 @@ PARAMETER_NAMES: dict[str, tuple[str, ...]] = {
 }
 """Order of the estimated parameters (and of ``covariance``) for each model."""
 
-METHODS = ("lstsq", "quadratic")
-"""Estimation methods: direct least squares, and the paper's squared-row estimator."""
+METHODS = ("lstsq", "quadratic", "tls")
+"""Estimation methods: direct least squares, the paper's squared-row estimator, and total
+least squares (errors in variables, :mod:`magalign.eiv`)."""
 
 _OFFSET_NAMES = ("o1", "o2", "o3")
 INTRINSIC_PARAMETER_NAMES: dict[str, tuple[str, ...]] = {
@@ -210,7 +211,8 @@ class Alignment(_ArrayRecord):
     model : str
         ``"linear"`` (9 parameters), ``"affine"`` (12) or ``"rotation"`` (3).
     method : str
-        ``"lstsq"`` (direct least squares) or ``"quadratic"`` (the paper's Eq. 5-8).
+        ``"lstsq"`` (direct least squares), ``"quadratic"`` (the paper's Eq. 5-8) or ``"tls"``
+        (total least squares: both sensors noisy).
     n_samples : int
         Samples used (those with a positive weight).
     residual_rms : numpy.ndarray

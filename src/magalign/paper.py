@@ -28,7 +28,7 @@ when noise makes :math:`A` full rank), with the sign for which :math:`h \cdot \s
 is positive: the one whose predicted component correlates positively with the measured one.
 
 Squaring multiplies the noise by the signal: this estimator is kept to reproduce the paper and
-to compare against, never as the default (its spread is about five times that of direct least
+to compare against, never as the default (its RMS error is about 1.4 times that of direct least
 squares at 1 nT in a 50,000 nT field).
 """
 

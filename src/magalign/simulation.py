@@ -36,6 +36,7 @@ __all__ = [
     "simulate",
     "simulate_array",
     "simulate_sensors",
+    "simulate_turning",
 ]
 
 TABLE1_MATRIX = np.array([[0.8, 0.75, 0.55], [1.05, 0.95, 0.65], [0.3, 1.35, 0.45]])
@@ -101,6 +102,11 @@ def _field_vector(field: ArrayLike) -> NDArray[np.float64]:
     if not np.linalg.norm(value) > 0.0:
         raise ValueError("Expected `field` to be a non-zero vector.")
     return value
+
+
+def _require_noise(noise: float) -> None:
+    if not (np.isfinite(noise) and noise >= 0.0):
+        raise ValueError(f"Expected `noise` to be a standard deviation >= 0 in nT, got {noise!r}.")
 
 
 def _misalignment_matrix(misalignment: ArrayLike | None) -> NDArray[np.float64]:
@@ -181,8 +187,7 @@ def simulate(
     if offset_vector.shape != (3,):
         raise ValueError(f"Expected `offset` to have shape (3,), got {offset_vector.shape}.")
     require_finite(offset_vector, "offset")
-    if not (np.isfinite(noise) and noise >= 0.0):
-        raise ValueError(f"Expected `noise` to be a standard deviation >= 0 in nT, got {noise!r}.")
+    _require_noise(noise)
     field_vector = _field_vector(field)
     generator = np.random.default_rng(rng)
 
@@ -256,8 +261,7 @@ def simulate_sensors(
     """
     n = as_count(n, "n")
     count = as_count(count, "count", minimum=2)
-    if not (np.isfinite(noise) and noise >= 0.0):
-        raise ValueError(f"Expected `noise` to be a standard deviation >= 0 in nT, got {noise!r}.")
+    _require_noise(noise)
     field_vector = _field_vector(field)
     generator = np.random.default_rng(rng)
     orientations = random_rotations(n, generator)
@@ -499,3 +503,136 @@ def simulate_array(
             own.offset, own.distortion, own.misalignment, own.intrinsic_matrix, alignment
         )
     return ArraySimulation(readings, positions, truth, fields, "s1")
+
+
+# The turning axis of simulate_turning leans this far from the sensor's z axis, about which it
+# precesses: the larger the lean, the more the axis changes direction in the sensor frame (which
+# tells a delay from a constant misalignment) and the wider the field's directions spread.
+_TURN_AXIS_LEAN = np.deg2rad(70.0)
+
+
+def simulate_turning(
+    n: int,
+    *,
+    rate_hz: float = 100.0,
+    turn_rate_deg_s: float = 30.0,
+    precession_deg_s: float = 10.0,
+    delay_samples: float = 0.0,
+    misalignment: ArrayLike | None = None,
+    noise: float = 0.0,
+    field: ArrayLike = 50_000.0,
+    rng: int | np.random.Generator | None = None,
+) -> Simulation:
+    r"""Simulate a sensor pair turning smoothly, the sensor sampled later than the reference.
+
+    The pair turns at a constant rate :math:`\omega` about an axis that leans 70° from the
+    sensor's z axis and precesses about it at :math:`\Omega`: the angular velocity in the sensor
+    frame is :math:`\omega_b(t) = R_z(\Omega t)\, c` with
+    :math:`c = \omega\,(\sin 70°, 0, \cos 70°)`. Its orientation then has the closed form
+    :math:`Q(t) = Q_0 \exp(t [c + \Omega e_z]_\times) R_z(-\Omega t)` (it satisfies
+    :math:`Q^T \dot Q = [\omega_b]_\times`), and the field seen by the sensor is
+
+    .. math::
+
+        s(t) = Q(t)^T f = |f|\, R_z(\Omega t) \exp(-t [c + \Omega e_z]_\times)\, e_y ,
+
+    with :math:`Q_0` chosen so that :math:`Q_0^T f = |f| e_y`, perpendicular to
+    :math:`c + \Omega e_z`: the field sweeps a great circle that the precession turns about z.
+    The reference reads :math:`r_i = H s(t_i)` at :math:`t_i = i / f_s` (Eq. 2) and the sensor
+    :math:`s(t_i + d)` with :math:`d` = ``delay_samples`` / ``rate_hz``; Gaussian noise of
+    standard deviation ``noise`` is then added to every component of both. Rows are stored
+    side by side as if taken together, so that a delay makes the turning pair look misaligned.
+
+    With ``precession_deg_s=0`` the axis is fixed and a delay is indistinguishable from a
+    constant rotation (:math:`s(t + d) = \exp(-d [\omega_b]_\times) s(t)`).
+
+    Parameters
+    ----------
+    n : int
+        Number of samples.
+    rate_hz : float, optional
+        Sampling rate of both sensors, Hz.
+    turn_rate_deg_s : float, optional
+        Turning rate :math:`\omega`, degrees per second, > 0.
+    precession_deg_s : float, optional
+        Precession rate :math:`\Omega` of the turning axis about the sensor's z axis, degrees
+        per second, >= 0.
+    delay_samples : float, optional
+        How much later than the reference's the sensor's sampling instants are, in samples
+        (any sign, fractions allowed): sensor row ``i`` is taken at ``(i + delay_samples) /
+        rate_hz`` seconds, reference row ``i`` at ``i / rate_hz``.
+    misalignment : array_like, optional
+        ``H`` as a ``(3, 3)`` matrix, or three Euler angles ``[alpha, beta, gamma]`` in
+        radians (Eq. 1). Default: none (the identity), unlike :func:`simulate`.
+    noise : float, optional
+        Standard deviation of the Gaussian noise on every component of both sensors, nT.
+    field : float or array_like, optional
+        The field's magnitude in nT, or a ``(3,)`` vector in nT of which the magnitude is used
+        (it is recorded in the truth). Default 50,000 nT.
+    rng : int or numpy.random.Generator, optional
+        Seed or generator of the noise (the motion is deterministic).
+
+    Returns
+    -------
+    Simulation
+        ``reference`` and ``sensor``, shape ``(n, 3)`` in nT, row ``i`` of each taken at the
+        instants above; the ``truth`` has the misalignment (the delay is the argument).
+
+    Examples
+    --------
+    >>> sim = simulate_turning(1000, delay_samples=0.3, noise=1.0, rng=0)
+    >>> sim.reference.shape
+    (1000, 3)
+    """
+    n = as_count(n, "n")
+    for value, name, what in (
+        (rate_hz, "rate_hz", "a sampling rate > 0 in Hz"),
+        (turn_rate_deg_s, "turn_rate_deg_s", "a turning rate > 0 in degrees per second"),
+    ):
+        if not (np.isfinite(value) and value > 0.0):
+            raise ValueError(f"Expected `{name}` to be {what}, got {value!r}.")
+    if not (np.isfinite(precession_deg_s) and precession_deg_s >= 0.0):
+        raise ValueError(
+            "Expected `precession_deg_s` to be a precession rate >= 0 in degrees per second, "
+            f"got {precession_deg_s!r}."
+        )
+    if not np.isfinite(delay_samples):
+        raise ValueError(f"Expected `delay_samples` to be finite, got {delay_samples!r}.")
+    _require_noise(noise)
+    matrix = np.eye(3) if misalignment is None else _misalignment_matrix(misalignment)
+    field_vector = _field_vector(field)
+    generator = np.random.default_rng(rng)
+
+    turn = np.deg2rad(float(turn_rate_deg_s))
+    precession = np.deg2rad(float(precession_deg_s))
+    spin = turn * np.array([np.sin(_TURN_AXIS_LEAN), 0.0, np.cos(_TURN_AXIS_LEAN)])
+    spin[2] += precession  # c + Ω e_z, in the x-z plane and so perpendicular to e_y
+    spin_rate = float(np.linalg.norm(spin))
+    axis = spin / spin_rate
+    start = np.array([0.0, 1.0, 0.0])
+    across = np.cross(axis, start)
+    magnitude = float(np.linalg.norm(field_vector))
+
+    def seen(time: NDArray[np.float64]) -> NDArray[np.float64]:
+        # exp(-t [c + Ω e_z]×) e_y by Rodrigues' formula (e_y ⊥ the axis), then R_z(Ω t).
+        angle = spin_rate * time[:, None]
+        circle = np.cos(angle) * start - np.sin(angle) * across
+        phase = precession * time
+        cos_phase, sin_phase = np.cos(phase), np.sin(phase)
+        return magnitude * np.stack(
+            [
+                cos_phase * circle[:, 0] - sin_phase * circle[:, 1],
+                sin_phase * circle[:, 0] + cos_phase * circle[:, 1],
+                circle[:, 2],
+            ],
+            axis=1,
+        )
+
+    instants = np.arange(n, dtype=np.float64) / float(rate_hz)
+    reference = seen(instants) @ matrix.T  # Eq. 2 at the reference's instants
+    sensor = seen(instants + float(delay_samples) / float(rate_hz))
+    if noise > 0.0:
+        sensor = sensor + generator.normal(0.0, noise, size=sensor.shape)
+        reference = reference + generator.normal(0.0, noise, size=reference.shape)
+    truth = SimulationTruth(matrix, np.zeros(3), field_vector, float(noise))
+    return Simulation(reference, sensor, truth)

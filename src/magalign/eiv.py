@@ -1,0 +1,198 @@
+r"""Errors-in-variables alignment: both sensors noisy (``method="tls"``).
+
+Least squares (:mod:`magalign.align`) treats the sensor's readings as exact regressors. Both
+sensors of an array are noisy, and the model is the *functional* errors-in-variables model [1]_:
+the true field seen by the sensor at sample :math:`i`, :math:`s^0_i`, is an unknown (nuisance)
+parameter, and
+
+.. math::
+
+    s_i = s^0_i + n_{s,i}, \qquad r_i = H s^0_i + o + n_{r,i}, \qquad
+    n_s \sim \mathcal N(0, \sigma_s^2 I), \quad n_r \sim \mathcal N(0, \sigma_r^2 I),
+
+independent from sample to sample (``o = 0`` for the linear model).
+
+**Least squares is biased.** Its normal equations converge to
+:math:`\hat H_{LS} \to H G_0 (G_0 + N\sigma_s^2 I)^{-1}` with :math:`G_0 = \sum s^0 s^{0T}`
+(regression dilution). For readings spread over the sphere of radius :math:`F`,
+:math:`G_0 = N F^2 I / 3` and every entry shrinks by the factor :math:`1 - 3\sigma_s^2 / F^2`:
+3e-4 at a noise of 1% of the field (MEMS sensors), which is 0.4 standard errors at
+:math:`N = 1000` and grows as :math:`\sqrt N`; the standard error shrinks and the bias does not.
+
+**Maximum likelihood.** Minimising the log-likelihood over each nuisance :math:`s^0_i` leaves
+the residual :math:`r_i - H s_i - o`, whose covariance is
+:math:`\Sigma(H) = \sigma_r^2 I + \sigma_s^2 H H^T`; with the noise ratio
+:math:`\kappa = \sigma_s / \sigma_r` known, the estimate minimises
+
+.. math::
+
+    L(H, o) = \operatorname{tr}\!\left[(I + \kappa^2 H H^T)^{-1} S(H, o)\right], \qquad
+    S(H, o) = \sum_i w_i (r_i - H s_i - o)(r_i - H s_i - o)^T .
+
+This is total least squares [2]_ [3]_: the true points :math:`y^0 = [s^0; r^0]` lie in the
+subspace annihilated by :math:`A = [-H, I]`, and with :math:`M = \sum w y y^T` and the noise
+covariance :math:`Q` of :math:`y`, :math:`L = \operatorname{tr}[(A Q A^T)^{-1} A M A^T]`. Its
+minimum over all :math:`3 \times 6` matrices :math:`A` has :math:`A^T` spanned by the three
+generalised eigenvectors of smallest eigenvalue of
+
+.. math::
+
+    M w = \lambda Q w, \qquad W = [w_1, w_2, w_3] = \begin{bmatrix} W_s \\ W_r \end{bmatrix},
+    \qquad H = -W_r^{-T} W_s^T .
+
+**Digits.** :math:`M` in :math:`[s, r]` holds numbers of order :math:`N F^2` whose small
+differences are the answer. The eigenproblem is therefore posed in the coordinates
+:math:`y' = [s; e]` with :math:`e = r - C_0 s` the residuals about the anchor :math:`C_0` of
+:class:`magalign.moments.LinearMoments`: a unit triangular change of basis, under which
+:math:`M' = \begin{bmatrix} G & P \\ P^T & E \end{bmatrix}` is exactly the statistic the
+reduction holds, :math:`Q' = \begin{bmatrix} \kappa^2 I & -\kappa^2 C_0^T \\ -\kappa^2 C_0 &
+I + \kappa^2 C_0 C_0^T \end{bmatrix}` (in units of :math:`\sigma_r^2`), and the solution is
+:math:`H = C_0 + \Delta` with :math:`\Delta = -W_e^{-T} W_s^T`. :math:`\sum r r^T` is never
+formed, and the estimate keeps every digit at any signal-to-noise ratio.
+
+**Affine model.** For a given :math:`H` the likelihood's offset is
+:math:`o = \bar r - H \bar s`; put back, the problem is the same on the moments about the
+means (the Schur complement of the constant regressor), and then
+:math:`o = o_0 + \bar e - \Delta \bar s`.
+
+**Rotation model.** :math:`\Sigma(R) = (\sigma_r^2 + \sigma_s^2) I` for every rotation, so
+:math:`L \propto \operatorname{tr} S(R)`: Wahba's least squares is already the maximum
+likelihood with isotropic noise on both sensors, for any noise ratio, and ``method="tls"``
+returns the same rotation as ``method="lstsq"``.
+
+**Weights** :math:`w_i` divide both sensors' noise variances at sample :math:`i` by
+:math:`w_i` (the ratio stays :math:`\kappa`); the weighted moments then give the weighted
+maximum likelihood.
+
+**Uncertainty.** To first order in noise over field the estimate's covariance is
+:math:`\operatorname{Cov}(\operatorname{vec} H) = \Sigma \otimes G^{-1}`, the Cramér-Rao bound
+of the functional model (:mod:`magalign.bound`), with :math:`\Sigma` estimated as
+:math:`S(\hat H, \hat o) / \nu`. Gleser [4]_ shows the estimate consistent and asymptotically
+normal; its covariance exceeds this one by a relative amount of order
+:math:`\sigma_s^2 \sigma_r^2 / (\sigma_{\mathrm{eff}}^2 F^2)`, about 1.5e-4 at a noise of 1% of
+the field.
+
+References
+----------
+.. [1] W. A. Fuller, *Measurement Error Models*, Wiley, 1987, ch. 1 and 4.
+.. [2] G. H. Golub, C. F. Van Loan, "An analysis of the total least squares problem", SIAM J.
+   Numerical Analysis 17(6), 1980.
+.. [3] S. Van Huffel, J. Vandewalle, *The Total Least Squares Problem: Computational Aspects and
+   Analysis*, SIAM, 1991 (several right-hand sides; correlated and scaled noise).
+.. [4] L. J. Gleser, "Estimation in a multivariate errors in variables regression model: large
+   sample results", Annals of Statistics 9(1), 1981.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+from magalign.errors import FitError
+from magalign.moments import LinearMoments
+
+__all__ = ["DEFAULT_NOISE_RATIO", "as_noise_ratio", "solve_total_least_squares"]
+
+DEFAULT_NOISE_RATIO = 1.0
+"""Sensor noise over reference noise assumed by ``method="tls"``: two sensors of one type."""
+
+# The block W_e of the three smallest generalised eigenvectors must be invertible for H to
+# exist. It is close to orthogonal while the noise is small against the field; a condition
+# number beyond 1e10 means the noise is comparable to the field along some direction, and the
+# digits of H that would come out are not worth reporting.
+_MAXIMUM_BLOCK_CONDITION = 1e10
+
+
+def as_noise_ratio(value: float) -> float:
+    """``value`` as a finite ratio ``σ_s / σ_r >= 0`` of the sensor's noise to the reference's."""
+    try:
+        ratio = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"Expected `noise_ratio` to be a number (sensor noise / reference noise), "
+            f"got {value!r}."
+        ) from None
+    if not (np.isfinite(ratio) and ratio >= 0.0):
+        raise ValueError(
+            f"Expected `noise_ratio` to be a finite ratio >= 0 of the sensor's noise to the "
+            f"reference's, got {value!r}."
+        )
+    return ratio
+
+
+def _centred(
+    linear: LinearMoments,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """``(G, P, E)`` of the sensor block: about the means for the affine model, else as held.
+
+    With the constant regressor last (``x = [s, 1]``), the moments about the means are the
+    Schur complement of its entry: ``G - g gᵀ / W`` with ``g = Σ w s``, and likewise for
+    ``P`` and ``E`` with ``Σ w e``.
+    """
+    gram, cross, residual = linear.gram, linear.residual_regressor, linear.residual
+    if not linear.intercept:
+        return gram, cross, residual
+    total = linear.weight
+    sensor_sum, residual_sum = gram[:3, 3], cross[3]
+    return (
+        gram[:3, :3] - np.outer(sensor_sum, sensor_sum) / total,
+        cross[:3] - np.outer(sensor_sum, residual_sum) / total,
+        residual - np.outer(residual_sum, residual_sum) / total,
+    )
+
+
+def solve_total_least_squares(
+    linear: LinearMoments, *, noise_ratio: float = DEFAULT_NOISE_RATIO
+) -> NDArray[np.float64]:
+    """Maximum-likelihood coefficients of ``reference ≈ C @ x`` with both sensors noisy.
+
+    Parameters
+    ----------
+    linear : LinearMoments
+        Merged moments of all chunks, with (affine model) or without (linear model) the
+        constant regressor.
+    noise_ratio : float, optional
+        ``κ = σ_s / σ_r``, the sensor's noise standard deviation over the reference's
+        (dimensionless, >= 0, finite). Default 1: sensors of one type. 0 is ordinary least
+        squares (an exact sensor).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``C``, shape ``(3, k)``: ``H`` (``k = 3``), or ``[H, o]`` with the offset in nT
+        (``k = 4``).
+
+    Raises
+    ------
+    FitError
+        If the noise is comparable to the field, so that no well-determined ``H`` exists.
+    """
+    kappa = as_noise_ratio(noise_ratio)
+    if kappa == 0.0:
+        return linear.solution()  # Q is singular; the criterion is least squares
+    gram, cross, residual = _centred(linear)
+    anchor = linear.anchor[:, :3]
+    k2 = kappa * kappa
+    joint = np.block([[gram, cross], [cross.T, residual]])  # M' = Σ w [s; e][s; e]ᵀ
+    noise = np.block(
+        [[k2 * np.eye(3), -k2 * anchor.T], [-k2 * anchor, np.eye(3) + k2 * anchor @ anchor.T]]
+    )  # Q' / σ_r²
+    _, smallest = scipy.linalg.eigh(joint, noise, subset_by_index=[0, 2])
+    sensor_block, residual_block = smallest[:3], smallest[3:]
+    condition = np.linalg.cond(residual_block)
+    if not condition < _MAXIMUM_BLOCK_CONDITION:
+        raise FitError(
+            "The errors-in-variables fit has no well-determined solution (the noise is "
+            f"comparable to the field along some direction: condition {condition:.3g}); "
+            "check the noise level, or use method='lstsq'."
+        )
+    delta = -np.linalg.solve(residual_block.T, sensor_block.T)
+    coefficients = linear.anchor.copy()
+    coefficients[:, :3] += delta
+    if linear.intercept:
+        # o = o0 + ē - Δ s̄ (the offset of the likelihood for the estimated H).
+        coefficients[:, 3] += (linear.residual_regressor[3] - delta @ linear.gram[:3, 3]) / (
+            linear.weight
+        )
+    return coefficients
