@@ -148,6 +148,7 @@ def fit_alignment(
     method: str = "lstsq",
     weights: ArrayLike | None = None,
     noise_ratio: float | None = None,
+    robust: str | None = None,
 ) -> Alignment:
     r"""Estimate the map from ``sensor`` readings to ``reference`` readings.
 
@@ -173,6 +174,10 @@ def fit_alignment(
         ``method="tls"`` only: the sensor's noise standard deviation over the reference's,
         dimensionless, >= 0. Default 1 (two sensors of one type); 0 gives least squares. The
         rotation's estimate does not depend on it.
+    robust : {"huber", "tukey"}, optional
+        Fit with a robust loss by reweighted passes (:mod:`magalign.robust`), so that spikes
+        and interference do not move the estimate; :func:`magalign.robust.fit_alignment_robust`
+        also returns the weights and the samples judged outliers.
 
     Returns
     -------
@@ -201,6 +206,14 @@ def fit_alignment(
     >>> bool(abs(fit.euler - [0.01, -0.02, 0.005]).max() < 1e-4)
     True
     """
+    if robust is not None:
+        from magalign.robust import fit_alignment_robust
+
+        if method != "lstsq" or noise_ratio is not None:
+            raise ValueError("`robust` reweights direct least squares; use method='lstsq'.")
+        return fit_alignment_robust(
+            reference, sensor, model=model, loss=robust, weights=weights
+        ).result
     from_chunk = alignment_moments(model, method)
     _check_noise_ratio(method, noise_ratio)
     reference_array = as_vectors(reference, "reference", check_finite=False)

@@ -533,6 +533,7 @@ def fit_intrinsic(
     model: str = "ellipsoid",
     weights: ArrayLike | None = None,
     unit: str = "nT",
+    robust: str | None = None,
 ) -> Intrinsic:
     r"""Estimate a sensor's offset and matrix from readings taken while it turns in a uniform field.
 
@@ -558,6 +559,9 @@ def fit_intrinsic(
         A zero weight drops the reading.
     unit : str, optional
         Unit of ``readings``, recorded in the result (the offset is in it).
+    robust : {"huber", "tukey"}, optional
+        Fit with a robust loss on the magnitude residual by reweighted passes
+        (:func:`magalign.robust.fit_intrinsic_robust`, which also reports the outliers).
 
     Returns
     -------
@@ -599,6 +603,13 @@ def fit_intrinsic(
     >>> bool(abs(np.linalg.norm(fit.apply(raw), axis=1) - 50_000.0).max() < 1e-6)
     True
     """
+    if robust is not None:
+        import dataclasses
+
+        from magalign.robust import fit_intrinsic_robust
+
+        fit = fit_intrinsic_robust(readings, field=field, model=model, loss=robust, weights=weights)
+        return dataclasses.replace(fit.result, unit=unit)
     as_choice(model, "model", INTRINSIC_MODELS)
     target = _as_field(field)
     if not isinstance(unit, str) or not unit:
