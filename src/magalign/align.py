@@ -321,6 +321,7 @@ def solve_alignment(
         residual_rms=residual_rms,
         covariance=covariance,
         condition_number=excitation.condition_number,
+        excitation_ratio=excitation.ratio,
         degrees_of_freedom=max(dof, 0),
         unit=unit,
         reference_name=reference_name,

@@ -238,6 +238,11 @@ class Alignment(_ArrayRecord):
         Names of the sensors in the recording, where known.
     warnings : tuple of str
         What the fit found questionable (also emitted as :class:`CalibrationWarning`).
+    excitation_ratio : float or None
+        The coverage figure of the recording for this model: RMS field along the least-seen
+        direction over that along the best-seen one (:mod:`magalign.excitation`); 1 for
+        readings spread evenly over the sphere, below 0.1 a warning, below 0.001 a refusal.
+        None in files written before it was recorded.
     """
 
     TYPE: ClassVar[str] = "alignment"
@@ -256,6 +261,7 @@ class Alignment(_ArrayRecord):
     reference_name: str | None = None
     sensor_name: str | None = None
     warnings: tuple[str, ...] = field(default=())
+    excitation_ratio: float | None = None
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
@@ -282,6 +288,13 @@ class Alignment(_ArrayRecord):
     def euler(self) -> NDArray[np.float64]:
         """``[alpha, beta, gamma]`` (rad, Eq. 1) of the rotation nearest to :attr:`matrix`."""
         return matrix_to_euler(self.matrix)
+
+    @property
+    def euler_stderr_degrees(self) -> NDArray[np.float64] | None:
+        """Standard errors of ``alpha, beta, gamma`` in degrees (rotation model), else None."""
+        if self.model != "rotation" or self.stderr is None:
+            return None
+        return np.rad2deg(self.stderr)
 
     def apply(self, sensor: ArrayLike) -> NDArray[np.float64]:
         """Carry sensor readings into the reference frame: ``matrix @ sensor + offset``.
@@ -317,6 +330,7 @@ class Alignment(_ArrayRecord):
             "degrees_of_freedom": self.degrees_of_freedom,
             "residual_rms": self.residual_rms.tolist(),
             "condition_number": self.condition_number,
+            "excitation_ratio": self.excitation_ratio,
             "parameter_names": list(self.parameter_names),
             "covariance": None if self.covariance is None else self.covariance.tolist(),
             "warnings": list(self.warnings),
@@ -348,6 +362,9 @@ class Alignment(_ArrayRecord):
             reference_name=_typed(document, "reference_name", str, optional=True),
             sensor_name=_typed(document, "sensor_name", str, optional=True),
             warnings=_strings(document, "warnings"),
+            excitation_ratio=None
+            if document.get("excitation_ratio") is None
+            else float(_typed(document, "excitation_ratio", (int, float))),
         )
 
     @classmethod

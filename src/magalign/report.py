@@ -98,7 +98,12 @@ def alignment_summary(
         lines.append(f"  RMS reference − sensor before: ({before}) {unit}")
     after = ", ".join(f"{value:.4g}" for value in alignment.residual_rms)
     lines.append(f"  RMS reference − corrected after: ({after}) {unit}")
-    lines.append(f"  excitation condition number: {alignment.condition_number:.3g} (1 is ideal)")
+    coverage = ""
+    if alignment.excitation_ratio is not None:
+        coverage = f"; coverage {alignment.excitation_ratio:.3f} (least-seen ÷ best-seen direction)"
+    lines.append(
+        f"  excitation condition number: {alignment.condition_number:.3g} (1 is ideal){coverage}"
+    )
     for warning in alignment.warnings:
         lines.append(f"  warning: {warning}")
     return "\n".join(lines)
