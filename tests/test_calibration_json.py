@@ -102,7 +102,15 @@ def test_real_fits_round_trip(fits, key):
     fit = fits[key]
     assert_identical(ma.Alignment.from_json(fit.to_json()), fit)
     if key == "linear-quadratic":
-        assert fit.covariance is None  # the None branch of a real fit
+        assert fit.covariance.shape == (9, 9)  # the paper's method has a covariance too
+
+
+def test_fit_without_covariance_round_trips():
+    sim = ma.simulate(3, noise=1.0, rng=5)  # 3 samples, 3 unknowns per row: no dof left
+    with pytest.warns(ma.CalibrationWarning, match="No degree of freedom"):
+        fit = ma.fit_alignment(sim.reference, sim.sensor)
+    assert fit.covariance is None
+    assert_identical(ma.Alignment.from_json(fit.to_json()), fit)
 
 
 def test_equality_sees_a_one_ulp_change(fit):

@@ -47,6 +47,7 @@ LEAST_SQUARES_CASES = [("linear", "lstsq"), ("affine", "lstsq"), ("rotation", "l
 EIV_CASES = [("linear", "tls"), ("affine", "tls"), ("rotation", "tls")]
 CASES = [
     *[(model, method, FLUXGATE_NOISE_NT) for model, method in LEAST_SQUARES_CASES + EIV_CASES],
+    ("linear", "quadratic", FLUXGATE_NOISE_NT),  # the paper's method, first-order covariance
     *[(model, method, MEMS_NOISE_NT) for model, method in [*EIV_CASES, ("rotation", "lstsq")]],
 ]
 

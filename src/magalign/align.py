@@ -68,6 +68,7 @@ from magalign.eiv import DEFAULT_NOISE_RATIO, as_noise_ratio, solve_total_least_
 from magalign.errors import CalibrationWarning
 from magalign.excitation import assess
 from magalign.moments import AlignmentMoments, accumulate
+from magalign.paper import covariance as paper_covariance
 from magalign.paper import solve_squared_rows
 from magalign.rotation import GIMBAL_LOCK_COS_BETA, euler_rate_matrix, matrix_to_euler
 
@@ -290,6 +291,8 @@ def solve_alignment(
     if method == "quadratic":
         matrix = solve_squared_rows(moments.quadratic, linear.cross[:, :3])
         residual = linear.residual_at(matrix)
+        if dof > 0:
+            covariance = paper_covariance(moments.quadratic, matrix, residual / dof)
     elif model == "rotation":
         # Wahba's solution is also the maximum likelihood of method="tls" (magalign.eiv).
         matrix = _wahba(linear.cross)

@@ -225,8 +225,8 @@ class Alignment(_ArrayRecord):
         residuals independent from sample to sample, zero mean, with one 3×3 covariance
         estimated from the residuals; noise on the sensor enters to first order, which holds
         while it is small against the field. ``None`` where it cannot be estimated: no degree of
-        freedom left, the paper's method (whose spread is measured in the benchmarks instead),
-        or Euler angles at gimbal lock.
+        freedom left, or Euler angles at gimbal lock. For the paper's method it is the
+        first-order (delta-method) covariance of :func:`magalign.paper.covariance`.
     condition_number : float
         Condition number of the excitation (see :mod:`magalign.excitation`): 1 for readings
         spread evenly over the sphere, large where some direction was barely seen.

@@ -522,11 +522,15 @@ class QuadraticMoments:
         ``G₁G₁ᵀ = Σ w b bᵀ`` of the products ``b`` of Eq. 6, shape ``(6, 6)``, nT⁴.
     cross : numpy.ndarray
         ``G₁y = Σ w b yᵀ`` with ``y`` the squared reference components, shape ``(6, 3)``, nT⁴.
+    third : numpy.ndarray
+        ``Σ w b_j b_l b_m``, shape ``(6, 6, 6)``, nT⁶: the third moments of the products, which
+        give the first-order covariance of the estimate (:func:`magalign.paper.covariance`).
     """
 
     count: int
     gram: NDArray[np.float64]
     cross: NDArray[np.float64]
+    third: NDArray[np.float64]
 
     @classmethod
     def from_chunk(
@@ -546,6 +550,7 @@ class QuadraticMoments:
         buffer = np.empty(9 * rows)
         weighted_buffer = np.empty(6 * rows) if weighted else buffer
         normal = np.zeros((6, 9), order="F")  # [Σ w b bᵀ, Σ w b yᵀ]
+        third = np.zeros((6, 6, 6))
         count = 0 if weighted else m
         columns = sensor_columns = weighted_columns = None
         for start, stop in _row_blocks(m):
@@ -567,17 +572,28 @@ class QuadraticMoments:
                 np.multiply(b[:6], block_weights, out=weighted_columns.rows)
                 left = weighted_columns.matrix
             _gemm(1.0, left, columns.matrix, 1.0, normal, trans_a=1)
+            products = b[:6]
+            weighted_products = weighted_columns.rows if weighted else products
+            for index in range(6):
+                third[index] += (weighted_products * products[index]) @ products.T
         gram = normal[:, :6]
-        return cls(count, 0.5 * (gram + gram.T), np.ascontiguousarray(normal[:, 6:]))
+        return cls(count, 0.5 * (gram + gram.T), np.ascontiguousarray(normal[:, 6:]), third)
 
     def is_finite(self) -> bool:
         """Whether every moment is finite."""
-        return bool(np.isfinite(self.gram).all() and np.isfinite(self.cross).all())
+        return bool(
+            np.isfinite(self.gram).all()
+            and np.isfinite(self.cross).all()
+            and np.isfinite(self.third).all()
+        )
 
     def merge(self, other: QuadraticMoments) -> QuadraticMoments:
         """Statistic of both chunks together."""
         return QuadraticMoments(
-            self.count + other.count, self.gram + other.gram, self.cross + other.cross
+            self.count + other.count,
+            self.gram + other.gram,
+            self.cross + other.cross,
+            self.third + other.third,
         )
 
     __add__ = merge

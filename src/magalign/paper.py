@@ -40,7 +40,7 @@ from numpy.typing import NDArray
 from magalign.errors import DegenerateDataError, FitError
 from magalign.moments import QuadraticMoments, solve_normal_equations
 
-__all__ = ["solve_squared_rows"]
+__all__ = ["covariance", "solve_squared_rows"]
 
 # The six products are determined by readings over the sphere with a condition number of about
 # 10 after scaling; beyond 1e12 the solve keeps fewer than four significant digits.
@@ -94,3 +94,85 @@ def solve_squared_rows(
         h = np.sqrt(eigenvalues[-1]) * eigenvectors[:, -1]
         rows[row] = h if h @ cross[row] >= 0.0 else -h
     return rows
+
+
+def _symmetric(a: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The matrix ``A`` of Eq. 6 from ``a = (a1 … a6)``: ``h hᵀ`` for an exact row."""
+    a1, a2, a3, a4, a5, a6 = a
+    return np.array([[a1, a4 / 2, a5 / 2], [a4 / 2, a2, a6 / 2], [a5 / 2, a6 / 2, a3]])
+
+
+def _row_jacobian(h: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``∂h/∂a`` (3, 6) of the rank-1 recovery at ``h``.
+
+    From ``δ(h hᵀ) = δA`` on the rank-1 matrices: ``δh = δA h / |h|² - h (hᵀ δA h) / (2 |h|⁴)``.
+    """
+    norm2 = float(h @ h)
+    columns = []
+    for index in range(6):
+        change = _symmetric(np.eye(6)[index])
+        moved = change @ h
+        columns.append(moved / norm2 - h * (h @ moved) / (2.0 * norm2**2))
+    return np.array(columns).T
+
+
+def covariance(
+    quadratic: QuadraticMoments, matrix: NDArray[np.float64], noise: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    r"""First-order covariance of the paper's estimate of ``H`` (row by row, ``h11 … h33``).
+
+    With :math:`e_i = r_i - H s_i` the residual (covariance :math:`\Sigma`, both sensors'
+    noise included), the squared row equation carries the error
+    :math:`y_{ik} - a_k^T b_i \approx 2 (h_k \cdot s_i) e_{ik}`, so that, with
+    :math:`G = \sum w b b^T`,
+
+    .. math::
+
+        \operatorname{Cov}(a_k, a_l) = 4 \Sigma_{kl}\, G^{-1}
+            \Big[\sum_i w_i\, b_i b_i^T (h_k \cdot s_i)(h_l \cdot s_i)\Big] G^{-1},
+
+    in which :math:`(h_k \cdot s)(h_l \cdot s) = \sum_m c_{klm} b_m` is linear in the products,
+    so the bracket needs only the third moments of :math:`b`. The row follows by the Jacobian
+    of its rank-1 recovery (:func:`_row_jacobian`). The heteroscedastic weight
+    :math:`(h_k \cdot s)^2` is why the estimator is less efficient than direct least squares.
+
+    Parameters
+    ----------
+    quadratic : QuadraticMoments
+        The moments of the fit.
+    matrix : numpy.ndarray
+        The estimate ``H`` (3, 3).
+    noise : numpy.ndarray
+        Residual covariance ``Σ`` (3, 3) per sample, nT².
+
+    Returns
+    -------
+    numpy.ndarray
+        (9, 9), in the order of ``PARAMETER_NAMES["linear"]``.
+    """
+    inverse = np.linalg.inv(quadratic.gram)
+    # (h_k·s)(h_l·s) = sᵀ h_k h_lᵀ s = Σ_m c_m b_m, with b = (x², y², z², xy, xz, yz).
+    rows = []
+    for k in range(3):
+        for l in range(3):  # noqa: E741 - the paper's row indices
+            outer = np.outer(matrix[k], matrix[l])
+            c = np.array(
+                [
+                    outer[0, 0],
+                    outer[1, 1],
+                    outer[2, 2],
+                    outer[0, 1] + outer[1, 0],
+                    outer[0, 2] + outer[2, 0],
+                    outer[1, 2] + outer[2, 1],
+                ]
+            )
+            rows.append(np.tensordot(c, quadratic.third, axes=(0, 0)))
+    bracket = np.array(rows).reshape(3, 3, 6, 6)
+    jacobians = [_row_jacobian(matrix[k]) for k in range(3)]
+    result = np.empty((9, 9))
+    for k in range(3):
+        for l in range(3):  # noqa: E741
+            coefficients = 4.0 * noise[k, l] * inverse @ bracket[k, l] @ inverse
+            block = jacobians[k] @ coefficients @ jacobians[l].T
+            result[3 * k : 3 * k + 3, 3 * l : 3 * l + 3] = block
+    return 0.5 * (result + result.T)
