@@ -259,6 +259,32 @@ def _add_fit(commands: argparse._SubParsersAction) -> None:
     )
     command.add_argument("--date", metavar="YYYY-MM-DD", help="the date for --location")
     command.add_argument(
+        "--robust",
+        choices=("huber", "tukey"),
+        help="fit with a robust loss, so that spikes do not move the estimate; reports the "
+        "outliers; reads the two sensors into memory",
+    )
+    command.add_argument(
+        "--fit-delay",
+        action="store_true",
+        help="estimate a constant delay of the sensor behind the reference jointly with the "
+        "alignment (rows must be evenly sampled at --rate); reads the two sensors into memory",
+    )
+    command.add_argument(
+        "--rate",
+        type=float,
+        default=1.0,
+        metavar="HZ",
+        help="sample rate for --fit-delay, to give the delay in seconds (default: %(default)s)",
+    )
+    command.add_argument(
+        "--max-delay",
+        type=float,
+        default=5.0,
+        metavar="N",
+        help="largest delay --fit-delay searches, in samples (default: %(default)s)",
+    )
+    command.add_argument(
         "--model",
         choices=MODELS,
         default=None,
@@ -458,6 +484,8 @@ def _run_fit(arguments: argparse.Namespace) -> int:
         raise ValueError(
             "`fit` needs --reference and --sensor (or --array to calibrate every sensor)."
         )
+    if arguments.robust or arguments.fit_delay:
+        return _run_fit_in_memory(arguments)
     progress = ProgressLine("fit", enabled=not arguments.quiet)
     try:
         alignment, report = fit_file(
@@ -492,6 +520,96 @@ def _run_fit(arguments: argparse.Namespace) -> int:
                 residual_rms_before=report.residual_rms_before,
             )
         )
+        print(f"wrote {arguments.out}")
+    return EXIT_OK
+
+
+def _run_fit_in_memory(arguments: argparse.Namespace) -> int:
+    """``fit --robust`` and ``fit --fit-delay``: several passes, over the two sensors in memory."""
+    import dataclasses
+    import json
+
+    import numpy as np
+
+    from magalign.calibration import save
+    from magalign.io.recording import read_sensors
+    from magalign.report import alignment_summary
+
+    if arguments.robust and arguments.fit_delay:
+        raise ValueError("Give --robust or --fit-delay, not both.")
+    if arguments.method != "lstsq":
+        raise ValueError("`--robust` and `--fit-delay` refit by least squares; drop --method.")
+    if not arguments.rate > 0.0:
+        raise ValueError("`--rate` must be positive (samples per second).")
+    recording = read_sensors(
+        arguments.data,
+        sensors=_columns(arguments) or [arguments.reference, arguments.sensor],
+        unit=arguments.unit,
+        skip_rows=arguments.skip_rows,
+    )
+    if arguments.reference == arguments.sensor:
+        raise ValueError("`--reference` and `--sensor` name the same sensor; name two.")
+    reference = recording.sensors[arguments.reference]
+    sensor = recording.sensors[arguments.sensor]
+    valid = np.isfinite(reference).all(axis=1) & np.isfinite(sensor).all(axis=1)
+    extra: dict[str, object] = {}
+    if arguments.fit_delay:
+        from magalign.timing import fit_delay
+
+        if not valid.all():
+            raise ValueError(
+                f"`--fit-delay` needs evenly sampled rows; {int((~valid).sum())} have missing "
+                "or non-finite values: fill or cut them first."
+            )
+        delay = fit_delay(
+            reference,
+            sensor,
+            rate_hz=arguments.rate,
+            model=arguments.model or "rotation",
+            max_delay_samples=arguments.max_delay,
+        )
+        alignment = delay.alignment
+        extra = {
+            "delay_samples": delay.delay_samples,
+            "delay_seconds": delay.delay_seconds,
+            "delay_stderr_samples": delay.stderr_samples,
+        }
+        note = (
+            f"  delay of the sensor: {delay.delay_samples:+.5f} ± {delay.stderr_samples:.1e} "
+            f"samples ({delay.delay_seconds:+.3e} s at {arguments.rate:g} Hz); the calibration "
+            "holds the alignment at that delay (apply does not shift rows)"
+        )
+    else:
+        from magalign.robust import fit_alignment_robust
+
+        robust = fit_alignment_robust(
+            reference[valid],
+            sensor[valid],
+            model=arguments.model or "linear",
+            loss=arguments.robust,
+        )
+        alignment = robust.result
+        extra = {"outliers": int(robust.outliers.sum()), "robust_iterations": robust.iterations}
+        note = (
+            f"  robust {arguments.robust} fit: {int(robust.outliers.sum())} samples judged "
+            f"outliers, {robust.iterations} reweighted passes"
+        )
+    alignment = dataclasses.replace(
+        alignment,
+        unit=recording.field_unit,
+        reference_name=arguments.reference,
+        sensor_name=arguments.sensor,
+    )
+    save(alignment, arguments.out)
+    skipped = int((~valid).sum())
+    if arguments.output == "json":
+        document = alignment.to_dict()
+        document["rows"] = {"read": len(valid), "used": int(valid.sum()), "skipped": skipped}
+        document.update(extra)
+        print(json.dumps(document, indent=2))
+    else:
+        print(alignment_summary(alignment, rows_read=len(valid), rows_skipped=skipped))
+        print(note)
         print(f"wrote {arguments.out}")
     return EXIT_OK
 

@@ -1,0 +1,106 @@
+"""``magalign fit --robust`` and ``--fit-delay`` from the command line."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+
+import magalign as ma
+from magalign.cli import main
+from magalign.io.files import write_columns
+
+
+def write_pair(path, reference, sensor):
+    write_columns(
+        path,
+        {
+            f"{name}_{axis}": values[:, index]
+            for name, values in (("a", reference), ("b", sensor))
+            for index, axis in enumerate("xyz")
+        },
+    )
+
+
+def test_fit_delay_recovers_the_injected_delay(tmp_path, capsys):
+    sim = ma.simulate_turning(3000, rate_hz=100.0, delay_samples=0.3, noise=1.0, rng=3)
+    data = tmp_path / "turn.csv"
+    write_pair(data, sim.reference, sim.sensor)
+    assert (
+        main(
+            [
+                "fit",
+                str(data),
+                "--reference",
+                "a",
+                "--sensor",
+                "b",
+                "--fit-delay",
+                "--rate",
+                "100",
+                "-o",
+                str(tmp_path / "cal.json"),
+                "--output",
+                "json",
+            ]
+        )
+        == 0
+    )
+    report = json.loads(capsys.readouterr().out)
+    assert abs(report["delay_samples"] - 0.3) < 4 * report["delay_stderr_samples"]
+    assert report["delay_seconds"] == report["delay_samples"] / 100.0
+    assert ma.load(tmp_path / "cal.json").sensor_name == "b"
+
+
+def test_fit_robust_reports_the_spikes(tmp_path, capsys):
+    sim = ma.simulate(2000, misalignment=[0.01, 0.0, 0.0], noise=1.0, rng=4)
+    reference = sim.reference.copy()
+    reference[::20] += 1000.0  # 5 % spikes, all the same way: Huber would keep a small bias
+    data = tmp_path / "spiky.parquet"
+    write_pair(data, reference, sim.sensor)
+    cal = tmp_path / "cal.json"
+    assert (
+        main(
+            [
+                "fit",
+                str(data),
+                "--reference",
+                "a",
+                "--sensor",
+                "b",
+                "--robust",
+                "tukey",
+                "--model",
+                "rotation",
+                "-o",
+                str(cal),
+            ]
+        )
+        == 0
+    )
+    judged = re.search(r"(\d+) samples judged outliers", capsys.readouterr().out)
+    # Every one of the 100 spikes, and a clean sample beyond 4.7 sigma once in ~10,000.
+    assert judged is not None
+    assert 100 <= int(judged.group(1)) <= 102
+    fit = ma.load(cal)
+    assert np.all(np.abs(fit.euler - [0.01, 0.0, 0.0]) < 5 * fit.stderr)
+    assert (
+        main(
+            [
+                "fit",
+                str(data),
+                "--reference",
+                "a",
+                "--sensor",
+                "b",
+                "--robust",
+                "huber",
+                "--fit-delay",
+                "-o",
+                str(tmp_path / "x.json"),
+            ]
+        )
+        == 2
+    )
+    assert "not both" in capsys.readouterr().err
