@@ -104,3 +104,58 @@ def test_fit_robust_reports_the_spikes(tmp_path, capsys):
         == 2
     )
     assert "not both" in capsys.readouterr().err
+
+
+def test_sensor_with_its_own_clock_is_resampled_before_the_fit(tmp_path, capsys):
+    sim = ma.simulate_turning(2000, rate_hz=100.0, delay_samples=0.4, noise=0.5, rng=5)
+    times = np.arange(2000) / 100.0
+    columns = {"t_ref": times, "t_mag": times + 0.004}  # the sensor read 0.4 samples later
+    for name, values in (("a", sim.reference), ("b", sim.sensor)):
+        for index, axis in enumerate("xyz"):
+            columns[f"{name}_{axis}"] = values[:, index]
+    data = tmp_path / "clocks.parquet"
+    write_columns(data, columns)
+    plain, fixed = tmp_path / "plain.json", tmp_path / "fixed.json"
+    assert (
+        main(
+            [
+                "fit",
+                str(data),
+                "--reference",
+                "a",
+                "--sensor",
+                "b",
+                "--model",
+                "rotation",
+                "-o",
+                str(plain),
+            ]
+        )
+        == 0
+    )
+    assert (
+        main(
+            [
+                "fit",
+                str(data),
+                "--reference",
+                "a",
+                "--sensor",
+                "b",
+                "--model",
+                "rotation",
+                "--time",
+                "t_ref",
+                "--sensor-time",
+                "t_mag",
+                "-o",
+                str(fixed),
+            ]
+        )
+        == 0
+    )
+    out = capsys.readouterr().out
+    assert "1 skipped" in out  # the last reference instant lies beyond the sensor's span
+    # The lag made the turning pair look misaligned; resampled, the residual is the noise.
+    assert ma.load(plain).residual_rms.max() > 10 * ma.load(fixed).residual_rms.max()
+    assert ma.load(fixed).residual_rms.max() < 1.0

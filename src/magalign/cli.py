@@ -271,6 +271,18 @@ def _add_fit(commands: argparse._SubParsersAction) -> None:
         "alignment (rows must be evenly sampled at --rate); reads the two sensors into memory",
     )
     command.add_argument(
+        "--time",
+        metavar="COL",
+        help="with --sensor-time: the reference's time column, seconds",
+    )
+    command.add_argument(
+        "--sensor-time",
+        metavar="COL",
+        help="the sensor's own time column, seconds: its readings are resampled onto the "
+        "reference's instants (--time) by cubic spline before the fit; rows outside the "
+        "sensor's span are skipped and counted; reads the two sensors into memory",
+    )
+    command.add_argument(
         "--rate",
         type=float,
         default=1.0,
@@ -484,7 +496,7 @@ def _run_fit(arguments: argparse.Namespace) -> int:
         raise ValueError(
             "`fit` needs --reference and --sensor (or --array to calibrate every sensor)."
         )
-    if arguments.robust or arguments.fit_delay:
+    if arguments.robust or arguments.fit_delay or arguments.sensor_time or arguments.time:
         return _run_fit_in_memory(arguments)
     progress = ProgressLine("fit", enabled=not arguments.quiet)
     try:
@@ -524,8 +536,27 @@ def _run_fit(arguments: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _time_columns(recording: object, names: list[str]) -> list[object]:
+    """The named time columns of a recording as float64 arrays, seconds."""
+    import numpy as np
+
+    from magalign.io.tables import numeric_columns
+
+    result = []
+    for name in names:
+        if name == recording.time_column:
+            result.append(np.asarray(recording.time, dtype=np.float64))
+        elif name in recording.others.column_names:
+            result.append(numeric_columns(recording.others, [name])[:, 0])
+        else:
+            columns = [recording.time_column, *recording.others.column_names]
+            found = ", ".join(str(column) for column in columns if column)
+            raise ValueError(f"No time column {name!r} in the data; found {found}.")
+    return result
+
+
 def _run_fit_in_memory(arguments: argparse.Namespace) -> int:
-    """``fit --robust`` and ``fit --fit-delay``: several passes, over the two sensors in memory."""
+    """``fit --robust``, ``--fit-delay``, ``--sensor-time``: the two sensors in memory."""
     import dataclasses
     import json
 
@@ -537,6 +568,8 @@ def _run_fit_in_memory(arguments: argparse.Namespace) -> int:
 
     if arguments.robust and arguments.fit_delay:
         raise ValueError("Give --robust or --fit-delay, not both.")
+    if arguments.fit_delay and arguments.sensor_time:
+        raise ValueError("`--fit-delay` fits a constant lag on one time base; drop --sensor-time.")
     if arguments.method != "lstsq":
         raise ValueError("`--robust` and `--fit-delay` refit by least squares; drop --method.")
     if not arguments.rate > 0.0:
@@ -551,6 +584,14 @@ def _run_fit_in_memory(arguments: argparse.Namespace) -> int:
         raise ValueError("`--reference` and `--sensor` name the same sensor; name two.")
     reference = recording.sensors[arguments.reference]
     sensor = recording.sensors[arguments.sensor]
+    if (arguments.time is None) != (arguments.sensor_time is None):
+        raise ValueError("`--time` and `--sensor-time` go together: the two sensors' clocks.")
+    if arguments.sensor_time is not None:
+        from magalign.timing import resample
+
+        clocks = _time_columns(recording, [arguments.time, arguments.sensor_time])
+        # Onto the reference's instants; outside the sensor's span: NaN, skipped below.
+        sensor = resample(clocks[1], sensor, clocks[0], outside="nan")
     valid = np.isfinite(reference).all(axis=1) & np.isfinite(sensor).all(axis=1)
     extra: dict[str, object] = {}
     if arguments.fit_delay:
@@ -579,6 +620,13 @@ def _run_fit_in_memory(arguments: argparse.Namespace) -> int:
             f"samples ({delay.delay_seconds:+.3e} s at {arguments.rate:g} Hz); the calibration "
             "holds the alignment at that delay (apply does not shift rows)"
         )
+    elif arguments.robust is None:
+        from magalign.align import fit_alignment
+
+        alignment = fit_alignment(
+            reference[valid], sensor[valid], model=arguments.model or "linear"
+        )
+        note = f"  {arguments.sensor!r} resampled onto the instants of {arguments.reference!r}"
     else:
         from magalign.robust import fit_alignment_robust
 
