@@ -256,6 +256,13 @@ def _linear_sums(
     weighted_buffer = None if weights is None else np.empty(size)
     sums = np.zeros((first + 6, 6), order="F")
     block_sums = np.zeros_like(sums)
+    flat_block_sums = block_sums.reshape(-1, order="F")  # a view: block_sums is F-ordered
+    traces = np.zeros((2, sums.size))  # selectors of the diagonals of E and of Σ w s sᵀ
+    rows = sums.shape[0]
+    for index in range(3):
+        traces[0, (3 + index) * rows + k + index] = 1.0  # E[index, index] at (k + i, 3 + i)
+        traces[1, index * rows + first + index] = 1.0  # Σ w s sᵀ at (first + i, i)
+    residual_trace = 0.0
     count, weight = 0, 0.0
     coefficients = None if anchor is None else _residual_map(anchor, first)
     block = None
@@ -283,8 +290,14 @@ def _linear_sums(
             coefficients = _residual_map(anchor, first)
         _gemm(-1.0, block.regressors, coefficients, 1.0, block.residuals)
         _block_products(block, block_weights, block_sums)
-        level = _residual_level(sums[k:, 3:], weight) if weight > 0.0 else residual_level
-        if level is not None and _anchor_is_poor(block_sums, first, block_weight, level):
+        # trace(E) and trace(Σ w s sᵀ) of the block in one small product (np.trace thrice per
+        # block cost a tenth of the whole fit).
+        block_trace, field_trace = traces @ flat_block_sums
+        level = residual_trace / weight if weight > 0.0 else residual_level
+        if level is not None and (
+            block_trace
+            > POOR_ANCHOR_RATIO * level * block_weight + _EXACT_RESIDUAL_FRACTION * field_trace
+        ):
             # Move the anchor to the solution of everything so far, this block included, and
             # correct this block's residuals before they are squared: e ← e - Δ x.
             total_gram, total_regressor = _regression_blocks(
@@ -296,7 +309,10 @@ def _linear_sums(
             coefficients = _residual_map(anchor, first)
             _gemm(-1.0, block.regressors, _residual_map(delta, first), 1.0, block.residuals)
             _block_products(block, block_weights, block_sums)
+            residual_trace = float(np.trace(sums[k:, 3:]))
+            block_trace = traces[0] @ flat_block_sums
         sums += block_sums
+        residual_trace += block_trace
         weight += block_weight
         count += stop - start if block_weights is None else int(np.count_nonzero(block_weights))
     if anchor is None:  # no rows with weight at all
@@ -311,16 +327,6 @@ def _block_products(
     if weights is not None:
         block.weigh(weights)
     _gemm(1.0, block.left, block.products, 0.0, out, trans_a=1)
-
-
-def _anchor_is_poor(
-    block_sums: NDArray[np.float64], first: int, block_weight: float, level: float
-) -> bool:
-    """Whether one block's residuals are far above ``level`` (see :data:`POOR_ANCHOR_RATIO`)."""
-    k = first + 3
-    field_square = float(np.trace(block_sums[first:k, :3])) / block_weight
-    block_level = _residual_level(block_sums[k:, 3:], block_weight)
-    return block_level > POOR_ANCHOR_RATIO * level + _EXACT_RESIDUAL_FRACTION * field_square
 
 
 def _residual_map(anchor: NDArray[np.float64], first: int) -> NDArray[np.float64]:
