@@ -28,7 +28,13 @@ from numpy.typing import ArrayLike, NDArray
 from magalign._validation import as_vectors
 from magalign._version import __version__
 from magalign.align import fit_alignment
-from magalign.calibration import Alignment, Intrinsic, read_document, register
+from magalign.calibration import (
+    Alignment,
+    CalibrationDocument,
+    Intrinsic,
+    read_document,
+    register,
+)
 from magalign.errors import CalibrationWarning
 from magalign.intrinsic import fit_intrinsic
 
@@ -37,7 +43,7 @@ __all__ = ["ArrayCalibration", "fit_array"]
 
 @register
 @dataclass(frozen=True, eq=False)
-class ArrayCalibration:
+class ArrayCalibration(CalibrationDocument):
     """The calibration of a whole array: per-sensor intrinsic fits and alignments.
 
     Attributes
@@ -104,10 +110,6 @@ class ArrayCalibration:
             "alignments": {name: value.to_dict() for name, value in self.alignments.items()},
         }
 
-    def to_json(self) -> str:
-        """The calibration as a JSON document."""
-        return json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
-
     @classmethod
     def from_dict(cls, document: dict[str, Any]) -> ArrayCalibration:
         """Rebuild from :meth:`to_dict`'s output, checking every part."""
@@ -133,11 +135,6 @@ class ArrayCalibration:
             for name, value in document.get("positions", {}).items()
         }
         return cls(reference, intrinsics, alignments, positions)
-
-    @classmethod
-    def from_json(cls, text: str) -> ArrayCalibration:
-        """Read a document written by :meth:`to_json`."""
-        return cls.from_dict(read_document(text, expected_type=cls.TYPE))
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, ArrayCalibration):

@@ -16,7 +16,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Protocol
+from typing import Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -61,17 +61,6 @@ matrix's independent entries (upper triangle row by row; the diagonal; the one g
 
 INTRINSIC_MODELS = tuple(INTRINSIC_PARAMETER_NAMES)
 """Intrinsic models: symmetric matrix (9 parameters), diagonal (6), multiple of identity (4)."""
-
-
-class Serialisable(Protocol):
-    """What :func:`save` and :func:`load` need of a calibration type."""
-
-    TYPE: ClassVar[str]
-    FORMAT_VERSION: ClassVar[int]
-
-    def to_json(self) -> str:
-        """The object as a JSON document."""
-        ...
 
 
 _TYPES: dict[str, Any] = {}
@@ -179,7 +168,35 @@ def _same(first: Any, second: Any) -> bool:
     return bool(first == second)
 
 
-class _ArrayRecord:
+class CalibrationDocument:
+    """What every calibration type shares: its JSON text, written and read.
+
+    Subclasses define ``TYPE``, ``FORMAT_VERSION``, ``to_dict`` and ``from_dict``.
+    """
+
+    TYPE: ClassVar[str]
+    FORMAT_VERSION: ClassVar[int]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as plain JSON-ready values, with ``type`` and ``format_version``."""
+        raise NotImplementedError
+
+    @classmethod
+    def from_dict(cls, document: dict[str, Any]) -> Any:
+        """Rebuild from :meth:`to_dict`'s output, checking every field."""
+        raise NotImplementedError
+
+    def to_json(self) -> str:
+        """The calibration as a JSON document (floats written exactly, by their shortest repr)."""
+        return json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
+
+    @classmethod
+    def from_json(cls, text: str) -> Any:
+        """Read a calibration written by :meth:`to_json`; refuse other types and versions."""
+        return cls.from_dict(read_document(text, expected_type=cls.TYPE))
+
+
+class _ArrayRecord(CalibrationDocument):
     """Equality of dataclasses that hold arrays: field by field, arrays compared exactly."""
 
     def __eq__(self, other: object) -> bool:
@@ -336,10 +353,6 @@ class Alignment(_ArrayRecord):
             "warnings": list(self.warnings),
         }
 
-    def to_json(self) -> str:
-        """The calibration as a JSON document (floats written exactly, by their shortest repr)."""
-        return json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
-
     @classmethod
     def from_dict(cls, document: dict[str, Any]) -> Alignment:
         """Rebuild from :meth:`to_dict`'s output, checking every field."""
@@ -366,11 +379,6 @@ class Alignment(_ArrayRecord):
             if document.get("excitation_ratio") is None
             else float(_typed(document, "excitation_ratio", (int, float))),
         )
-
-    @classmethod
-    def from_json(cls, text: str) -> Alignment:
-        """Read a calibration written by :meth:`to_json`; refuse other types and versions."""
-        return cls.from_dict(read_document(text, expected_type=cls.TYPE))
 
 
 def _model_matrix(document: dict[str, Any], model: str) -> NDArray[np.float64]:
@@ -536,10 +544,6 @@ class Intrinsic(_ArrayRecord):
             "warnings": list(self.warnings),
         }
 
-    def to_json(self) -> str:
-        """The calibration as a JSON document (floats written exactly, by their shortest repr)."""
-        return json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
-
     @classmethod
     def from_dict(cls, document: dict[str, Any]) -> Intrinsic:
         """Rebuild from :meth:`to_dict`'s output, checking every field."""
@@ -568,13 +572,8 @@ class Intrinsic(_ArrayRecord):
             warnings=_strings(document, "warnings"),
         )
 
-    @classmethod
-    def from_json(cls, text: str) -> Intrinsic:
-        """Read a calibration written by :meth:`to_json`; refuse other types and versions."""
-        return cls.from_dict(read_document(text, expected_type=cls.TYPE))
 
-
-def save(calibration: Serialisable, path: str | os.PathLike[str]) -> None:
+def save(calibration: CalibrationDocument, path: str | os.PathLike[str]) -> None:
     """Write a calibration object to ``path`` as JSON, atomically.
 
     Parameters
