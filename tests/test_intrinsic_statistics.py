@@ -19,7 +19,7 @@ from scipy.linalg import polar
 import magalign as ma
 
 FIELD_NT = 50_000.0
-TRIALS = {"ellipsoid": 1000, "diagonal": 300, "sphere": 300}
+TRIALS = {"ellipsoid": 1000, "diagonal": 500, "sphere": 500}
 N_SAMPLES = 400
 NOISE_NT = 1.0
 SEED = 20_250_301
