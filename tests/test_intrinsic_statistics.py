@@ -28,7 +28,7 @@ SEED = 20_250_301
 # stderr is estimated from ~400 residuals, which widens the tails by well under 1%): with a
 # two-sided false-failure rate of 1e-6 per parameter (19 parameters: 1.9e-5 for the file) the
 # observed RMS error over the reported stderr must lie within these bounds, about [0.86, 1.16]
-# for 1000 trials and [0.80, 1.21] for 500.
+# for 1000 trials, and wider for the 500 trials of the sphere and diagonal models.
 PER_PARAMETER_FALSE_FAILURE = 1e-6
 # The mean error of each parameter (bias) within this many standard errors of the mean: the
 # two-sided normal quantile at the same rate (4.89).
