@@ -100,3 +100,39 @@ def as_count(value: int, name: str, *, minimum: int = 1) -> int:
     if value < minimum:
         raise ValueError(f"Expected `{name}` to be at least {minimum}, got {value}.")
     return int(value)
+
+
+def as_times(value: ArrayLike, name: str) -> NDArray[np.float64]:
+    """``value`` as a finite float64 array of shape ``(N,)``."""
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"Expected `{name}` to be numeric times of shape (N,): {error}.") from None
+    if array.ndim != 1:
+        raise ValueError(f"Expected `{name}` to have shape (N,), got {array.shape}.")
+    require_finite(array, name)
+    return array
+
+
+def require_increasing(times: NDArray[np.float64], name: str) -> None:
+    """Refuse times that repeat or go back, naming the first offending sample."""
+    steps = np.diff(times)
+    if (steps <= 0.0).any():
+        first = int(np.argmax(steps <= 0.0)) + 1
+        raise ValueError(
+            f"Expected `{name}` to be strictly increasing; sample {first} "
+            f"(t={float(times[first])!r}) is not after sample {first - 1} "
+            f"(t={float(times[first - 1])!r}). Sort the rows or drop "
+            "repeated time stamps first."
+        )
+
+
+def as_positive(value: float, name: str, what: str) -> float:
+    """``value`` as a finite float above zero; ``what`` describes it in the message."""
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"Expected `{name}` to be {what}, got {value!r}.") from None
+    if not (np.isfinite(number) and number > 0.0):
+        raise ValueError(f"Expected `{name}` to be {what}, got {value!r}.")
+    return number

@@ -113,7 +113,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import CubicSpline
 
-from magalign._validation import as_choice, as_vectors, require_finite, require_same_rows
+from magalign._validation import (
+    as_choice,
+    as_positive,
+    as_times,
+    as_vectors,
+    require_increasing,
+    require_same_rows,
+)
 from magalign.align import MODELS, fit_alignment
 from magalign.calibration import Alignment
 from magalign.errors import CalibrationWarning, DegenerateDataError
@@ -182,41 +189,6 @@ _GENERATORS = np.array(
 )
 
 
-def _as_times(value: ArrayLike, name: str) -> NDArray[np.float64]:
-    """``value`` as a finite float64 array of shape ``(N,)``."""
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"Expected `{name}` to be numeric times of shape (N,): {error}.") from None
-    if array.ndim != 1:
-        raise ValueError(f"Expected `{name}` to have shape (N,), got {array.shape}.")
-    require_finite(array, name)
-    return array
-
-
-def _require_increasing(times: NDArray[np.float64], name: str) -> None:
-    """Refuse times that repeat or go back, naming the first offending sample."""
-    steps = np.diff(times)
-    if (steps <= 0.0).any():
-        first = int(np.argmax(steps <= 0.0)) + 1
-        raise ValueError(
-            f"Expected `{name}` to be strictly increasing; sample {first} "
-            f"(t={float(times[first])!r}) is not after sample {first - 1} "
-            f"(t={float(times[first - 1])!r}). Sort the rows or drop "
-            "repeated time stamps first."
-        )
-
-
-def _as_positive(value: float, name: str, what: str) -> float:
-    try:
-        number = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"Expected `{name}` to be {what}, got {value!r}.") from None
-    if not (np.isfinite(number) and number > 0.0):
-        raise ValueError(f"Expected `{name}` to be {what}, got {value!r}.")
-    return number
-
-
 def _spline(times: NDArray[np.float64], values: NDArray[np.float64]) -> CubicSpline:
     """The interpolant of the module: not-a-knot cubic spline per component, no extrapolation."""
     return CubicSpline(times, values, axis=0, bc_type="not-a-knot", extrapolate=False)
@@ -269,16 +241,16 @@ def resample(
     True
     """
     as_choice(outside, "outside", OUTSIDE)
-    sample_times = _as_times(times, "times")
+    sample_times = as_times(times, "times")
     readings = as_vectors(values, "values")
     require_same_rows(sample_times, readings, ("times", "values"))
-    targets = _as_times(onto, "onto")
+    targets = as_times(onto, "onto")
     if sample_times.size < _MINIMUM_SPLINE_SAMPLES:
         raise ValueError(
             f"Resampling needs at least {_MINIMUM_SPLINE_SAMPLES} samples for a cubic spline, "
             f"got {sample_times.size}."
         )
-    _require_increasing(sample_times, "times")
+    require_increasing(sample_times, "times")
     beyond = (targets < sample_times[0]) | (targets > sample_times[-1])
     if outside == "raise" and beyond.any():
         first = int(np.argmax(beyond))
@@ -424,8 +396,8 @@ def fit_delay(
     reference_array = as_vectors(reference, "reference")
     sensor_array = as_vectors(sensor, "sensor")
     require_same_rows(reference_array, sensor_array, ("reference", "sensor"))
-    rate = _as_positive(rate_hz, "rate_hz", "a sampling rate > 0 in Hz")
-    limit = _as_positive(max_delay_samples, "max_delay_samples", "a number of samples > 0")
+    rate = as_positive(rate_hz, "rate_hz", "a sampling rate > 0 in Hz")
+    limit = as_positive(max_delay_samples, "max_delay_samples", "a number of samples > 0")
     count = reference_array.shape[0]
     margin = int(np.ceil(limit)) + 1
     if count - 2 * margin < _MINIMUM_DELAY_ROWS:
