@@ -127,23 +127,20 @@ def test_array_input_errors_are_clear():
 
 def test_array_from_the_command_line(tmp_path, capsys):
     from magalign.cli import main
-    from magalign.io.files import write_columns
+    from magalign.io.files import write_sensors
 
     pq = pytest.importorskip("pyarrow.parquet")
     sim = simulate_array(3000, sensors=4, noise=0.3, rng=50)
     columns = {"t": np.arange(3000) / 100.0}
-    for name, values in sim.readings.items():
-        for index, axis in enumerate("xyz"):
-            columns[f"{name}_{axis}"] = values[:, index]
     data, cal, out = tmp_path / "raw.csv", tmp_path / "array.json", tmp_path / "out.parquet"
-    write_columns(data, columns)
+    write_sensors(data, sim.readings, extra=columns)
     assert main(["fit", str(data), "--array", "--field", str(FIELD_NT), "-o", str(cal)]) == 0
     summary = capsys.readouterr().out
     for name in sim.readings:
         assert f"  {name} " in summary  # one row per sensor
     assert main(["apply", str(data), "-c", str(cal), "-o", str(out)]) == 0
     table = pq.read_table(out)
-    assert table.column_names == list(columns)
+    assert table.column_names == ["t", *(f"{n}_{a}" for n in sim.readings for a in "xyz")]
     corrected = {
         name: np.column_stack([table.column(f"{name}_{axis}").to_numpy() for axis in "xyz"])
         for name in sim.readings

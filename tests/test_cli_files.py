@@ -14,6 +14,7 @@ import pytest
 
 import magalign as ma
 from magalign.cli import main
+from magalign.io.columns import convention_columns
 from magalign.io.files import apply_file, fit_file, write_columns
 
 pa = pytest.importorskip("pyarrow")
@@ -159,10 +160,8 @@ def test_python_api_round_trip(tmp_path):
 
 def make_recording_with_gaps(tmp_path):
     sim = ma.simulate(300, misalignment=[0.01, 0.0, 0.0], noise=0.5, rng=5)
-    columns = {"t": np.arange(300.0)}
-    for name, values in (("a", sim.reference), ("b", sim.sensor)):
-        for axis, component in zip("xyz", values.T, strict=True):
-            columns[f"{name}_{axis}"] = component.copy()
+    readings = {"a": sim.reference.copy(), "b": sim.sensor.copy()}
+    columns = {"t": np.arange(300.0), **convention_columns(readings)}
     columns["b_y"][[10, 20]] = np.nan
     columns["a_z"][30] = np.inf
     data = tmp_path / "gaps.parquet"
@@ -226,11 +225,7 @@ def test_outputs_are_never_overwritten_without_force(tmp_path, capsys):
 
 def test_unit_of_the_calibration_is_converted_or_refused(tmp_path, capsys):
     sim = ma.simulate(400, misalignment=[0.0, 0.01, 0.0], offset=[100.0, 0.0, 0.0], rng=6)
-    micro = {
-        f"{name}_{axis}": values[:, index] / 1e3
-        for name, values in (("a", sim.reference), ("b", sim.sensor))
-        for index, axis in enumerate("xyz")
-    }
+    micro = convention_columns({"a": sim.reference / 1e3, "b": sim.sensor / 1e3})
     data_ut, data_nt = tmp_path / "ut.csv", tmp_path / "nt.csv"
     write_columns(data_ut, micro)
     write_columns(data_nt, {name: values * 1e3 for name, values in micro.items()})

@@ -9,18 +9,11 @@ import numpy as np
 
 import magalign as ma
 from magalign.cli import main
-from magalign.io.files import write_columns
+from magalign.io.files import write_sensors
 
 
-def write_pair(path, reference, sensor):
-    write_columns(
-        path,
-        {
-            f"{name}_{axis}": values[:, index]
-            for name, values in (("a", reference), ("b", sensor))
-            for index, axis in enumerate("xyz")
-        },
-    )
+def write_pair(path, reference, sensor, **extra):
+    write_sensors(path, {"a": reference, "b": sensor}, extra=extra)
 
 
 def test_fit_delay_recovers_the_injected_delay(tmp_path, capsys):
@@ -109,12 +102,9 @@ def test_fit_robust_reports_the_spikes(tmp_path, capsys):
 def test_sensor_with_its_own_clock_is_resampled_before_the_fit(tmp_path, capsys):
     sim = ma.simulate_turning(2000, rate_hz=100.0, delay_samples=0.4, noise=0.5, rng=5)
     times = np.arange(2000) / 100.0
-    columns = {"t_ref": times, "t_mag": times + 0.004}  # the sensor read 0.4 samples later
-    for name, values in (("a", sim.reference), ("b", sim.sensor)):
-        for index, axis in enumerate("xyz"):
-            columns[f"{name}_{axis}"] = values[:, index]
     data = tmp_path / "clocks.parquet"
-    write_columns(data, columns)
+    # The sensor read 0.4 samples (4 ms) after the reference.
+    write_pair(data, sim.reference, sim.sensor, t_ref=times, t_mag=times + 0.004)
     plain, fixed = tmp_path / "plain.json", tmp_path / "fixed.json"
     assert (
         main(

@@ -7,7 +7,7 @@ import pytest
 
 from magalign.cli import main
 from magalign.geomagnetic import field_magnitude
-from magalign.io.files import write_columns
+from magalign.io.files import write_sensors
 from magalign.simulation import simulate_array
 
 pytest.importorskip("ppigrf")
@@ -45,13 +45,8 @@ def test_bad_location_or_date_is_refused(arguments, message):
 def test_array_fit_with_location_and_date(tmp_path, capsys):
     field = field_magnitude(52.0, 10.0, 100.0, "2026-12-14")
     sim = simulate_array(2000, sensors=2, noise=0.2, field=field, rng=3)
-    columns = {
-        f"{name}_{axis}": values[:, index]
-        for name, values in sim.readings.items()
-        for index, axis in enumerate("xyz")
-    }
     data = tmp_path / "raw.parquet"
-    write_columns(data, columns)
+    write_sensors(data, sim.readings)
     cal = tmp_path / "array.json"
     assert (
         main(

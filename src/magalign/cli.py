@@ -420,7 +420,7 @@ def _run_simulate(arguments: argparse.Namespace) -> int:
     import numpy as np
 
     from magalign._atomic import require_folder, write_text_atomically
-    from magalign.io.files import write_columns
+    from magalign.io.files import write_sensors
     from magalign.rotation import matrix_to_euler
     from magalign.simulation import simulate_sensors
 
@@ -439,11 +439,12 @@ def _run_simulate(arguments: argparse.Namespace) -> int:
         noise=arguments.noise,
         rng=arguments.seed,
     )
-    columns = {"t": np.arange(arguments.samples) / arguments.rate}
-    for name, values in simulation.readings.items():
-        for axis, component in zip("xyz", values.T, strict=True):
-            columns[f"{name}_{axis}"] = component
-    write_columns(arguments.out, columns, force=arguments.force)
+    write_sensors(
+        arguments.out,
+        simulation.readings,
+        extra={"t": np.arange(arguments.samples) / arguments.rate},
+        force=arguments.force,
+    )
     truth = {
         "type": "simulation_truth",
         "format_version": 1,

@@ -40,6 +40,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 __all__ = ["CONVENTION", "find_sensors", "list_columns", "parse_sensor_option", "sensor_columns"]
 
@@ -315,3 +316,16 @@ def list_columns(column_names: Sequence[str]) -> str:
     shown = ", ".join(names[:_LISTED_COLUMNS])
     more = len(names) - _LISTED_COLUMNS
     return f"{shown}, ... ({more} more)" if more > 0 else shown
+
+
+def convention_columns(readings: Mapping[str, Any]) -> dict[str, Any]:
+    """The columns ``NAME_x, NAME_y, NAME_z`` of each sensor's ``(N, 3)`` readings, in order.
+
+    The inverse of :func:`find_sensors` for the first spelling of the convention: a table
+    written with these columns is found again by name.
+    """
+    columns: dict[str, Any] = {}
+    for name, values in readings.items():
+        for index, axis in enumerate("xyz"):
+            columns[f"{name}_{axis}"] = values[:, index]
+    return columns

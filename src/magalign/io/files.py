@@ -19,12 +19,12 @@ from numpy.typing import NDArray
 from magalign.align import alignment_moments, solve_alignment
 from magalign.array import ArrayCalibration
 from magalign.calibration import Alignment
-from magalign.io.columns import sensor_columns
+from magalign.io.columns import convention_columns, sensor_columns
 from magalign.io.tables import numeric_columns, open_table, open_writer
 from magalign.moments import reduce_chunks
 from magalign.units import normalise_unit, scale_between
 
-__all__ = ["ApplyReport", "FitReport", "apply_file", "fit_file", "write_columns"]
+__all__ = ["ApplyReport", "FitReport", "apply_file", "fit_file", "write_columns", "write_sensors"]
 
 Progress = Callable[[int], None]
 """Called with the number of rows processed so far."""
@@ -317,3 +317,26 @@ def write_columns(
     with open_writer(path, table.schema, force=force) as writer:
         for batch in table.to_batches(max_chunksize=1 << 16):
             writer.write_batch(batch)
+
+
+def write_sensors(
+    path: str | os.PathLike[str],
+    readings: Mapping[str, NDArray[np.float64]],
+    *,
+    extra: Mapping[str, NDArray[np.float64]] | None = None,
+    force: bool = False,
+) -> None:
+    """Write sensors' ``(N, 3)`` readings as ``NAME_x, NAME_y, NAME_z`` columns, atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Output file; its extension chooses the format.
+    readings : mapping of str to numpy.ndarray
+        Readings by sensor name, all of the same length.
+    extra : mapping of str to numpy.ndarray, optional
+        Other columns (a time column, say), written first.
+    force : bool, optional
+        Replace an existing file.
+    """
+    write_columns(path, {**(extra or {}), **convention_columns(readings)}, force=force)
