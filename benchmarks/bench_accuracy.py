@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 import magalign as ma
-from magalign.bound import Bound
+from magalign.estimators.bound import Bound
 
 FIELD_NT = 50_000.0
 SNRS = (1e2, 1e3, 1e4, 1e5, 1e6)

@@ -101,7 +101,7 @@ def floor(source: str, out: str) -> int:
 
 def apply_in_process(source: str, out: str, calibration: str) -> int:
     """``magalign.io.files.apply_file`` of ``calibration`` to ``source``; rows written."""
-    from magalign.calibration import load
+    from magalign.calibration.document import load
     from magalign.io.files import apply_file
 
     report = apply_file(source, load(calibration), out, force=True)
@@ -134,7 +134,7 @@ def worker(arguments: list[str]) -> None:
     import pyarrow.parquet  # noqa: F401
 
     if kind in ("apply", "fit-error"):
-        import magalign.calibration
+        import magalign.calibration.document
         import magalign.io.files  # noqa: F401
     start = time.perf_counter()
     if kind == "generate":

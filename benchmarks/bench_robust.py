@@ -16,7 +16,7 @@ import warnings
 import numpy as np
 
 import magalign as ma
-from magalign.robust import fit_alignment_robust, fit_intrinsic_robust
+from magalign import fit_alignment_robust, fit_intrinsic_robust
 
 
 def spike(values: np.ndarray, fraction: float, rng: np.random.Generator):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import magalign as ma
-from magalign.array import ArrayCalibration, fit_array
+from magalign import ArrayCalibration, fit_array
 from magalign.gradient import baseline_gradients, gradient_tensor, uniform_gradient_rms
 from magalign.simulation import array_positions, simulate_array
 

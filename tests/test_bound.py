@@ -16,7 +16,7 @@ import pytest
 from scipy import stats
 
 import magalign as ma
-from magalign.bound import ROTATION_TOLERANCE, Bound
+from magalign.estimators.bound import ROTATION_TOLERANCE, Bound
 
 FIELD_NT = 50_000.0
 # Agreement of two float64 evaluations of the same closed form, a few rounding errors of the
@@ -68,7 +68,13 @@ def test_rotation_bound_closed_form(reference_noise):
     effective = sigma_r**2 + sensor_noise**2
     expected = 3 * effective / (2 * n * FIELD_NT**2)
     rotation = ma.euler_to_matrix(0.7, -0.4, 1.9)  # any rotation: U = R G Rᵀ stays isotropic
-    bound = ma.crlb(readings, noise=sensor_noise, reference_noise=reference_noise, matrix=rotation)
+    bound = ma.crlb(
+        readings,
+        noise=sensor_noise,
+        reference_noise=reference_noise,
+        matrix=rotation,
+        model="rotation",
+    )
     assert_covariance_close(bound.turn_covariance, expected * np.eye(3), CLOSED_FORM_RTOL)
     assert_covariance_close(bound.residual_covariance, effective * np.eye(3), 1e-12)
     assert bound.model == "rotation"
@@ -81,11 +87,11 @@ def test_euler_bound_near_identity_is_the_turn_bound():
     # each with the same closed-form variance; near it T is a permutation to first order.
     readings = icosahedron(50)
     expected = 3 * 2.0 / (2 * len(readings) * FIELD_NT**2)
-    exact = ma.crlb(readings, noise=1.0)
+    exact = ma.crlb(readings, noise=1.0, model="rotation")
     assert_covariance_close(exact.covariance, expected * np.eye(3), CLOSED_FORM_RTOL)
     np.testing.assert_allclose(exact.stderr, np.sqrt(expected), rtol=CLOSED_FORM_RTOL)
     angles = np.array([1e-3, -2e-3, 5e-4])
-    near = ma.crlb(readings, noise=1.0, matrix=ma.euler_to_matrix(*angles))
+    near = ma.crlb(readings, noise=1.0, matrix=ma.euler_to_matrix(*angles), model="rotation")
     # (TᵀT)⁻¹ departs from I by sin(beta) off the diagonal and sin²(beta) on it.
     np.testing.assert_allclose(near.covariance, expected * np.eye(3), atol=3e-3 * expected)
 
@@ -132,7 +138,13 @@ def test_euler_bound_matches_a_numerical_jacobian():
         difference = ma.euler_to_matrix(*(angles + offset)) - ma.euler_to_matrix(*(angles - offset))
         jacobian[:, :, k] = readings @ (difference / (2 * step)).T
     information = np.einsum("nai,naj->ij", jacobian, jacobian) / sigma**2
-    bound = ma.crlb(readings, noise=1.0, reference_noise=0.5, matrix=ma.euler_to_matrix(*angles))
+    bound = ma.crlb(
+        readings,
+        noise=1.0,
+        reference_noise=0.5,
+        matrix=ma.euler_to_matrix(*angles),
+        model="rotation",
+    )
     assert_covariance_close(bound.covariance, np.linalg.inv(information), JACOBIAN_RTOL)
 
 
@@ -197,14 +209,16 @@ def test_the_papers_method_stays_above_the_bound():
 
 def test_bound_at_gimbal_lock_gives_the_turn_only():
     readings = icosahedron(10)
-    bound = ma.crlb(readings, noise=1.0, matrix=ma.euler_to_matrix(0.3, np.pi / 2, 0.0))
+    bound = ma.crlb(
+        readings, noise=1.0, matrix=ma.euler_to_matrix(0.3, np.pi / 2, 0.0), model="rotation"
+    )
     assert bound.covariance is None
     assert bound.stderr is None
     assert bound.turn_covariance.shape == (3, 3)
 
 
 def test_bound_is_frozen():
-    bound = ma.crlb(icosahedron(), noise=1.0)
+    bound = ma.crlb(icosahedron(), noise=1.0, model="rotation")
     assert isinstance(bound, Bound)
     with pytest.raises(AttributeError):
         bound.model = "linear"
@@ -230,8 +244,14 @@ def test_measured_readings_understate_the_bound_by_three_sigma_squared_over_f_sq
         ({"noise": 0.0}, r"residual covariance .* singular"),
         ({"noise": 1.0, "model": "quadratic"}, r"Unknown `model` 'quadratic'"),
         ({"noise": 1.0, "matrix": np.eye(2)}, r"`matrix` to have shape \(3, 3\)"),
-        ({"noise": 1.0, "matrix": 1.01 * np.eye(3)}, r"`matrix` to be a rotation"),
-        ({"noise": 1.0, "matrix": np.diag([1.0, 1.0, -1.0])}, r"`matrix` to be a rotation"),
+        (
+            {"noise": 1.0, "model": "rotation", "matrix": 1.01 * np.eye(3)},
+            r"`matrix` to be a rotation",
+        ),
+        (
+            {"noise": 1.0, "model": "rotation", "matrix": np.diag([1.0, 1.0, -1.0])},
+            r"`matrix` to be a rotation",
+        ),
         (
             {"noise": 1.0, "reference_noise": 0.0, "model": "linear", "matrix": np.zeros((3, 3))},
             r"residual covariance .* singular",
@@ -246,12 +266,12 @@ def test_bad_arguments_are_refused(kwargs, message):
 def test_rotation_tolerance_admits_seven_digits():
     rounded = np.round(ma.euler_to_matrix(0.3, 0.2, 0.1), 7)
     assert np.abs(rounded.T @ rounded - np.eye(3)).max() < ROTATION_TOLERANCE
-    ma.crlb(icosahedron(), noise=1.0, matrix=rounded)
+    ma.crlb(icosahedron(), noise=1.0, matrix=rounded, model="rotation")
 
 
 def test_bad_readings_are_refused():
     with pytest.raises(ValueError, match=r"`sensor` to have shape \(N, 3\), got \(12, 2\)"):
-        ma.crlb(icosahedron()[:, :2], noise=1.0)
+        ma.crlb(icosahedron()[:, :2], noise=1.0, model="rotation")
     with pytest.raises(ValueError, match=r"at least 3 readings"):
         ma.crlb(icosahedron()[:2], noise=1.0, model="linear")
 
@@ -260,6 +280,6 @@ def test_planar_readings_have_no_finite_bound(planar_readings):
     with pytest.raises(ma.DegenerateDataError, match=r"h13, h23, h33"):
         ma.crlb(planar_readings, noise=1.0, model="linear")
     # A rotation is determined by two directions: the plane is enough.
-    assert np.isfinite(ma.crlb(planar_readings, noise=1.0).stderr).all()
+    assert np.isfinite(ma.crlb(planar_readings, noise=1.0, model="rotation").stderr).all()
     with pytest.raises(ma.DegenerateDataError, match=r"rotation about that direction"):
-        ma.crlb(np.tile([[0.0, 0.0, FIELD_NT]], (10, 1)), noise=1.0)
+        ma.crlb(np.tile([[0.0, 0.0, FIELD_NT]], (10, 1)), noise=1.0, model="rotation")

@@ -15,8 +15,8 @@ import pytest
 from scipy import stats
 
 import magalign as ma
-from magalign.align import alignment_moments, solve_alignment
-from magalign.moments import reduce_chunks
+from magalign.estimators.alignment import alignment_moments, solve_alignment
+from magalign.reductions.engine import reduce
 
 FIELD_NT = 50_000.0
 MEMS_NOISE_NT = 500.0  # 1% of the field
@@ -161,7 +161,8 @@ def test_chunked_reduction_gives_the_same_fit():
         (sim.reference[start : start + 1500], sim.sensor[start : start + 1500], None)
         for start in range(0, 10_000, 1500)
     ]
-    moments = reduce_chunks(alignment_moments("affine", "tls"), chunks)
+    from_chunk = alignment_moments("affine", "tls")
+    moments = reduce(lambda chunk, **hints: from_chunk(*chunk, **hints), chunks)
     chunked = solve_alignment(moments, model="affine", method="tls")
     np.testing.assert_allclose(chunked.matrix, whole.matrix, rtol=0, atol=1e-13)
     np.testing.assert_allclose(chunked.offset, whole.offset, rtol=0, atol=1e-9)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import magalign as ma
-from magalign.excitation import DEGENERATE_EXCITATION_RATIO, WEAK_EXCITATION_RATIO
+from magalign.estimators.excitation import DEGENERATE_EXCITATION_RATIO, WEAK_EXCITATION_RATIO
 
 # Uniform directions give second moments F²/3 on every axis up to sampling noise of order
 # 1/sqrt(N): with 5000 samples the weakest-to-strongest RMS ratio is above 0.95.

@@ -9,8 +9,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import magalign as ma
-from magalign.align import alignment_moments, solve_alignment
-from magalign.moments import BLOCK_ROWS, accumulate
+from magalign.estimators.alignment import alignment_moments, solve_alignment
+from magalign.reductions._blocks import BLOCK_ROWS
+from magalign.reductions.engine import accumulate
 
 # A fit on exact data solves a well-conditioned system (readings over the whole sphere,
 # condition ~1) with entries of 5e4 nT: the O(1) matrix entries come out to a few ulp;

@@ -18,7 +18,9 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 import magalign as ma
-from magalign import intrinsic
+from magalign import models
+from magalign.estimators import intrinsic
+from magalign.reductions.quadric import QuadricScatter
 
 FIELD_NT = 50_000.0
 # Exact data: Levenberg-Marquardt converges quadratically to the rounding of float64; the brief
@@ -117,7 +119,7 @@ def test_parameters_within_three_standard_errors(model, noise, seed):
     raw, truth, _ = simulate_sensor(np.random.default_rng(seed), 3000, noise, model)
     with no_calibration_warning():
         fit = ma.fit_intrinsic(raw, field=FIELD_NT, model=model)
-    assert fit.parameter_names == ma.calibration.INTRINSIC_PARAMETER_NAMES[model]
+    assert fit.parameter_names == ma.models.INTRINSIC_PARAMETER_NAMES[model]
     assert fit.converged
     z = (fit.parameters - truth) / fit.stderr
     assert np.all(np.abs(z) < WITHIN_STDERR), dict(zip(fit.parameter_names, z, strict=True))
@@ -193,7 +195,7 @@ def test_same_optimum_as_scipy_least_squares():
     def residuals(theta):
         return (
             np.linalg.norm(
-                (raw - theta[:3]) @ intrinsic.matrix_of("ellipsoid", theta[3:]).T, axis=1
+                (raw - theta[:3]) @ models.intrinsic_matrix("ellipsoid", theta[3:]).T, axis=1
             )
             - 1.0
         )
@@ -210,7 +212,7 @@ def test_covariance_is_the_gauss_newton_one_of_a_numerical_jacobian(model):
     fit = ma.fit_intrinsic(raw, field=FIELD_NT, model=model)
 
     def residuals(theta):
-        matrix = intrinsic.matrix_of(model, theta[3:])
+        matrix = models.intrinsic_matrix(model, theta[3:])
         return np.linalg.norm((raw - theta[:3]) @ matrix.T, axis=1) - FIELD_NT
 
     theta = fit.parameters
@@ -259,12 +261,11 @@ def test_weights_are_relative():
 
 
 @pytest.mark.parametrize("model", MODELS)
-def test_chunked_fit_equals_the_whole(model, monkeypatch):
+def test_chunked_fit_equals_the_whole(model):
     raw, _, _ = simulate_sensor(np.random.default_rng(11), 1000, 1.0, model)
     weights = np.random.default_rng(12).uniform(0.0, 1.0, len(raw))
     whole = ma.fit_intrinsic(raw, field=FIELD_NT, model=model, weights=weights)
-    monkeypatch.setattr(intrinsic, "CHUNK_ROWS", 37)
-    chunked = ma.fit_intrinsic(raw, field=FIELD_NT, model=model, weights=weights)
+    chunked = ma.fit_intrinsic(raw, field=FIELD_NT, model=model, weights=weights, chunk_rows=37)
     np.testing.assert_allclose(chunked.parameters, whole.parameters, rtol=CHUNKED_RTOL)
     np.testing.assert_allclose(chunked.covariance, whole.covariance, rtol=1e-6)
     assert chunked.n_samples == whole.n_samples
@@ -275,10 +276,8 @@ def test_scatter_merges_exactly_across_boxes():
     rng = np.random.default_rng(13)
     raw, _, _ = simulate_sensor(rng, 600, 1.0)
     first, second = raw[:100] * 0.5, raw[100:]  # very different boxes
-    merged = intrinsic.QuadricScatter.from_chunk(first) + intrinsic.QuadricScatter.from_chunk(
-        second
-    )
-    whole = intrinsic.QuadricScatter.from_chunk(np.concatenate([first, second]))
+    merged = QuadricScatter.from_chunk(first) + QuadricScatter.from_chunk(second)
+    whole = QuadricScatter.from_chunk(np.concatenate([first, second]))
     np.testing.assert_array_equal(merged.centre, whole.centre)
     assert merged.scale == whole.scale
     assert merged.count == whole.count == 600

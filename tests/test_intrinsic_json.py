@@ -11,7 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import magalign as ma
-from magalign.calibration import INTRINSIC_PARAMETER_NAMES
+from magalign.models import INTRINSIC_PARAMETER_NAMES
 
 # Every finite float64, subnormals and extremes included: JSON through repr must keep them all.
 finite = st.floats(allow_nan=False, allow_infinity=False)

@@ -80,7 +80,7 @@ def trials(request):
 
 def test_false_failure_rates_are_small():
     # The stated rates, summed over every check of this file, stay far below one in 10,000.
-    parameters = sum(len(ma.calibration.INTRINSIC_PARAMETER_NAMES[m]) for m in TRIALS)
+    parameters = sum(len(ma.models.INTRINSIC_PARAMETER_NAMES[m]) for m in TRIALS)
     total = 2 * parameters * PER_PARAMETER_FALSE_FAILURE + len(TRIALS) * WHITENED_FALSE_FAILURE
     assert total < 1e-4
 
@@ -90,7 +90,7 @@ def test_reported_stderr_matches_the_observed_spread(trials):
     stderr = np.sqrt(np.einsum("tii->ti", covariances))
     observed = np.sqrt(np.mean((errors / stderr) ** 2, axis=0))
     low, high = ratio_bounds(len(errors))
-    names = ma.calibration.INTRINSIC_PARAMETER_NAMES[model]
+    names = ma.models.INTRINSIC_PARAMETER_NAMES[model]
     assert np.all((observed > low) & (observed < high)), dict(zip(names, observed, strict=True))
 
 
@@ -98,7 +98,7 @@ def test_estimates_are_unbiased(trials):
     model, errors, covariances = trials
     stderr = np.sqrt(np.einsum("tii->ti", covariances))
     z = (errors / stderr).mean(axis=0) * np.sqrt(len(errors))
-    names = ma.calibration.INTRINSIC_PARAMETER_NAMES[model]
+    names = ma.models.INTRINSIC_PARAMETER_NAMES[model]
     assert np.all(np.abs(z) < BIAS_Z), dict(zip(names, z, strict=True))
 
 

@@ -6,6 +6,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from magalign.errors import command_line_vocabulary
 from magalign.io.columns import (
     find_sensors,
     list_columns,
@@ -77,7 +78,13 @@ def test_the_same_name_with_two_separators_is_ambiguous():
     with pytest.raises(
         ValueError,
         match=r"Two sets of columns name sensor 'b1': b1_x, b1_y, b1_z and b1x, b1y, b1z; "
-        r"give the one you mean explicitly, e\.g\. --columns b1=b1_x,b1_y,b1_z\.",
+        r"give the one you mean explicitly, e\.g\. columns=\{'b1': \('b1_x', 'b1_y', 'b1_z'\)\}\.",
+    ):
+        find_sensors(columns)
+    # The command line names its flag instead (issue 8: library messages name parameters).
+    with (
+        command_line_vocabulary({"columns": "--columns"}),
+        pytest.raises(ValueError, match=r"e\.g\. --columns b1=b1_x,b1_y,b1_z\."),
     ):
         find_sensors(columns)
     with pytest.raises(ValueError, match="Two sets of columns name sensor 'b1'"):
@@ -178,8 +185,12 @@ def test_no_sensor_at_all_explains_the_convention_and_explicit_columns():
         ValueError,
         match=r"No sensor 'foo' in the data: no columns are named NAME_x, NAME_y, NAME_z "
         r"\(or NAME\.x, \.\.\. or NAMEx, \.\.\.\) \(columns: bx1, bx2, t\)\. Name the columns so, "
-        r"or give them explicitly, e\.g\. --columns foo=bx,by,bz "
-        r"\(in Python: sensors=\{'foo': \('bx', 'by', 'bz'\)\}\)\.",
+        r"or give them explicitly, e\.g\. columns=\{'foo': \('bx', 'by', 'bz'\)\}\.",
+    ):
+        sensor_columns(["bx1", "bx2", "t"], "foo")
+    with (
+        command_line_vocabulary({"columns": "--columns"}),
+        pytest.raises(ValueError, match=r"explicitly, e\.g\. --columns foo=bx,by,bz\.$"),
     ):
         sensor_columns(["bx1", "bx2", "t"], "foo")
 

@@ -151,7 +151,7 @@ def test_no_sensor_in_the_file_says_how_to_name_them(tmp_path):
         ValueError,
         match=r"^No sensors in '.*rec\.csv': no columns are named NAME_x, NAME_y, NAME_z .*"
         r"\(columns: a, b, c\)\. Name the columns so, or give them explicitly, "
-        r"e\.g\. --sensor s1=bx,by,bz",
+        r"e\.g\. sensors=\{'s1': \('bx', 'by', 'bz'\)\}\.$",
     ):
         read_sensors(path)
 

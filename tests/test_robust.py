@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import magalign as ma
-from magalign.robust import fit_alignment_robust, fit_intrinsic_robust
+from magalign import fit_alignment_robust, fit_intrinsic_robust
 
 pytestmark = pytest.mark.filterwarnings("ignore::magalign.CalibrationWarning")
 
@@ -85,14 +85,14 @@ def test_robust_keyword_of_the_fits_gives_the_robust_result():
     rng = np.random.default_rng(7)
     sim = ma.simulate(1000, misalignment=[0.01, 0.0, 0.0], noise=1.0, rng=8)
     reference, _ = spiked(sim.reference, rng)
-    by_keyword = ma.fit_alignment(reference, sim.sensor, model="rotation", robust="tukey")
+    by_keyword = ma.fit_alignment(reference, sim.sensor, model="rotation", loss="tukey")
     direct = fit_alignment_robust(reference, sim.sensor, model="rotation", loss="tukey").result
     assert by_keyword == direct
     with pytest.raises(ValueError, match="reweights direct least squares"):
-        ma.fit_alignment(reference, sim.sensor, method="quadratic", robust="huber")
+        ma.fit_alignment(reference, sim.sensor, method="quadratic", loss="huber")
     array = ma.simulate_array(1500, sensors=2, noise=0.5, rng=9)
     raw, _ = spiked(array.readings["s2"], rng)
-    keyword = ma.fit_intrinsic(raw, field=50_000.0, robust="huber")
+    keyword = ma.fit_intrinsic(raw, field=50_000.0, loss="huber")
     np.testing.assert_array_equal(
         keyword.offset, fit_intrinsic_robust(raw, field=50_000.0).result.offset
     )

@@ -84,7 +84,7 @@ def delay_trials(
     estimates, errors, covariances = [], [], []
     for trial in range(trials):
         sim = turning(delay, seed + trial)
-        fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ)
+        fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ, model="rotation")
         estimates.append(fit.delay_samples)
         errors.append(np.append(fit.alignment.euler - MISALIGNMENT_RAD, fit.delay_samples - delay))
         covariances.append(fit.covariance)
@@ -209,7 +209,7 @@ def test_simulate_turning_refuses_bad_input(options, match):
 
 def test_a_delay_of_0_3_samples_is_recovered_within_three_standard_errors():
     sim = turning(0.3, SEED)
-    fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ)
+    fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ, model="rotation")
     assert fit.converged
     assert 0.0 < fit.stderr_samples < DELAY_STDERR_MAX
     assert abs(fit.delay_samples - 0.3) < WITHIN_STDERR * fit.stderr_samples
@@ -224,7 +224,7 @@ def test_a_delay_of_0_3_samples_is_recovered_within_three_standard_errors():
 
 def test_zero_delay_gives_zero():
     sim = turning(0.0, SEED + 1)
-    fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ)
+    fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ, model="rotation")
     assert fit.converged
     assert abs(fit.delay_samples) < WITHIN_STDERR * fit.stderr_samples
     assert fit.stderr_samples < DELAY_STDERR_MAX
@@ -232,7 +232,7 @@ def test_zero_delay_gives_zero():
 
 def test_exact_data_give_the_delay_to_rounding():
     sim = turning(0.37, 0, noise=0.0)
-    fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ)
+    fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ, model="rotation")
     assert fit.converged
     assert abs(fit.delay_samples - 0.37) < 1e-8
 
@@ -240,7 +240,7 @@ def test_exact_data_give_the_delay_to_rounding():
 @pytest.mark.parametrize("delay", [-1.7, 2.5, 4.6])
 def test_whole_and_negative_delays_are_recovered(delay):
     sim = turning(delay, SEED + 2)
-    fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ)
+    fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ, model="rotation")
     assert fit.converged
     assert abs(fit.delay_samples - delay) < WITHIN_STDERR_OTHERS * fit.stderr_samples
 
@@ -258,7 +258,7 @@ def test_other_models_recover_the_delay(model):
 def test_a_delay_looks_like_misalignment_and_the_joint_fit_removes_it():
     sim = turning(0.3, SEED + 4)
     plain = ma.fit_alignment(sim.reference, sim.sensor, model="rotation")
-    joint = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ)
+    joint = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ, model="rotation")
 
     assert (joint.alignment.residual_rms < JOINT_RESIDUAL_MAX_NT).all()
     assert (plain.residual_rms > PLAIN_RESIDUAL_FACTOR * joint.alignment.residual_rms).all()
@@ -308,7 +308,7 @@ def test_a_noisy_recording_is_not_pulled_towards_the_half_samples():
     normalised = []
     for trial in range(trials):
         sim = turning(0.3, SEED + trial, noise=30.0)
-        fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ)
+        fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ, model="rotation")
         normalised.append((fit.delay_samples - 0.3) / fit.stderr_samples)
     assert abs(np.mean(normalised)) < BIAS_Z / np.sqrt(trials)
 
@@ -316,14 +316,14 @@ def test_a_noisy_recording_is_not_pulled_towards_the_half_samples():
 def test_a_fixed_turning_axis_is_refused():
     sim = turning(0.3, 0, precession_deg_s=0.0)
     with pytest.raises(ma.DegenerateDataError, match=r"turned about one fixed axis at a steady"):
-        ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ)
+        ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ, model="rotation")
 
 
 def test_a_still_array_is_refused():
     rng = np.random.default_rng(0)
     still = np.array([20_000.0, 5_000.0, 45_000.0]) + rng.normal(0.0, 1.0, (500, 3))
     with pytest.raises(ma.DegenerateDataError, match=r"does not excite the rotation model"):
-        ma.fit_delay(still, still + rng.normal(0.0, 1.0, (500, 3)))
+        ma.fit_delay(still, still + rng.normal(0.0, 1.0, (500, 3)), model="rotation")
 
 
 @pytest.mark.parametrize("turn_rate_deg_s", [0.5, 2.0])
@@ -331,16 +331,18 @@ def test_turning_too_slowly_for_the_noise_is_refused(turn_rate_deg_s):
     # At 0.5°/s the field changes by 4 nT per sample, under the 30 nT noise.
     sim = turning(0.3, 0, turn_rate_deg_s=turn_rate_deg_s, noise=30.0)
     with pytest.raises(ma.DegenerateDataError, match=r"the sensor noise makes up \d+% of the"):
-        ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ)
+        ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ, model="rotation")
 
 
 def test_a_delay_beyond_the_search_range_warns():
     sim = turning(7.2, 0)
     with pytest.warns(ma.CalibrationWarning, match=r"end of the search range"):
-        fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ)
+        fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ, model="rotation")
     assert not fit.converged
     assert fit.delay_samples == 5.0
-    wider = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ, max_delay_samples=10.0)
+    wider = ma.fit_delay(
+        sim.reference, sim.sensor, rate_hz=RATE_HZ, max_delay_samples=10.0, model="rotation"
+    )
     assert wider.converged
     assert abs(wider.delay_samples - 7.2) < WITHIN_STDERR_OTHERS * wider.stderr_samples
 
@@ -348,7 +350,7 @@ def test_a_delay_beyond_the_search_range_warns():
 def test_noise_too_large_for_the_turning_rate_warns():
     sim = turning(0.3, 0, noise=100.0)
     with pytest.warns(ma.CalibrationWarning, match=r"standard error is understated"):
-        fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ)
+        fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ, model="rotation")
     assert fit.noise_share > 0.2
 
 
@@ -356,7 +358,7 @@ def test_no_warning_on_a_good_recording():
     sim = turning(0.3, 0)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ)
+        ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ, model="rotation")
 
 
 @pytest.mark.parametrize(
@@ -387,7 +389,7 @@ def test_fit_delay_refuses_bad_options(options, match):
 )
 def test_fit_delay_refuses_bad_readings(reference, sensor, match):
     with pytest.raises(ValueError, match=match):
-        ma.fit_delay(reference, sensor)
+        ma.fit_delay(reference, sensor, model="rotation")
 
 
 # --- the table of docs/accuracy.md ------------------------------------------------------------
@@ -429,7 +431,7 @@ def noise_table(trials: int) -> str:
             warnings.simplefilter("ignore", ma.CalibrationWarning)
             for trial in range(trials):
                 sim = turning(0.3, SEED + 10_000_000 * row + trial, noise=noise)
-                fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ)
+                fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ, model="rotation")
                 errors.append(fit.delay_samples - 0.3)
                 variances.append(fit.stderr_samples**2)
                 shares.append(fit.noise_share)
@@ -454,7 +456,7 @@ def plain_fit_table() -> str:
     for delay in TABLE_DELAYS:
         sim = turning(delay, SEED)
         plain = ma.fit_alignment(sim.reference, sim.sensor, model="rotation")
-        joint = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ).alignment
+        joint = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ, model="rotation").alignment
         cells = []
         for fit in (plain, joint):
             turn = ma.euler_to_matrix(*MISALIGNMENT_RAD).T @ fit.matrix

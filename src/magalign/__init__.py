@@ -7,17 +7,38 @@ field, and correct the data: ``reference ≈ H @ sensor (+ offset)``.
 >>> sim = ma.simulate(2000, noise=1.0, rng=0)
 >>> fit = ma.fit_alignment(sim.reference, sim.sensor)
 >>> corrected = fit.apply(sim.sensor)
+
+The package is layered, lowest first (``docs/architecture.md``): the core (errors, units,
+models, rotation), :mod:`~magalign.reductions`, :mod:`~magalign.calibration`,
+:mod:`~magalign.estimators` (with resampling, gradients, simulation, the field model),
+:mod:`~magalign.io`, then the report, figures, demo and :mod:`~magalign.cli`.
 """
 
 from magalign._version import __version__
-from magalign.align import fit_alignment, solve_alignment
-from magalign.array import ArrayCalibration, fit_array
-from magalign.bound import crlb
-from magalign.calibration import PARAMETER_NAMES, Alignment, Intrinsic, load, save
+from magalign.calibration import (
+    Alignment,
+    ArrayCalibration,
+    DelayFit,
+    Intrinsic,
+    RobustFit,
+    load,
+    save,
+)
 from magalign.errors import CalibrationWarning, DegenerateDataError, FitError
+from magalign.estimators import (
+    crlb,
+    fit_alignment,
+    fit_alignment_robust,
+    fit_array,
+    fit_delay,
+    fit_intrinsic,
+    fit_intrinsic_robust,
+    solve_alignment,
+)
 from magalign.gradient import baseline_gradients, gradient_tensor, uniform_gradient_rms
-from magalign.intrinsic import fit_intrinsic
 from magalign.io import Recording, read_sensors
+from magalign.models import PARAMETER_NAMES
+from magalign.resample import resample
 from magalign.rotation import euler_to_matrix, matrix_to_euler, nearest_rotation
 from magalign.simulation import (
     TABLE1_MATRIX,
@@ -27,7 +48,6 @@ from magalign.simulation import (
     simulate_array,
     simulate_turning,
 )
-from magalign.timing import DelayFit, fit_delay, resample
 
 __all__ = [
     "PARAMETER_NAMES",
@@ -40,6 +60,7 @@ __all__ = [
     "FitError",
     "Intrinsic",
     "Recording",
+    "RobustFit",
     "Simulation",
     "SimulationTruth",
     "__version__",
@@ -47,9 +68,11 @@ __all__ = [
     "crlb",
     "euler_to_matrix",
     "fit_alignment",
+    "fit_alignment_robust",
     "fit_array",
     "fit_delay",
     "fit_intrinsic",
+    "fit_intrinsic_robust",
     "gradient_tensor",
     "load",
     "matrix_to_euler",

@@ -11,6 +11,8 @@ from collections.abc import Iterable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from magalign.units import normalise_unit
+
 
 def as_vectors(value: ArrayLike, name: str, *, check_finite: bool = True) -> NDArray[np.float64]:
     """``value`` as a float64 array of shape ``(N, 3)``, without a copy where possible.
@@ -136,3 +138,75 @@ def as_positive(value: float, name: str, what: str) -> float:
     if not (np.isfinite(number) and number > 0.0):
         raise ValueError(f"Expected `{name}` to be {what}, got {value!r}.")
     return number
+
+
+def as_noise(value: float, name: str) -> float:
+    """``value`` as a finite standard deviation >= 0 (nT)."""
+    try:
+        level = float(value)
+    except (TypeError, ValueError):
+        level = float("nan")
+    if isinstance(value, bool) or not (np.isfinite(level) and level >= 0.0):
+        raise ValueError(f"Expected `{name}` to be a standard deviation >= 0 in nT, got {value!r}.")
+    return level
+
+
+def as_noise_ratio(value: float) -> float:
+    """``value`` as a finite ratio ``σ_s / σ_r >= 0`` of the sensor's noise to the reference's."""
+    try:
+        ratio = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"Expected `noise_ratio` to be a number (sensor noise / reference noise), "
+            f"got {value!r}."
+        ) from None
+    if not (np.isfinite(ratio) and ratio >= 0.0):
+        raise ValueError(
+            f"Expected `noise_ratio` to be a finite ratio >= 0 of the sensor's noise to the "
+            f"reference's, got {value!r}."
+        )
+    return ratio
+
+
+# A field magnitude must lie within these: the intrinsic refinement's normal matrix holds
+# products of up to four readings over the squared field, which overflow float64 beyond them.
+# No unit of a real field comes near either end.
+LARGEST_VALUE = 1e60
+SMALLEST_VALUE = 1e-60
+
+
+def as_field_magnitude(value: float | None, name: str = "field") -> float | None:
+    """``value`` as a positive, finite field magnitude, or None."""
+    if value is None:
+        return None
+    if isinstance(value, bool):
+        raise ValueError(f"Expected `{name}` to be a positive number or None, got {value!r}.")
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"Expected `{name}` to be a positive number or None, got {value!r}."
+        ) from None
+    if not (np.isfinite(number) and SMALLEST_VALUE <= number <= LARGEST_VALUE):
+        raise ValueError(
+            f"Expected `{name}` to be a positive, finite number or None, got {value!r}."
+        )
+    return number
+
+
+def as_name(value: str | None, name: str) -> str | None:
+    """``value`` as a sensor name (a non-empty string), or None."""
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value:
+        raise ValueError(f"Expected `{name}` to be a sensor's name (a string), got {value!r}.")
+    return value
+
+
+def as_unit(value: str, name: str = "unit") -> str:
+    """``value`` as the canonical spelling of a unit (:func:`magalign.units.normalise_unit`)."""
+    if not isinstance(value, str) or not value.strip():
+        raise ValueError(
+            f"Expected `{name}` to be a unit name such as 'nT' or 'counts', got {value!r}."
+        )
+    return normalise_unit(value)

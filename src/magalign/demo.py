@@ -19,8 +19,11 @@ from typing import TextIO
 import numpy as np
 
 from magalign._atomic import write_text_atomically
-from magalign.align import fit_alignment
-from magalign.calibration import MATRIX_NAMES, Alignment, save
+from magalign.calibration.alignment import Alignment
+from magalign.calibration.document import save
+from magalign.errors import option
+from magalign.estimators.alignment import fit_alignment
+from magalign.models import MATRIX_NAMES
 from magalign.simulation import TABLE1_MATRIX, Simulation, simulate
 
 __all__ = ["DEFAULT_NOISE", "DEFAULT_SAMPLES", "PAPER_ACCURACY", "DemoResult", "run_demo"]
@@ -213,7 +216,7 @@ def run_demo(
         f"The paper's §3 experiment: a sensor pair turned through {samples} orientations over "
         f"the sphere in a uniform {field:,.0f} nT field, misaligned by Table 1's matrix, with "
         f"{noise:g} nT of Gaussian noise on every component of both sensors (seed {seed}; "
-        "change with --noise, --samples, --seed)."
+        f"change with {option('noise')}, {option('samples')}, {option('seed')})."
     )
     print(header, file=stream)
     print(file=stream)

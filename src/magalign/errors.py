@@ -1,13 +1,28 @@
-"""Exceptions and warnings raised by magalign.
+"""Exceptions and warnings raised by magalign, and how messages name the caller's options.
 
 Bad input is a :class:`ValueError` (or a subclass, so that ``except ValueError`` catches every
 input problem); a fit that could not be carried out on valid input is a :class:`FitError`; a
 usable but poor fit emits a :class:`CalibrationWarning`.
+
+A message that tells the user what to change names an option. Called from Python, that is a
+keyword argument (``skip_rows=2``); run from the command line, the same message names the flag
+(``--skip-rows 2``). :func:`option` writes the name in the vocabulary in force, which the
+command line sets with :func:`command_line_vocabulary`; the library never spells a flag.
 """
 
 from __future__ import annotations
 
-__all__ = ["CalibrationWarning", "DegenerateDataError", "FitError"]
+import contextlib
+from collections.abc import Iterator, Mapping
+from contextvars import ContextVar
+
+__all__ = [
+    "CalibrationWarning",
+    "DegenerateDataError",
+    "FitError",
+    "command_line_vocabulary",
+    "option",
+]
 
 
 class DegenerateDataError(ValueError):
@@ -26,3 +41,49 @@ class FitError(RuntimeError):
 
 class CalibrationWarning(UserWarning):
     """The fit is usable but poor: weak excitation, a large residual, an undefined quantity."""
+
+
+# The command line's flag for each keyword argument that messages name; None: Python's names.
+_FLAGS: ContextVar[Mapping[str, str] | None] = ContextVar("magalign_flags", default=None)
+
+
+def option(name: str, value: str | None = None, *, flag_value: str | None = None) -> str:
+    """How a message names the option ``name``, in the vocabulary of the caller.
+
+    Parameters
+    ----------
+    name : str
+        The keyword argument, e.g. ``"skip_rows"``.
+    value : str, optional
+        A value to show with it, as Python source (``"2"``, ``"{'s1': ('bx', 'by', 'bz')}"``).
+    flag_value : str, optional
+        The same value as the command line writes it (default: ``value``).
+
+    Returns
+    -------
+    str
+        From Python ``skip_rows=2``, or the name alone in backquotes where no value is given;
+        from the command line ``--skip-rows 2`` (for a name it has a flag for).
+    """
+    flags = _FLAGS.get()
+    if flags is None or name not in flags:
+        return f"`{name}`" if value is None else f"{name}={value}"
+    flag = flags[name]
+    shown = value if flag_value is None else flag_value
+    return f"`{flag}`" if shown is None else f"{flag} {shown}"
+
+
+@contextlib.contextmanager
+def command_line_vocabulary(flags: Mapping[str, str]) -> Iterator[None]:
+    """Within the block, :func:`option` names keyword arguments by their flags.
+
+    Parameters
+    ----------
+    flags : mapping of str to str
+        Keyword argument to flag, e.g. ``{"skip_rows": "--skip-rows"}``.
+    """
+    token = _FLAGS.set(dict(flags))
+    try:
+        yield
+    finally:
+        _FLAGS.reset(token)

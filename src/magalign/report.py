@@ -2,17 +2,24 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from magalign.calibration import Alignment, Intrinsic
+from magalign.calibration.alignment import Alignment
+from magalign.calibration.array import ArrayCalibration
+from magalign.calibration.document import Fields
+from magalign.calibration.intrinsic import Intrinsic
+from magalign.rotation import matrix_to_euler
 
-if TYPE_CHECKING:
-    from magalign.array import ArrayCalibration
-
-__all__ = ["alignment_summary", "array_summary", "intrinsic_summary"]
+__all__ = [
+    "alignment_summary",
+    "array_summary",
+    "intrinsic_summary",
+    "simulation_truth_summary",
+]
 
 _DIRECTIONS = {
     "linear": "reference = H @ sensor",
@@ -159,7 +166,11 @@ def array_summary(
         else:
             alignment = calibration.alignments[name]
             angles = ", ".join(f"{value:+.4f}" for value in np.rad2deg(alignment.euler))
-            error = "" if alignment.stderr is None else f"{np.rad2deg(alignment.stderr.max()):.1e}"
+            # Only a rotation's parameters are angles; a matrix's errors are no degrees.
+            degrees = alignment.euler_stderr_degrees
+            error = "" if degrees is None else f"{degrees.max():.1e}"
+            if alignment.model != "rotation":
+                angles += " *"
         lines.append(
             f"  {name:<10} {intrinsic.model:<9} {offset:>30} {gains:>24} "
             f"{intrinsic.magnitude_spread:>9.2e} {intrinsic.coverage:>6.0%} {angles:>30} "
@@ -176,7 +187,41 @@ def array_summary(
         for text in alignment.warnings
     ]
     lines.append(
-        f"  offsets in {calibration.intrinsics[calibration.reference].unit}; "
-        "gains are the singular values of M"
+        f"  offsets in {calibration.unit}; gains are the singular values of M"
+        + (
+            "; * angles of the rotation nearest to a fitted matrix (its errors are the "
+            "matrix entries', shown by `magalign info --output json`)"
+            if any(part.model != "rotation" for part in calibration.alignments.values())
+            else ""
+        )
     )
     return "\n".join(lines + warnings)
+
+
+def simulation_truth_summary(document: Mapping[str, Any]) -> str:
+    """Human summary of the truth of a simulated recording (``magalign simulate --truth``).
+
+    Raises
+    ------
+    ValueError
+        For a document whose fields are missing or malformed.
+    """
+    fields = Fields(document)
+    reference = fields.typed("reference", str)
+    sensors = fields.required("sensors")
+    if not isinstance(sensors, Mapping):
+        raise ValueError("Simulation truth field 'sensors' must be an object.")
+    noise = document.get("noise")
+    lines = [
+        f"Simulated recording: reference {reference!r}, {len(sensors)} other sensor(s)"
+        + ("" if noise is None else f", noise {noise} nT per component"),
+    ]
+    for name, truth in sensors.items():
+        part = Fields(truth if isinstance(truth, Mapping) else {})
+        matrix = part.array("matrix", (3, 3))
+        offset = part.array("offset", (3,))
+        angles = ", ".join(f"{value:+.5f}°" for value in np.rad2deg(matrix_to_euler(matrix)))
+        lines.append(f"  {name}: reference = H @ {name} + offset; Euler angles {angles}")
+        lines += _matrix_lines(matrix, None)
+        lines.append("    offset: (" + ", ".join(f"{value:+.4f}" for value in offset) + ") nT")
+    return "\n".join(lines)

@@ -29,12 +29,27 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["euler_to_matrix", "matrix_to_euler", "nearest_rotation"]
+__all__ = [
+    "EULER_COVARIANCE_COS_BETA",
+    "GENERATORS",
+    "GIMBAL_LOCK_COS_BETA",
+    "euler_rate_matrix",
+    "euler_to_matrix",
+    "matrix_to_euler",
+    "nearest_rotation",
+    "skew",
+    "turn_information",
+    "turn_to_euler",
+]
 
 # Below this value of cos(beta) the yaw and roll axes coincide (gimbal lock) and only their sum
 # or difference is defined; the angle error of the ordinary formulas grows as eps / cos(beta),
 # so 1e-9 keeps it below about 1e-7 rad.
 GIMBAL_LOCK_COS_BETA = 1e-9
+# Euler-angle covariances and bounds are not reported this close to gimbal lock: the rate
+# matrix T is nearly singular there, and the angles' errors, though finite, no longer describe
+# the rotation's (a turn's error of 1e-6 rad becomes an angle error of order 1 rad).
+EULER_COVARIANCE_COS_BETA = 1e-6
 
 
 def euler_to_matrix(
@@ -175,3 +190,81 @@ def euler_rate_matrix(angles: ArrayLike) -> NDArray[np.float64]:
             [1.0, 0.0, -sb],
         ]
     )
+
+
+def skew(vector: ArrayLike) -> NDArray[np.float64]:
+    r"""The cross-product matrix :math:`[v]_\times`, with :math:`[v]_\times u = v \times u`.
+
+    Parameters
+    ----------
+    vector : array_like
+        Shape ``(3,)``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(3, 3)``, antisymmetric.
+    """
+    x, y, z = np.asarray(vector, dtype=np.float64)
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+GENERATORS = np.array([skew(axis) for axis in np.eye(3)])
+r"""The generators :math:`E_k = [e_k]_\times` of small rotations, shape ``(3, 3, 3)``:
+:math:`[u]_\times = \sum_k u_k E_k`."""
+
+
+def turn_information(
+    second_moment: NDArray[np.float64], weight: NDArray[np.float64] | None = None
+) -> NDArray[np.float64]:
+    r"""Information of a small turn from vectors :math:`u_i` seen with residual weight :math:`W`.
+
+    For residuals :math:`e_i \approx -[u_i]_\times \delta\theta` of a small turn
+    :math:`R = \exp([\delta\theta]_\times) R_0` (:math:`u_i = R_0 s_i`), the information is
+
+    .. math::
+
+        J = \sum_i [u_i]_\times^T W [u_i]_\times
+          = \sum_{kl} U_{kl}\, E_k^T W E_l, \qquad U = \sum_i u_i u_i^T,
+
+    which needs only the second moment :math:`U`.
+
+    Parameters
+    ----------
+    second_moment : numpy.ndarray
+        :math:`U`, shape ``(3, 3)``.
+    weight : numpy.ndarray, optional
+        :math:`W`, shape ``(3, 3)``: the inverse residual covariance, or a long-run covariance
+        for the middle of a sandwich. Default the identity.
+
+    Returns
+    -------
+    numpy.ndarray
+        :math:`J`, shape ``(3, 3)``.
+    """
+    if weight is None:
+        return np.einsum("kl,kai,laj->ij", second_moment, GENERATORS, GENERATORS)
+    return np.einsum("kl,kai,ab,lbj->ij", second_moment, GENERATORS, weight, GENERATORS)
+
+
+def turn_to_euler(angles: ArrayLike) -> NDArray[np.float64] | None:
+    r"""The map :math:`T^{-1}` from a small turn to the Euler angles' increments, or None.
+
+    The inverse of :func:`euler_rate_matrix`: a covariance :math:`C` of the turn becomes
+    :math:`T^{-1} C T^{-T}` in the angles. None within :data:`EULER_COVARIANCE_COS_BETA` of
+    gimbal lock, where the angles no longer describe a small turn.
+
+    Parameters
+    ----------
+    angles : array_like
+        ``[alpha, beta, gamma]`` in radians, shape ``(3,)``.
+
+    Returns
+    -------
+    numpy.ndarray or None
+        Shape ``(3, 3)``.
+    """
+    values = np.asarray(angles, dtype=np.float64)
+    if abs(np.cos(values[1])) < EULER_COVARIANCE_COS_BETA:
+        return None
+    return np.linalg.inv(euler_rate_matrix(values))

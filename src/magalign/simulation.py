@@ -17,15 +17,17 @@ the paper's Eq. 2 with an optional offset. Independent Gaussian noise of standar
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from magalign._validation import as_count, as_matrix, require_finite
-from magalign.rotation import euler_to_matrix
+from magalign._validation import as_count, as_matrix, as_noise, require_finite
+from magalign.rotation import euler_to_matrix, matrix_to_euler
 
 __all__ = [
     "CONFIGURATIONS",
+    "SIMULATION_TRUTH_TYPE",
     "TABLE1_MATRIX",
     "ArraySimulation",
     "SensorTruth",
@@ -37,6 +39,7 @@ __all__ = [
     "simulate_array",
     "simulate_sensors",
     "simulate_turning",
+    "truth_document",
 ]
 
 TABLE1_MATRIX = np.array([[0.8, 0.75, 0.55], [1.05, 0.95, 0.65], [0.3, 1.35, 0.45]])
@@ -102,11 +105,6 @@ def _field_vector(field: ArrayLike) -> NDArray[np.float64]:
     if not np.linalg.norm(value) > 0.0:
         raise ValueError("Expected `field` to be a non-zero vector.")
     return value
-
-
-def _require_noise(noise: float) -> None:
-    if not (np.isfinite(noise) and noise >= 0.0):
-        raise ValueError(f"Expected `noise` to be a standard deviation >= 0 in nT, got {noise!r}.")
 
 
 def _misalignment_matrix(misalignment: ArrayLike | None) -> NDArray[np.float64]:
@@ -187,7 +185,7 @@ def simulate(
     if offset_vector.shape != (3,):
         raise ValueError(f"Expected `offset` to have shape (3,), got {offset_vector.shape}.")
     require_finite(offset_vector, "offset")
-    _require_noise(noise)
+    noise = as_noise(noise, "noise")
     field_vector = _field_vector(field)
     generator = np.random.default_rng(rng)
 
@@ -261,7 +259,7 @@ def simulate_sensors(
     """
     n = as_count(n, "n")
     count = as_count(count, "count", minimum=2)
-    _require_noise(noise)
+    noise = as_noise(noise, "noise")
     field_vector = _field_vector(field)
     generator = np.random.default_rng(rng)
     orientations = random_rotations(n, generator)
@@ -281,6 +279,50 @@ def simulate_sensors(
         readings[name] = values
         truths[name] = SimulationTruth(matrix, np.zeros(3), field_vector, float(noise))
     return SensorsSimulation(readings, truths, "s1")
+
+
+SIMULATION_TRUTH_TYPE = "simulation_truth"
+"""The ``type`` of the truth document of a simulated recording (:func:`truth_document`)."""
+
+
+def truth_document(simulation: SensorsSimulation, *, noise: float, seed: int) -> dict[str, Any]:
+    """The truth of a simulated recording as a JSON-ready document (``magalign simulate``).
+
+    Parameters
+    ----------
+    simulation : SensorsSimulation
+        The simulation.
+    noise : float
+        Its noise, nT.
+    seed : int
+        Its seed.
+
+    Returns
+    -------
+    dict
+        ``{"type": "simulation_truth", "format_version": 1, "reference": ..., "sensors":
+        {name: {"matrix", "offset", "euler_degrees"}}, ...}``. Not a calibration: ``load``
+        refuses it; ``magalign info`` shows it.
+    """
+    first = next(iter(simulation.truths.values()))
+    return {
+        "type": SIMULATION_TRUTH_TYPE,
+        "format_version": 1,
+        "direction": "reference = matrix @ sensor + offset",
+        "unit": "nT",
+        "reference": simulation.reference,
+        "field": first.field.tolist(),
+        "noise": noise,
+        "seed": seed,
+        "sensors": {
+            name: {
+                "matrix": truth.matrix.tolist(),
+                "offset": truth.offset.tolist(),
+                "euler_degrees": np.rad2deg(matrix_to_euler(truth.matrix)).tolist(),
+            }
+            for name, truth in simulation.truths.items()
+        },
+    }
 
 
 CONFIGURATIONS = ("line", "triangle", "square", "tetrahedron", "cross", "cube")
@@ -598,7 +640,7 @@ def simulate_turning(
         )
     if not np.isfinite(delay_samples):
         raise ValueError(f"Expected `delay_samples` to be finite, got {delay_samples!r}.")
-    _require_noise(noise)
+    noise = as_noise(noise, "noise")
     matrix = np.eye(3) if misalignment is None else _misalignment_matrix(misalignment)
     field_vector = _field_vector(field)
     generator = np.random.default_rng(rng)

@@ -1,7 +1,9 @@
 """Units of the magnetic field, by name, and the factors between them.
 
-Inside the library the field is in nanotesla (DESIGN.md §4); units are converted only at the
-edges, where data are read or written. A unit is one of
+Every unit a caller names goes through :func:`normalise_unit`, the one normaliser: calibration
+records hold the canonical spelling, and :func:`scale_between` converts between them. A fit is
+made in the unit of its data and records it; applying a calibration to data in another
+physical unit converts its offset (``apply(values, unit=...)``). A unit is one of
 
 ========== ============================ ===========
 name       meaning                      nT per unit

@@ -42,6 +42,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from magalign.errors import option
+
 __all__ = ["CONVENTION", "find_sensors", "list_columns", "parse_sensor_option", "sensor_columns"]
 
 AXES = ("x", "y", "z")
@@ -149,7 +151,16 @@ def sensor_columns(
     raise ValueError(
         f"No sensor {name!r} in the data: no columns are named {CONVENTION} (columns: "
         f"{columns}).{hint} Name the columns so, or give them explicitly, e.g. "
-        f"--columns {name}=bx,by,bz (in Python: sensors={{{name!r}: ('bx', 'by', 'bz')}})."
+        f"{_columns_option(name, ('bx', 'by', 'bz'))}."
+    )
+
+
+def _columns_option(name: str, triplet: Sequence[str]) -> str:
+    """The explicit columns of a sensor as the caller writes them (the ``columns`` option)."""
+    return option(
+        "columns",
+        repr({name: tuple(triplet)}),
+        flag_value=f"{name}={','.join(triplet)}",
     )
 
 
@@ -234,7 +245,7 @@ def _discover(column_names: Sequence[str]) -> _Discovery:
                 result.ambiguous[folded] = (
                     f"Columns {doubled} are both axis {axis} of sensor {name!r} (names are "
                     f"compared without regard to case); give the sensor's columns explicitly, "
-                    f"e.g. --columns {name}=X,Y,Z."
+                    f"e.g. {_columns_option(name, ('X', 'Y', 'Z'))}."
                 )
         position, x_column = group["x"][0]
         triplet = (x_column, group["y"][0][1], group["z"][0][1])
@@ -247,7 +258,7 @@ def _discover(column_names: Sequence[str]) -> _Discovery:
             name = candidates[0][1]
             result.ambiguous[folded] = (
                 f"Two sets of columns name sensor {name!r}: {sets}; give the one you mean "
-                f"explicitly, e.g. --columns {name}={','.join(candidates[0][2])}."
+                f"explicitly, e.g. {_columns_option(name, candidates[0][2])}."
             )
             continue
         _, name, triplet = candidates[0]

@@ -10,21 +10,32 @@ complete (:func:`magalign.io.tables.open_writer`).
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
-from magalign.align import alignment_moments, solve_alignment
-from magalign.array import ArrayCalibration
-from magalign.calibration import Alignment
-from magalign.io.columns import convention_columns, sensor_columns
+from magalign._validation import as_unit
+from magalign.calibration.alignment import Alignment
+from magalign.calibration.array import ArrayCalibration
+from magalign.errors import option
+from magalign.estimators.alignment import difference_rms, reduce_alignment, solve_alignment
+from magalign.io.columns import convention_columns, list_columns, sensor_columns
+from magalign.io.sources import FileSource
 from magalign.io.tables import numeric_columns, open_table, open_writer
-from magalign.moments import reduce_chunks
-from magalign.units import normalise_unit, scale_between
+from magalign.models import DEFAULT_ALIGNMENT_MODEL
+from magalign.units import scale_between
 
-__all__ = ["ApplyReport", "FitReport", "apply_file", "fit_file", "write_columns", "write_sensors"]
+__all__ = [
+    "ApplyReport",
+    "FitReport",
+    "apply_file",
+    "fit_file",
+    "sensor_source",
+    "write_columns",
+    "write_sensors",
+]
 
 Progress = Callable[[int], None]
 """Called with the number of rows processed so far."""
@@ -76,7 +87,7 @@ def fit_file(
     *,
     reference: str,
     sensor: str,
-    model: str = "linear",
+    model: str = DEFAULT_ALIGNMENT_MODEL,
     method: str = "lstsq",
     unit: str = "nT",
     columns: Mapping[str, Sequence[str]] | None = None,
@@ -84,6 +95,8 @@ def fit_file(
     progress: Progress | None = None,
 ) -> tuple[Alignment, FitReport]:
     """Fit ``reference ≈ H @ sensor (+ offset)`` to two sensors of a CSV or Parquet file.
+
+    Streams the file once, through the same pass as :func:`magalign.fit_alignment`.
 
     Parameters
     ----------
@@ -107,44 +120,12 @@ def fit_file(
     -------
     (Alignment, FitReport)
     """
-    unit = normalise_unit(unit)
-    from_chunk = alignment_moments(model, method)
-    with open_table(path, skip_rows=skip_rows) as table:
-        reference_columns = sensor_columns(table.column_names, reference, columns)
-        sensor_columns_ = sensor_columns(table.column_names, sensor, columns)
-        if set(reference_columns) == set(sensor_columns_):
-            raise ValueError("`--reference` and `--sensor` name the same sensor; name two.")
-        counts = {"read": 0, "used": 0}
-        before = np.zeros(3)
-
-        def chunks() -> Iterator[tuple[NDArray, NDArray, None]]:
-            nonlocal before
-            wanted = [*reference_columns, *sensor_columns_]
-            for batch in table.batches(columns=wanted, float_columns=wanted):
-                values = numeric_columns(batch, wanted)
-                valid = np.isfinite(values).all(axis=1)
-                counts["read"] += len(values)
-                if not valid.all():
-                    values = values[valid]
-                counts["used"] += len(values)
-                reference_values = np.ascontiguousarray(values[:, :3])
-                sensor_values = np.ascontiguousarray(values[:, 3:])
-                before += np.sum((reference_values - sensor_values) ** 2, axis=0)
-                if progress is not None:
-                    progress(counts["read"])
-                if len(values):
-                    yield reference_values, sensor_values, None
-
-        with np.errstate(over="ignore", invalid="ignore"):  # non-finite sums: reported below
-            moments = reduce_chunks(from_chunk, chunks())
-    skipped = counts["read"] - counts["used"]
-    if moments is None:
-        raise ValueError(
-            f"No usable rows in {os.fspath(path)!r}: {counts['read']} read, {skipped} with a "
-            "missing or non-finite sensor value."
-        )
-    if not moments.is_finite():
-        raise ValueError("The readings are too large to be summed in float64; check the unit.")
+    unit = as_unit(unit)
+    roles = {"reference": reference, "sensor": sensor}
+    with sensor_source(
+        path, roles, columns=columns, skip_rows=skip_rows, progress=progress
+    ) as source:
+        moments = reduce_alignment(source, model=model, method=method)
     alignment = solve_alignment(
         moments,
         model=model,
@@ -154,12 +135,79 @@ def fit_file(
         sensor_name=sensor,
     )
     report = FitReport(
-        rows_read=counts["read"],
-        rows_used=counts["used"],
-        rows_skipped=skipped,
-        residual_rms_before=np.sqrt(before / max(counts["used"], 1)),
+        rows_read=source.rows_read,
+        rows_used=source.rows_used,
+        rows_skipped=source.rows_skipped,
+        residual_rms_before=difference_rms(moments),
     )
     return alignment, report
+
+
+def sensor_source(
+    path: str | os.PathLike[str],
+    roles: Mapping[str, str],
+    *,
+    columns: Mapping[str, Sequence[str]] | None = None,
+    single: Mapping[str, str] | None = None,
+    skip_rows: int = 0,
+    progress: Progress | None = None,
+    refuse_missing: str | None = None,
+) -> FileSource:
+    """A file's sensors, by role, as a source of chunks (the naming convention or ``columns``).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The recording.
+    roles : mapping of str to str
+        The name of each array in the chunks and the sensor it holds, e.g.
+        ``{"reference": "mag1", "sensor": "mag2"}``.
+    columns : mapping, optional
+        Explicit column triplets by sensor name.
+    single : mapping of str to str, optional
+        Arrays of one column each (a time), by name.
+    skip_rows : int, optional
+        Lines before the header row.
+    progress : callable, optional
+        Called with the number of rows read so far in each pass.
+    refuse_missing : str, optional
+        Refuse rows with a missing value, for this reason (:class:`FileSource`).
+
+    Returns
+    -------
+    FileSource
+
+    Raises
+    ------
+    ValueError
+        For a sensor the file does not hold, two roles that name the same sensor's columns,
+        or a problem with the file.
+    """
+    with open_table(path, skip_rows=skip_rows) as table:
+        names = table.column_names
+    triplets = {role: sensor_columns(names, name, columns) for role, name in roles.items()}
+    seen: dict[frozenset[str], str] = {}
+    for role, triplet in triplets.items():
+        key = frozenset(triplet)
+        if key in seen:
+            first = seen[key]
+            raise ValueError(f"{option(first)} and {option(role)} name the same sensor; name two.")
+        seen[key] = role
+    arrays: dict[str, Sequence[str]] = dict(triplets)
+    for role, column in (single or {}).items():
+        if column not in names:
+            raise ValueError(
+                f"No column {column!r} ({option(role)}) in {os.fspath(path)!r}; found "
+                f"{list_columns(names)}."
+            )
+        arrays[role] = [column]
+    return FileSource(
+        path,
+        arrays=arrays,
+        skip_rows=skip_rows,
+        progress=progress,
+        refuse_missing=refuse_missing,
+    )
 
 
 def _correctors(
@@ -167,18 +215,15 @@ def _correctors(
 ) -> dict[str, Callable[[NDArray[np.float64]], NDArray[np.float64]]]:
     """For each sensor the calibration corrects, a map from its raw values to corrected ones.
 
-    Values come and go in the data's unit: an alignment's offset is scaled to it; an array
-    calibration's readings are scaled to its unit and back (a calibration to unit magnitude,
-    ``field=None``, gives magnitudes near 1 whatever the unit).
+    Values come and go in the data's unit (the calibration's ``apply`` with ``unit=``).
     """
     if isinstance(calibration, ArrayCalibration):
-        units = {part.unit for part in calibration.intrinsics.values()}
-        unit_of_fit = units.pop() if len(units) == 1 else "nT"
-        into_fit = scale_between(data_unit or unit_of_fit, unit_of_fit)
+        if data_unit is not None:
+            scale_between(data_unit, calibration.unit)  # refuses counts against nT, at once
 
         def corrector(name: str) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
             def correct(values: NDArray[np.float64]) -> NDArray[np.float64]:
-                return calibration.apply({name: values * into_fit})[name] / into_fit
+                return calibration.apply({name: values}, unit=data_unit)[name]
 
             return correct
 
@@ -188,7 +233,7 @@ def _correctors(
             "The calibration names no sensor (it was not fitted on a file); "
             "fit it with `magalign fit` to record the sensor's name."
         )
-    offset = calibration.offset * scale_between(calibration.unit, data_unit or calibration.unit)
+    offset = calibration.offset_in(data_unit)
     return {calibration.sensor_name: lambda values: values @ calibration.matrix.T + offset}
 
 
@@ -243,7 +288,7 @@ def apply_file(
     """
     import pyarrow as pa
 
-    data_unit = None if unit is None else normalise_unit(unit)
+    data_unit = None if unit is None else as_unit(unit)
     correctors = _correctors(calibration, data_unit)
     rows_read = rows_written = rows_invalid = 0
     with open_table(path, skip_rows=skip_rows) as table:

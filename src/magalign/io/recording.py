@@ -17,9 +17,10 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from magalign._validation import as_unit
 from magalign.io.columns import CONVENTION, Triplet, find_sensors, list_columns, sensor_columns
 from magalign.io.tables import numeric_columns, open_table
-from magalign.units import UNITS, normalise_unit
+from magalign.units import UNITS
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -83,6 +84,7 @@ def read_sensors(
     path: str | os.PathLike[str],
     *,
     sensors: Sequence[str] | Mapping[str, Sequence[str]] | None = None,
+    columns: Mapping[str, Sequence[str]] | None = None,
     unit: str = "nT",
     time: str | None = None,
     skip_rows: int = 0,
@@ -98,6 +100,9 @@ def read_sensors(
         (:mod:`magalign.io.columns`); a list of names picks some of them (keyed in the result
         by the names given); a mapping ``{"s1": ("bx1", "by1", "bz1")}`` gives the columns
         explicitly, in place of the convention.
+    columns : mapping of str to three str, optional
+        The same mapping, under the name :func:`magalign.io.files.fit_file` gives it; not with
+        a mapping in ``sensors``.
     unit : str, optional
         The unit of the sensor columns (:mod:`magalign.units`); readings are converted from
         it to nT, except counts, which stay counts.
@@ -118,7 +123,15 @@ def read_sensors(
         sensor or time column that is not there, no sensor at all, or a sensor column that does
         not hold numbers. Missing values are no error: they are NaN, for the fit to handle.
     """
-    unit = normalise_unit(unit)
+    unit = as_unit(unit)
+    if columns is not None:
+        if isinstance(sensors, Mapping):
+            raise ValueError("Give the sensors' columns in `sensors` or in `columns`, not both.")
+        picked = [sensors] if isinstance(sensors, str) else list(sensors or columns)
+        missing = [name for name in picked if name not in columns]
+        if missing:
+            raise ValueError(f"`columns` gives no columns for {', '.join(missing)}.")
+        sensors = {name: columns[name] for name in picked}
     with open_table(path, skip_rows=skip_rows) as table:
         names = table.column_names
         triplets = _choose_sensors(names, sensors, path)
@@ -163,8 +176,7 @@ def _choose_sensors(
             raise ValueError(
                 f"No sensors in {os.fspath(path)!r}: no columns are named {CONVENTION} "
                 f"(columns: {list_columns(names)}). Name the columns so, or give them "
-                "explicitly, e.g. --sensor s1=bx,by,bz (in Python: "
-                "sensors={'s1': ('bx', 'by', 'bz')})."
+                "explicitly, e.g. sensors={'s1': ('bx', 'by', 'bz')}."
             )
         return found
     picked = [sensors] if isinstance(sensors, str) else list(sensors)

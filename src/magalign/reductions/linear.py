@@ -1,10 +1,4 @@
-r"""Sufficient statistics of the alignment fits: the reductions of DESIGN.md §2.
-
-Every estimator reads its data once, chunk by chunk, into a fixed-size statistic; statistics of
-two chunks merge by :meth:`merge` (or ``+``); the estimator then solves a small system. In-memory
-arrays (:func:`accumulate`), chunked files and distributed collections all go through the same
-``from_chunk`` and ``merge``; only the loop over chunks differs. Memory does not grow with the
-number of samples.
+r"""The moments of a linear regression of the reference on the sensor, kept to every digit.
 
 :class:`LinearMoments` serves direct least squares of every model. With the regressor
 :math:`x = s` (linear) or :math:`x = [s, 1]` (affine) and the response :math:`r` (reference),
@@ -36,10 +30,6 @@ there in place) and a single matrix product of those columns with themselves add
 :math:`G`, :math:`P` and :math:`E` at once: BLAS is several times faster on a few long columns
 than on many short ``(3,)`` rows.
 
-:class:`QuadraticMoments` holds the normal equations of the paper's estimator (Eq. 7-8), the
-regression of each squared reference component on the six quadratic products of the sensor's
-components (Eq. 6).
-
 References
 ----------
 .. [1] T. F. Chan, G. H. Golub, R. J. LeVeque, "Algorithms for computing the sample variance:
@@ -48,107 +38,20 @@ References
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Protocol, Self, TypeVar
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import blas
 
-__all__ = [
-    "BLOCK_ROWS",
-    "DEFAULT_CHUNK_ROWS",
-    "AlignmentMoments",
-    "LinearMoments",
-    "QuadraticMoments",
-    "accumulate",
-    "reduce_chunks",
-]
+from magalign._linalg import solve_scaled, symmetric
+from magalign.reductions._blocks import BLOCK_ROWS, Columns, gemm, row_blocks
 
-# Rows per pass of from_chunk: a block of both inputs and its work buffer (about 0.8 MiB) stay
-# in the processor's L2 cache between the few passes over them, and the Python overhead per
-# block (a handful of calls) stays small beside the work. Larger blocks fall out of cache.
-BLOCK_ROWS = 8_192
-# Rows per from_chunk call of accumulate(). Chunks are views and from_chunk reads them block by
-# block, so a chunk costs no memory; a large one saves the Python work of building and merging a
-# statistic per chunk, which at one block per chunk adds about a third to the time.
-DEFAULT_CHUNK_ROWS = 1 << 20
+__all__ = ["POOR_ANCHOR_RATIO", "LinearMoments", "shift_anchor"]
 
 
-def solve_normal_equations(gram: NDArray[np.float64], rhs: NDArray[np.float64]) -> NDArray:
-    """Solve ``gram @ x = rhs`` for a symmetric positive semi-definite ``gram``.
-
-    The columns are scaled to a unit diagonal first (the affine regressor mixes nT with a
-    dimensionless 1), and a singular system gets its minimum-norm least-squares solution, which
-    still satisfies the normal equations.
-    """
-    diagonal = np.diag(gram).copy()
-    scale = np.where(diagonal > 0.0, 1.0 / np.sqrt(np.where(diagonal > 0.0, diagonal, 1.0)), 0.0)
-    scaled = gram * scale[:, None] * scale[None, :]
-    try:
-        solution = np.linalg.solve(scaled, rhs * scale[:, None])
-    except np.linalg.LinAlgError:
-        solution = np.linalg.lstsq(scaled, rhs * scale[:, None], rcond=None)[0]
-    return solution * scale[:, None]
-
-
-class Statistic(Protocol):
-    """What :func:`accumulate` needs of a sufficient statistic."""
-
-    def merge(self, other: Self) -> Self:
-        """Statistic of the union of both chunks."""
-        ...
-
-    def hints(self) -> dict[str, Any]:
-        """Keyword arguments for ``from_chunk`` of later chunks (where to centre, say)."""
-        ...
-
-
-# --- Blocks as columns -------------------------------------------------------------------------
-#
-# BLAS is slow on products of skinny (m, 3) arrays of rows (even viewed as (m/2, 6) rows), and
-# numpy cannot write residuals next to a copy of the sensor rows without slow strided loops.
-# Each block is therefore copied into a work buffer as *columns*: the buffer is a C-ordered
-# (k, m) array, i.e. the Fortran-ordered (m, k) matrix Z whose k columns are contiguous. On Z,
-# scipy's Fortran BLAS forms the residuals in place (one dgemm with beta = 1, rounded like
-# ``r - C0 @ x``) and ZᵀZ, every cross product of the block at once (one more dgemm). The two
-# transposing copies are the passes that read the inputs from memory. (numpy's own ``Zᵀ @ Z``
-# would call syrk, which is slower here than dgemm.)
-
-
-def _gemm(
-    alpha: float,
-    a: NDArray[np.float64],
-    b: NDArray[np.float64],
-    beta: float,
-    c: NDArray[np.float64],
-    *,
-    trans_a: int = 0,
-) -> None:
-    """``c ← alpha · op(a) @ b + beta · c`` in place, for Fortran-ordered float64 arrays."""
-    result = blas.dgemm(alpha, a, b, beta, c, trans_a=trans_a, overwrite_c=1)
-    if result is not c:  # f2py works on a copy of an array it cannot use as is; never expected
-        c[...] = result
-
-
-class _Columns:
-    """One block of ``n`` rows held as the columns of a Fortran-ordered ``(n, k)`` matrix.
-
-    ``rows`` is the C-ordered ``(k, n)`` view (row ``i`` is column ``i``, contiguous) and
-    ``matrix`` the ``(n, k)`` view that BLAS reads; both share ``buffer``'s first ``k n``
-    entries.
-    """
-
-    __slots__ = ("matrix", "n", "rows")
-
-    def __init__(self, buffer: NDArray[np.float64], k: int, n: int) -> None:
-        self.n = n
-        self.rows = buffer[: k * n].reshape(k, n)
-        self.matrix = self.rows.T
-
-
-class _LinearBlock(_Columns):
+class _LinearBlock(Columns):
     """The columns ``z = [1, s, e]`` (affine) or ``[s, e]`` of one block, and their views.
 
     The views are made once per buffer layout (the first block and a short last one), not for
@@ -172,17 +75,12 @@ class _LinearBlock(_Columns):
         self.regressors, self.residuals = self.matrix[:, :k], self.matrix[:, k:]
         self.products = self.matrix[:, first:]  # [s, e]: the right factor of Σ w z [s, e]ᵀ
         # w z, the left factor when weighted (filled per block), else z itself.
-        self.weighted = None if weighted_buffer is None else _Columns(weighted_buffer, k + 3, n)
+        self.weighted = None if weighted_buffer is None else Columns(weighted_buffer, k + 3, n)
         self.left = self.matrix if self.weighted is None else self.weighted.matrix
 
     def weigh(self, weights: NDArray[np.float64]) -> None:
         """Fill the weighted columns ``w z`` from the columns as they are now."""
         np.multiply(self.rows, weights, out=self.weighted.rows)
-
-
-def _row_blocks(m: int) -> list[tuple[int, int]]:
-    """``(start, stop)`` of the blocks of ``BLOCK_ROWS`` rows that cover ``m`` rows."""
-    return [(start, min(start + BLOCK_ROWS, m)) for start in range(0, m, BLOCK_ROWS)]
 
 
 def shift_anchor(
@@ -198,7 +96,7 @@ def shift_anchor(
     """
     p = residual_regressor
     moved = residual - delta @ p - p.T @ delta.T + delta @ gram @ delta.T
-    return p - gram @ delta.T, 0.5 * (moved + moved.T)
+    return p - gram @ delta.T, symmetric(moved)
 
 
 # A block whose residuals about the anchor have a mean square this many times that of the data
@@ -267,7 +165,7 @@ def _linear_sums(
     coefficients = None if anchor is None else _residual_map(anchor, first)
     block = None
     block_weights = None
-    for start, stop in _row_blocks(m):
+    for start, stop in row_blocks(m):
         if weights is not None:
             block_weights = weights[start:stop]
             block_weight = float(np.sum(block_weights))
@@ -284,11 +182,11 @@ def _linear_sums(
             # normal equations (the columns still hold r).
             if block_weights is not None:
                 block.weigh(block_weights)
-            _gemm(1.0, block.left, block.products, 0.0, block_sums, trans_a=1)
+            gemm(1.0, block.left, block.products, 0.0, block_sums, trans_a=1)
             gram, cross = _regression_blocks(block_sums, first, block_weight)
-            anchor = solve_normal_equations(gram, cross).T
+            anchor = solve_scaled(gram, cross).T
             coefficients = _residual_map(anchor, first)
-        _gemm(-1.0, block.regressors, coefficients, 1.0, block.residuals)
+        gemm(-1.0, block.regressors, coefficients, 1.0, block.residuals)
         _block_products(block, block_weights, block_sums)
         # trace(E) and trace(Σ w s sᵀ) of the block in one small product (np.trace thrice per
         # block cost a tenth of the whole fit).
@@ -303,11 +201,11 @@ def _linear_sums(
             total_gram, total_regressor = _regression_blocks(
                 sums + block_sums, first, weight + block_weight
             )
-            delta = solve_normal_equations(total_gram, total_regressor).T
+            delta = solve_scaled(total_gram, total_regressor).T
             _rebase_sums(sums, first, weight, delta)
             anchor = anchor + delta
             coefficients = _residual_map(anchor, first)
-            _gemm(-1.0, block.regressors, _residual_map(delta, first), 1.0, block.residuals)
+            gemm(-1.0, block.regressors, _residual_map(delta, first), 1.0, block.residuals)
             _block_products(block, block_weights, block_sums)
             residual_trace = float(np.trace(sums[k:, 3:]))
             block_trace = traces[0] @ flat_block_sums
@@ -326,7 +224,7 @@ def _block_products(
     """``out ← Σ w z [s, e]ᵀ`` over one block whose columns hold ``[1, s, e]`` or ``[s, e]``."""
     if weights is not None:
         block.weigh(weights)
-    _gemm(1.0, block.left, block.products, 0.0, out, trans_a=1)
+    gemm(1.0, block.left, block.products, 0.0, out, trans_a=1)
 
 
 def _residual_map(anchor: NDArray[np.float64], first: int) -> NDArray[np.float64]:
@@ -349,7 +247,7 @@ def _regression_blocks(
     k = first + 3
     gram = np.empty((k, k))
     block = sums[first:k, :3]
-    gram[:3, :3] = 0.5 * (block + block.T)
+    gram[:3, :3] = symmetric(block)
     cross = np.empty((k, 3))
     cross[:3] = sums[first:k, 3:]
     if first:
@@ -435,7 +333,7 @@ class LinearMoments:
             weight,
             gram,
             anchor,
-            0.5 * (residual + residual.T),
+            symmetric(residual),
             residual_regressor,
         )
 
@@ -446,15 +344,18 @@ class LinearMoments:
             for value in (self.gram, self.anchor, self.residual, self.residual_regressor)
         )
 
-    def hints(self) -> dict[str, Any]:
+    def hints(self, previous: Mapping[str, Any]) -> Mapping[str, Any]:
         """Keyword arguments for later chunks: share this anchor, so that merging is a sum.
 
         Also the mean square residual about it, against which a later chunk judges whether the
-        anchor fits its data. Empty while the statistic does not determine a solution (no
-        weight yet, or fewer samples than regressors).
+        anchor fits its data; taken when the anchor is new (``previous`` otherwise). Empty while
+        the statistic does not determine a solution (no weight yet, or fewer samples than
+        regressors).
         """
         if not (self.weight > 0.0 and self.count > self.gram.shape[0]):
             return {}
+        if previous.get("anchor") is self.anchor:
+            return previous
         return {
             "anchor": self.anchor,
             "residual_level": _residual_level(self.residual, self.weight),
@@ -488,7 +389,7 @@ class LinearMoments:
         if not (other.anchor is self.anchor or np.array_equal(other.anchor, self.anchor)):
             gram = self.gram + other.gram
             cross = self.cross + other.cross
-            target = solve_normal_equations(gram, cross.T).T
+            target = solve_scaled(gram, cross.T).T
             first, second = self.rebased(target), other.rebased(target)
         return LinearMoments(
             self.intercept,
@@ -509,233 +410,8 @@ class LinearMoments:
 
     def solution(self) -> NDArray[np.float64]:
         """Least-squares coefficients ``C``, shape ``(3, k)``: solve ``C G = Σ w r xᵀ``."""
-        return self.anchor + solve_normal_equations(self.gram, self.residual_regressor).T
+        return self.anchor + solve_scaled(self.gram, self.residual_regressor).T
 
     def residual_at(self, coefficients: NDArray[np.float64]) -> NDArray[np.float64]:
         """``S(C) = Σ w (r - C x)(r - C x)ᵀ`` for any coefficients ``(3, k)``, in nT²."""
         return self.rebased(np.asarray(coefficients, dtype=np.float64)).residual
-
-
-@dataclass(frozen=True, eq=False)
-class QuadraticMoments:
-    """Normal equations of the paper's estimator (Eq. 7-8), for all three rows at once.
-
-    Attributes
-    ----------
-    count : int
-        Samples with a positive weight.
-    gram : numpy.ndarray
-        ``G₁G₁ᵀ = Σ w b bᵀ`` of the products ``b`` of Eq. 6, shape ``(6, 6)``, nT⁴.
-    cross : numpy.ndarray
-        ``G₁y = Σ w b yᵀ`` with ``y`` the squared reference components, shape ``(6, 3)``, nT⁴.
-    third : numpy.ndarray
-        ``Σ w b_j b_l b_m``, shape ``(6, 6, 6)``, nT⁶: the third moments of the products, which
-        give the first-order covariance of the estimate (:func:`magalign.paper.covariance`).
-    """
-
-    count: int
-    gram: NDArray[np.float64]
-    cross: NDArray[np.float64]
-    third: NDArray[np.float64]
-
-    @classmethod
-    def from_chunk(
-        cls,
-        reference: NDArray[np.float64],
-        sensor: NDArray[np.float64],
-        weights: NDArray[np.float64] | None = None,
-    ) -> QuadraticMoments:
-        """Statistic of one chunk of validated ``(m, 3)`` arrays and optional ``(m,)`` weights."""
-        reference = np.asarray(reference, dtype=np.float64)
-        sensor = np.asarray(sensor, dtype=np.float64)
-        m = sensor.shape[0]
-        weighted = weights is not None
-        rows = min(m, BLOCK_ROWS)
-        sensor_buffer = np.empty(3 * rows)
-        # Columns b = (B2x², B2y², B2z², B2x·B2y, B2x·B2z, B2y·B2z) of Eq. 6, then y = r².
-        buffer = np.empty(9 * rows)
-        weighted_buffer = np.empty(6 * rows) if weighted else buffer
-        normal = np.zeros((6, 9), order="F")  # [Σ w b bᵀ, Σ w b yᵀ]
-        third = np.zeros((6, 6, 6))
-        count = 0 if weighted else m
-        columns = sensor_columns = weighted_columns = None
-        for start, stop in _row_blocks(m):
-            if columns is None or columns.n != stop - start:
-                columns = _Columns(buffer, 9, stop - start)
-                sensor_columns = _Columns(sensor_buffer, 3, stop - start)
-                weighted_columns = _Columns(weighted_buffer, 6, stop - start)
-            s, b = sensor_columns.rows, columns.rows
-            np.copyto(s, sensor[start:stop].T)
-            np.multiply(s, s, out=b[:3])
-            np.multiply(s[0], s[1:], out=b[3:5])
-            np.multiply(s[1], s[2], out=b[5])
-            block_reference = reference[start:stop].T
-            np.multiply(block_reference, block_reference, out=b[6:])
-            left = columns.matrix[:, :6]
-            if weighted:
-                block_weights = weights[start:stop]
-                count += int(np.count_nonzero(block_weights > 0.0))
-                np.multiply(b[:6], block_weights, out=weighted_columns.rows)
-                left = weighted_columns.matrix
-            _gemm(1.0, left, columns.matrix, 1.0, normal, trans_a=1)
-            products = b[:6]
-            weighted_products = weighted_columns.rows if weighted else products
-            for index in range(6):
-                third[index] += (weighted_products * products[index]) @ products.T
-        gram = normal[:, :6]
-        return cls(count, 0.5 * (gram + gram.T), np.ascontiguousarray(normal[:, 6:]), third)
-
-    def is_finite(self) -> bool:
-        """Whether every moment is finite."""
-        return bool(
-            np.isfinite(self.gram).all()
-            and np.isfinite(self.cross).all()
-            and np.isfinite(self.third).all()
-        )
-
-    def merge(self, other: QuadraticMoments) -> QuadraticMoments:
-        """Statistic of both chunks together."""
-        return QuadraticMoments(
-            self.count + other.count,
-            self.gram + other.gram,
-            self.cross + other.cross,
-            self.third + other.third,
-        )
-
-    __add__ = merge
-
-
-@dataclass(frozen=True, eq=False)
-class AlignmentMoments:
-    """Everything one alignment fit needs: the linear moments, and the paper's where asked.
-
-    Attributes
-    ----------
-    linear : LinearMoments
-        Moments of ``reference ≈ C @ x``; they also give the residuals of any estimate.
-    quadratic : QuadraticMoments or None
-        Normal equations of the paper's method (Eq. 8), for ``method="quadratic"``.
-    """
-
-    linear: LinearMoments
-    quadratic: QuadraticMoments | None
-
-    @classmethod
-    def from_chunk(
-        cls,
-        reference: NDArray[np.float64],
-        sensor: NDArray[np.float64],
-        weights: NDArray[np.float64] | None = None,
-        *,
-        intercept: bool,
-        quadratic: bool,
-        anchor: NDArray[np.float64] | None = None,
-        residual_level: float | None = None,
-    ) -> AlignmentMoments:
-        """Statistic of one chunk (options as for :meth:`LinearMoments.from_chunk`)."""
-        return cls(
-            LinearMoments.from_chunk(
-                reference,
-                sensor,
-                weights,
-                intercept=intercept,
-                anchor=anchor,
-                residual_level=residual_level,
-            ),
-            QuadraticMoments.from_chunk(reference, sensor, weights) if quadratic else None,
-        )
-
-    def merge(self, other: AlignmentMoments) -> AlignmentMoments:
-        """Statistic of both chunks together."""
-        if (self.quadratic is None) != (other.quadratic is None):
-            raise ValueError("Cannot merge moments gathered for different methods.")
-        quadratic = None if self.quadratic is None else self.quadratic.merge(other.quadratic)
-        return AlignmentMoments(self.linear.merge(other.linear), quadratic)
-
-    __add__ = merge
-
-    def is_finite(self) -> bool:
-        """Whether every moment is finite (false after a NaN or inf in the data)."""
-        return self.linear.is_finite() and (self.quadratic is None or self.quadratic.is_finite())
-
-    def hints(self) -> dict[str, Any]:
-        """Keyword arguments for later chunks (see :meth:`LinearMoments.hints`)."""
-        return self.linear.hints()
-
-
-StatisticT = TypeVar("StatisticT", bound=Statistic)
-
-
-def reduce_chunks(
-    from_chunk: Callable[..., StatisticT],
-    chunks: Iterable[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]],
-) -> StatisticT | None:
-    """Reduce ``(reference, sensor, weights)`` chunks with ``from_chunk`` and ``merge``.
-
-    The running total's :meth:`Statistic.hints` (for the alignment moments, the anchor to take
-    residuals about) are passed to ``from_chunk`` for every later chunk, and taken anew whenever
-    the total's anchor moves. Files, arrays and distributed collections differ only in how they
-    produce the chunks.
-
-    Parameters
-    ----------
-    from_chunk : callable
-        ``from_chunk(reference, sensor, weights, **hints)`` returning the statistic of a chunk.
-    chunks : iterable of tuple
-        ``(reference, sensor, weights)`` with ``(m, 3)`` arrays in one unit and ``(m,)``
-        weights or None.
-
-    Returns
-    -------
-    Statistic or None
-        The merged statistic, or None for no chunks at all.
-    """
-    total: StatisticT | None = None
-    hints: dict[str, Any] = {}
-    for reference, sensor, weights in chunks:
-        part = from_chunk(reference, sensor, weights, **hints)
-        total = part if total is None else total.merge(part)
-        latest = total.hints()
-        if latest.get("anchor") is not hints.get("anchor"):
-            hints = latest  # the anchor moved (or exists now): later chunks share the new one
-    return total
-
-
-def accumulate(
-    from_chunk: Callable[..., StatisticT],
-    reference: NDArray[np.float64],
-    sensor: NDArray[np.float64],
-    weights: NDArray[np.float64] | None = None,
-    *,
-    chunk_rows: int = DEFAULT_CHUNK_ROWS,
-) -> StatisticT:
-    """Reduce in-memory arrays chunk by chunk with ``from_chunk`` and ``merge``.
-
-    The chunks are views; see :func:`reduce_chunks` for how they are combined.
-
-    Parameters
-    ----------
-    from_chunk : callable
-        ``from_chunk(reference, sensor, weights, **hints)`` returning the statistic of a chunk.
-    reference, sensor : numpy.ndarray
-        Validated arrays of shape ``(N, 3)``, nT.
-    weights : numpy.ndarray, optional
-        Validated ``(N,)`` non-negative weights.
-    chunk_rows : int, optional
-        Rows per chunk; ``from_chunk`` reads each in blocks of :data:`BLOCK_ROWS` rows.
-
-    Returns
-    -------
-    Statistic
-        The merged statistic of all ``N`` rows.
-    """
-    starts = range(0, max(sensor.shape[0], 1), chunk_rows)
-    chunks = (
-        (
-            reference[start : start + chunk_rows],
-            sensor[start : start + chunk_rows],
-            None if weights is None else weights[start : start + chunk_rows],
-        )
-        for start in starts
-    )
-    return reduce_chunks(from_chunk, chunks)

@@ -110,39 +110,58 @@ References
 from __future__ import annotations
 
 import warnings
-from collections.abc import Iterator
-from dataclasses import dataclass
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
-from magalign._validation import as_choice, as_vectors, as_weights, require_finite
-from magalign.calibration import INTRINSIC_MODELS, INTRINSIC_PARAMETER_NAMES, Intrinsic
-from magalign.errors import CalibrationWarning, DegenerateDataError, FitError
-from magalign.excitation import (
+from magalign._linalg import inverse_scaled, solve_scaled, symmetric
+from magalign._validation import (
+    LARGEST_VALUE,
+    SMALLEST_VALUE,
+    as_choice,
+    as_count,
+    as_field_magnitude,
+    as_name,
+    as_unit,
+    as_vectors,
+    as_weights,
+    require_finite,
+)
+from magalign.calibration.intrinsic import Intrinsic
+from magalign.calibration.robust import RobustFit
+from magalign.errors import CalibrationWarning, DegenerateDataError, FitError, option
+from magalign.estimators.excitation import (
     DEGENERATE_EXCITATION_RATIO,
     WEAK_EXCITATION_RATIO,
-    _direction_name,
+    direction_name,
+    turn_advice,
 )
+from magalign.estimators.robust import reweight
+from magalign.models import (
+    DEFAULT_INTRINSIC_MODEL,
+    INTRINSIC_MODELS,
+    INTRINSIC_PARAMETER_NAMES,
+    ROBUST_LOSSES,
+    intrinsic_matrix,
+    intrinsic_parameters,
+)
+from magalign.reductions.engine import reduce
+from magalign.reductions.quadric import QuadricScatter
+from magalign.reductions.refinement import COVERAGE_CELLS, RefinementSums, jacobian
+from magalign.reductions.sources import DEFAULT_CHUNK_ROWS, ArraySource, Chunk, ChunkSource
 
 __all__ = [
-    "COVERAGE_CELLS",
     "MAX_ITERATIONS",
     "POOR_COVERAGE",
-    "QuadricScatter",
-    "RefinementSums",
     "fit_intrinsic",
+    "fit_intrinsic_robust",
+    "fit_intrinsic_source",
+    "intrinsic_residuals",
 ]
 
-# Rows per chunk of the in-memory loop: the Jacobian of a chunk (65,536 × 9 float64, 4.5 MiB)
-# and its few temporaries stay small whatever the number of samples.
-CHUNK_ROWS = 1 << 16
-# Readings and their variation must lie within these magnitudes: the refinement's normal matrix
-# holds products of up to four readings over the squared field, which overflow float64 (about
-# 1.8e308) beyond them. No unit of a real field comes near either end.
-_LARGEST_VALUE = 1e60
-_SMALLEST_VALUE = 1e-60
 # Levenberg-Marquardt passes at most. From the algebraic start a tumbled sensor converges in 0
 # (the start is already within STEP_TOLERANCE) to about 10; more mean a recording the model does
 # not describe, reported as not converged.
@@ -180,347 +199,12 @@ NON_ELLIPSOID_RESIDUAL_RATIO = 4.0
 # An algebraic residual below this fraction of the scatter's largest eigenvalue is rounding: the
 # quadric passes through the readings exactly (a few hundred ulps of the eigenvalues).
 _EXACT_RESIDUAL = 1e-13
-# Coverage of the sphere of directions: the calibrated directions fall into the cells of an
-# equal-area grid of 10 bands of equal height in z (equal areas, by Archimedes' hat-box theorem)
-# by 10 sectors of longitude. A recording that misses half of them (all readings on one side of
-# the sensor) determines the ellipsoid's far side only by extrapolation: warned.
-COVERAGE_BANDS = 10
-COVERAGE_SECTORS = 10
-COVERAGE_CELLS = COVERAGE_BANDS * COVERAGE_SECTORS
+# A recording whose calibrated directions miss half of the cells of the coverage grid (all
+# readings on one side of the sensor) determines the ellipsoid's far side only by
+# extrapolation: warned.
 POOR_COVERAGE = 0.5
 
 _MODEL_PARAMETERS = {model: len(names) for model, names in INTRINSIC_PARAMETER_NAMES.items()}
-# Upper-triangular entries (row, column) of the ellipsoid's matrix, in parameter order.
-_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-# Entries of the design vector: the six quadratic monomials (i, j) with their factors, the
-# three linear ones (factor 2), and the constant.
-_QUADRATIC = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
-_QUADRATIC_FACTOR = (1.0, 1.0, 1.0, 2.0, 2.0, 2.0)
-
-
-# --- The algebraic fit's statistic -----------------------------------------------------------
-
-
-def _design(z: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``D(z)`` for rows ``z`` of shape ``(m, 3)``: shape ``(m, 10)``."""
-    x, y, w = z[:, 0], z[:, 1], z[:, 2]
-    return np.stack(
-        [
-            x * x,
-            y * y,
-            w * w,
-            2 * y * w,
-            2 * x * w,
-            2 * x * y,
-            2 * x,
-            2 * y,
-            2 * w,
-            np.ones_like(x),
-        ],
-        axis=1,
-    )
-
-
-def _design_map(alpha: float, beta: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``T`` with ``D(alpha z + beta) = T @ D(z)`` for every ``z`` (exact)."""
-    transform = np.zeros((10, 10))
-    for row, ((i, j), factor) in enumerate(zip(_QUADRATIC, _QUADRATIC_FACTOR, strict=True)):
-        # factor (α z_i + β_i)(α z_j + β_j) = factor α² z_i z_j + factor α β_j z_i
-        #                                     + factor α β_i z_j + factor β_i β_j
-        transform[row, row] = alpha * alpha
-        transform[row, 6 + i] += factor * alpha * beta[j] / 2.0
-        transform[row, 6 + j] += factor * alpha * beta[i] / 2.0
-        transform[row, 9] = factor * beta[i] * beta[j]
-    for i in range(3):
-        transform[6 + i, 6 + i] = alpha
-        transform[6 + i, 9] = 2.0 * beta[i]
-    transform[9, 9] = 1.0
-    return transform
-
-
-def _box_frame(
-    low: NDArray[np.float64], high: NDArray[np.float64]
-) -> tuple[NDArray[np.float64], float]:
-    """Centre and half-size of the smallest cube about the box ``[low, high]``."""
-    centre = 0.5 * (low + high)
-    scale = 0.5 * float(np.max(high - low))
-    return centre, scale if scale > 0.0 else 1.0
-
-
-@dataclass(frozen=True, eq=False)
-class QuadricScatter:
-    r"""The scatter :math:`S = \sum w D(z) D(z)^T` of the quadric design vector of a recording.
-
-    Readings :math:`x` enter as :math:`z = (x - \text{centre}) / \text{scale}`, coordinates in
-    the cube about the box of the readings, so that every entry of :math:`D` is at most 2 in
-    magnitude and :math:`S` keeps its digits whatever the offset and unit.
-
-    Attributes
-    ----------
-    count : int
-        Readings with a positive weight.
-    low, high : numpy.ndarray
-        Componentwise minimum and maximum of those readings, shape ``(3,)``, unit of the data.
-    centre : numpy.ndarray
-        Shape ``(3,)``, unit of the data: the middle of the box.
-    scale : float
-        Half the longest side of the box, unit of the data (1 where the box is a point).
-    scatter : numpy.ndarray
-        :math:`S`, shape ``(10, 10)``, dimensionless (times the weights' unit).
-    """
-
-    count: int
-    low: NDArray[np.float64]
-    high: NDArray[np.float64]
-    centre: NDArray[np.float64]
-    scale: float
-    scatter: NDArray[np.float64]
-
-    @classmethod
-    def from_chunk(
-        cls, readings: NDArray[np.float64], weights: NDArray[np.float64] | None = None
-    ) -> QuadricScatter:
-        """Statistic of one chunk: readings ``(m, 3)`` and optional weights ``(m,)``."""
-        if weights is not None:
-            keep = weights > 0.0
-            readings, weights = readings[keep], weights[keep]
-        if readings.shape[0] == 0:
-            return cls(
-                0, np.full(3, np.inf), np.full(3, -np.inf), np.zeros(3), 1.0, np.zeros((10, 10))
-            )
-        low, high = readings.min(axis=0), readings.max(axis=0)
-        centre, scale = _box_frame(low, high)
-        design = _design((readings - centre) / scale)
-        weighted = design if weights is None else design * weights[:, None]
-        scatter = weighted.T @ design
-        return cls(readings.shape[0], low, high, centre, scale, 0.5 * (scatter + scatter.T))
-
-    def moved(self, centre: NDArray[np.float64], scale: float) -> NDArray[np.float64]:
-        """The scatter in the coordinates ``(x - centre) / scale``."""
-        transform = _design_map(self.scale / scale, (self.centre - centre) / scale)
-        moved = transform @ self.scatter @ transform.T
-        return 0.5 * (moved + moved.T)
-
-    def merge(self, other: QuadricScatter) -> QuadricScatter:
-        """Statistic of both chunks: both moved into the box of their union, and added."""
-        if other.count == 0:
-            return self
-        if self.count == 0:
-            return other
-        low, high = np.minimum(self.low, other.low), np.maximum(self.high, other.high)
-        centre, scale = _box_frame(low, high)
-        scatter = self.moved(centre, scale) + other.moved(centre, scale)
-        return QuadricScatter(self.count + other.count, low, high, centre, scale, scatter)
-
-    __add__ = merge
-
-    def is_finite(self) -> bool:
-        """Whether every entry is finite (false after a NaN or inf in the data)."""
-        return bool(np.isfinite(self.scatter).all() and np.isfinite(self.centre).all())
-
-    @property
-    def weight(self) -> float:
-        """Sum of the weights."""
-        return float(self.scatter[9, 9])
-
-    def spread(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Mean ``(3,)`` and covariance ``(3, 3)`` of the readings, unit of the data (squared)."""
-        weight = self.weight
-        mean = self.scatter[6:9, 9] / (2.0 * weight)
-        second = self.scatter[6:9, 6:9] / (4.0 * weight)
-        covariance = second - np.outer(mean, mean)
-        return self.centre + self.scale * mean, self.scale**2 * 0.5 * (covariance + covariance.T)
-
-
-# --- The refinement's statistic --------------------------------------------------------------
-
-
-def matrix_of(model: str, gains: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The ``(3, 3)`` matrix of a model from its matrix parameters (after the offset's three)."""
-    if model == "sphere":
-        return gains[0] * np.eye(3)
-    if model == "diagonal":
-        return np.diag(gains)
-    matrix = np.empty((3, 3))
-    for value, (row, column) in zip(gains, _UPPER, strict=True):
-        matrix[row, column] = matrix[column, row] = value
-    return matrix
-
-
-def parameters_of(model: str, offset: NDArray, matrix: NDArray) -> NDArray[np.float64]:
-    """The parameter vector (order of ``INTRINSIC_PARAMETER_NAMES[model]``) of a calibration."""
-    if model == "sphere":
-        gains = [matrix[0, 0]]
-    elif model == "diagonal":
-        gains = np.diag(matrix)
-    else:
-        gains = [matrix[row, column] for row, column in _UPPER]
-    return np.concatenate([offset, gains]).astype(np.float64)
-
-
-def _jacobian(
-    model: str,
-    directions: NDArray[np.float64],
-    centred: NDArray[np.float64],
-    matrix: NDArray[np.float64],
-    out: NDArray[np.float64] | None = None,
-) -> NDArray[np.float64]:
-    """``∂r/∂θ``, shape ``(m, p)``, for unit calibrated directions ``u`` and ``d = x - o``.
-
-    Written into the first ``p`` columns of ``out`` where given (shape ``(m, p + k)``).
-    """
-    u, d = directions, centred
-    if out is None:
-        out = np.empty((u.shape[0], _MODEL_PARAMETERS[model]))
-    np.matmul(u, -matrix, out=out[:, :3])  # ∂r/∂o = -uᵀ M
-    if model == "sphere":
-        np.einsum("ij,ij->i", u, d, out=out[:, 3])
-    elif model == "diagonal":
-        np.multiply(u, d, out=out[:, 3:6])
-    else:
-        for column, (j, k) in enumerate(_UPPER, start=3):
-            np.multiply(u[:, j], d[:, k], out=out[:, column])
-            if j != k:
-                out[:, column] += u[:, k] * d[:, j]
-    return out[:, : _MODEL_PARAMETERS[model]]
-
-
-@dataclass(frozen=True, eq=False)
-class RefinementSums:
-    r"""One pass of the refinement at parameters :math:`\theta`: sums that merge by addition.
-
-    Attributes
-    ----------
-    count : int
-        Readings with a positive weight.
-    weight : float
-        :math:`\sum w`.
-    cost : float
-        :math:`\sum w r^2`, unit of the data squared (1 where the target is unit magnitude).
-    residual_sum : float
-        :math:`\sum w r`.
-    normal : numpy.ndarray
-        :math:`J^T W J`, shape ``(p, p)``.
-    gradient : numpy.ndarray
-        :math:`J^T W r`, shape ``(p,)``.
-    hits : numpy.ndarray
-        Boolean, shape ``(COVERAGE_CELLS,)``: which cells of directions the calibrated readings
-        fell into.
-    """
-
-    count: int
-    weight: float
-    cost: float
-    residual_sum: float
-    normal: NDArray[np.float64]
-    gradient: NDArray[np.float64]
-    hits: NDArray[np.bool_]
-
-    @classmethod
-    def from_chunk(
-        cls,
-        readings: NDArray[np.float64],
-        weights: NDArray[np.float64] | None,
-        *,
-        model: str,
-        parameters: NDArray[np.float64],
-        target: float,
-    ) -> RefinementSums:
-        """Sums over one chunk of readings ``(m, 3)`` and optional weights ``(m,)``."""
-        if weights is not None:
-            keep = weights > 0.0
-            readings, weights = readings[keep], weights[keep]
-        offset, matrix = parameters[:3], matrix_of(model, parameters[3:])
-        centred = readings - offset
-        calibrated = centred @ matrix.T
-        magnitude = np.sqrt(np.einsum("ij,ij->i", calibrated, calibrated))
-        # A reading exactly at the offset has no direction: its residual is -F, its gradient 0.
-        directions = np.divide(
-            calibrated,
-            magnitude[:, None],
-            out=np.zeros_like(calibrated),
-            where=magnitude[:, None] > 0,
-        )
-        # The columns [J, r], so that one matrix product gives JᵀWJ, JᵀWr and rᵀWr together
-        # (separate BLAS calls on a busy machine cost more in threading than in arithmetic).
-        n_parameters = _MODEL_PARAMETERS[model]
-        columns = np.empty((readings.shape[0], n_parameters + 1))
-        _jacobian(model, directions, centred, matrix, out=columns)
-        np.subtract(magnitude, target, out=columns[:, n_parameters])
-        weighted = columns if weights is None else columns * weights[:, None]
-        products = weighted.T @ columns
-        products = 0.5 * (products + products.T)
-        return cls(
-            count=readings.shape[0],
-            weight=float(readings.shape[0] if weights is None else weights.sum()),
-            cost=float(products[-1, -1]),
-            residual_sum=float(weighted[:, -1].sum()),
-            normal=products[:-1, :-1].copy(),
-            gradient=products[:-1, -1].copy(),
-            hits=_cells_hit(directions[magnitude > 0]),
-        )
-
-    def merge(self, other: RefinementSums) -> RefinementSums:
-        """Sums of both chunks."""
-        return RefinementSums(
-            self.count + other.count,
-            self.weight + other.weight,
-            self.cost + other.cost,
-            self.residual_sum + other.residual_sum,
-            self.normal + other.normal,
-            self.gradient + other.gradient,
-            self.hits | other.hits,
-        )
-
-    __add__ = merge
-
-
-def _cells_hit(directions: NDArray[np.float64]) -> NDArray[np.bool_]:
-    """Which cells of the equal-area grid the unit ``directions`` ``(m, 3)`` fall into."""
-    band = np.minimum(
-        ((directions[:, 2] + 1.0) * (COVERAGE_BANDS / 2.0)).astype(np.int64), COVERAGE_BANDS - 1
-    )
-    longitude = np.arctan2(directions[:, 1], directions[:, 0])  # [-π, π]
-    sector = np.minimum(
-        ((longitude + np.pi) * (COVERAGE_SECTORS / (2.0 * np.pi))).astype(np.int64),
-        COVERAGE_SECTORS - 1,
-    )
-    hits = np.zeros(COVERAGE_CELLS, dtype=bool)
-    hits[np.clip(band, 0, COVERAGE_BANDS - 1) * COVERAGE_SECTORS + sector] = True
-    return hits
-
-
-# --- Chunks ----------------------------------------------------------------------------------
-
-
-def _chunks(
-    readings: NDArray[np.float64], weights: NDArray[np.float64] | None
-) -> Iterator[tuple[NDArray[np.float64], NDArray[np.float64] | None]]:
-    """Views of ``CHUNK_ROWS`` rows (read at each call, so that tests can make them small)."""
-    rows = CHUNK_ROWS
-    for start in range(0, max(readings.shape[0], 1), rows):
-        stop = start + rows
-        yield readings[start:stop], None if weights is None else weights[start:stop]
-
-
-def _scatter_of(readings: NDArray, weights: NDArray | None) -> QuadricScatter:
-    total = None
-    for chunk, chunk_weights in _chunks(readings, weights):
-        part = QuadricScatter.from_chunk(chunk, chunk_weights)
-        total = part if total is None else total.merge(part)
-    return total
-
-
-def _refinement_pass(
-    readings: NDArray, weights: NDArray | None, model: str, parameters: NDArray, target: float
-) -> RefinementSums:
-    total = None
-    for chunk, chunk_weights in _chunks(readings, weights):
-        part = RefinementSums.from_chunk(
-            chunk, chunk_weights, model=model, parameters=parameters, target=target
-        )
-        total = part if total is None else total.merge(part)
-    return total
 
 
 # --- The public fit --------------------------------------------------------------------------
@@ -530,10 +214,12 @@ def fit_intrinsic(
     readings: ArrayLike,
     *,
     field: float | None = None,
-    model: str = "ellipsoid",
+    model: str = DEFAULT_INTRINSIC_MODEL,
     weights: ArrayLike | None = None,
+    loss: str | None = None,
     unit: str = "nT",
-    robust: str | None = None,
+    sensor_name: str | None = None,
+    chunk_rows: int = DEFAULT_CHUNK_ROWS,
 ) -> Intrinsic:
     r"""Estimate a sensor's offset and matrix from readings taken while it turns in a uniform field.
 
@@ -557,11 +243,18 @@ def fit_intrinsic(
     weights : array_like, optional
         Non-negative weight of each reading, shape ``(N,)``: relative inverse noise variances.
         A zero weight drops the reading.
-    unit : str, optional
-        Unit of ``readings``, recorded in the result (the offset is in it).
-    robust : {"huber", "tukey"}, optional
+    loss : {"huber", "tukey"}, optional
         Fit with a robust loss on the magnitude residual by reweighted passes
-        (:func:`magalign.robust.fit_intrinsic_robust`, which also reports the outliers).
+        (:mod:`magalign.estimators.robust`); the result records the loss and how many readings
+        it set aside, and :func:`fit_intrinsic_robust` also says which. Default: plain least
+        squares.
+    unit : str, optional
+        Unit of ``readings`` (:mod:`magalign.units`), recorded in the result: the offset is in
+        it. Default nT.
+    sensor_name : str, optional
+        The sensor's name, recorded in the result.
+    chunk_rows : int, optional
+        Rows per chunk of each pass over the readings.
 
     Returns
     -------
@@ -573,7 +266,7 @@ def fit_intrinsic(
     ------
     ValueError
         For readings of the wrong shape, NaN or inf, a field that is not a positive number, an
-        unknown model, or invalid weights.
+        unknown model, loss or unit, or invalid weights.
     DegenerateDataError
         If the readings do not determine the model: fewer readings than parameters, readings
         all in one plane (a turn about one axis only), or a combination of parameters that the
@@ -603,72 +296,208 @@ def fit_intrinsic(
     >>> bool(abs(np.linalg.norm(fit.apply(raw), axis=1) - 50_000.0).max() < 1e-6)
     True
     """
-    if robust is not None:
-        import dataclasses
+    if loss is not None:
+        return fit_intrinsic_robust(
+            readings,
+            field=field,
+            model=model,
+            weights=weights,
+            loss=loss,
+            unit=unit,
+            sensor_name=sensor_name,
+            chunk_rows=chunk_rows,
+        ).result
+    source, options = _array_source(
+        readings, weights, field, model, unit, sensor_name, chunk_rows, check_finite=False
+    )
 
-        from magalign.robust import fit_intrinsic_robust
+    def refuse_non_finite() -> None:
+        require_finite(source.arrays["readings"], "readings")
 
-        fit = fit_intrinsic_robust(readings, field=field, model=model, loss=robust, weights=weights)
-        return dataclasses.replace(fit.result, unit=unit)
-    as_choice(model, "model", INTRINSIC_MODELS)
-    target = _as_field(field)
-    if not isinstance(unit, str) or not unit:
-        raise ValueError(
-            f"Expected `unit` to be a unit name such as 'nT' or 'counts', got {unit!r}."
-        )
-    raw = as_vectors(readings, "readings", check_finite=False)
+    return _fit(source, non_finite=refuse_non_finite, chunk_rows=chunk_rows, **options)
+
+
+def _array_source(
+    readings: ArrayLike,
+    weights: ArrayLike | None,
+    field: float | None,
+    model: str,
+    unit: str,
+    sensor_name: str | None,
+    chunk_rows: int,
+    *,
+    check_finite: bool,
+) -> tuple[ArraySource, dict[str, Any]]:
+    """Every option and the readings checked, as a source and the keywords of :func:`_fit`."""
+    options = _options(field, model, unit, sensor_name, chunk_rows)
+    raw = as_vectors(readings, "readings", check_finite=check_finite)
     weight_array = as_weights(weights, raw.shape[0])
-    n_parameters = _MODEL_PARAMETERS[model]
     count = raw.shape[0] if weight_array is None else int(np.count_nonzero(weight_array))
+    _require_count(count, model)
+    return ArraySource({"readings": raw}, weight_array), options
+
+
+def _options(
+    field: float | None, model: str, unit: str, sensor_name: str | None, chunk_rows: int
+) -> dict[str, Any]:
+    as_choice(model, "model", INTRINSIC_MODELS)
+    as_count(chunk_rows, "chunk_rows")
+    return {
+        "field": as_field_magnitude(field),
+        "model": model,
+        "unit": as_unit(unit),
+        "sensor_name": as_name(sensor_name, "sensor_name"),
+    }
+
+
+def _require_count(count: int, model: str) -> None:
+    n_parameters = _MODEL_PARAMETERS[model]
     if count < n_parameters:
         raise DegenerateDataError(
             f"The {model} model has {n_parameters} parameters and needs at least as many "
             f"readings (with a positive weight), got {count}; record the sensor while turning "
             "it through many orientations."
         )
+
+
+def fit_intrinsic_source(
+    source: ChunkSource,
+    *,
+    field: float | None = None,
+    model: str = DEFAULT_INTRINSIC_MODEL,
+    unit: str = "nT",
+    sensor_name: str | None = None,
+    chunk_rows: int = DEFAULT_CHUNK_ROWS,
+) -> Intrinsic:
+    """:func:`fit_intrinsic` of the rows of any source of chunks: one pass, then one per step.
+
+    Parameters
+    ----------
+    source : ChunkSource
+        Chunks holding a ``"readings"`` array ``(m, 3)``, finite, in ``unit``, with optional
+        weights.
+    field, model, unit, sensor_name, chunk_rows
+        As for :func:`fit_intrinsic`.
+
+    Returns
+    -------
+    Intrinsic
+    """
+    options = _options(field, model, unit, sensor_name, chunk_rows)
+
+    def refuse_non_finite() -> None:
+        raise ValueError(
+            f"The readings are too large to be summed in float64; check the unit "
+            f"({option('unit')})."
+        )
+
+    return _fit(source, non_finite=refuse_non_finite, chunk_rows=chunk_rows, **options)
+
+
+def _fit(
+    source: ChunkSource,
+    *,
+    field: float | None,
+    model: str,
+    unit: str,
+    sensor_name: str | None,
+    chunk_rows: int,
+    non_finite: Callable[[], None],
+) -> Intrinsic:
+    """The algebraic start from one pass, refined by Levenberg-Marquardt passes."""
+    target = 1.0 if field is None else field
     with np.errstate(over="ignore", invalid="ignore"):  # non-finite data: reported below
-        scatter = _scatter_of(raw, weight_array)
+        scatter = reduce(
+            lambda chunk: QuadricScatter.from_chunk(chunk["readings"], chunk.weights),
+            source,
+            chunk_rows=chunk_rows,
+        )
+    if scatter is None:
+        raise ValueError("No readings to fit: the source yielded none.")
     if not scatter.is_finite():
-        require_finite(raw, "readings")
+        non_finite()
+    _require_count(scatter.count, model)
     largest = float(np.max(np.abs([scatter.low, scatter.high])))
-    if not (largest <= _LARGEST_VALUE and scatter.scale >= _SMALLEST_VALUE):
+    if not (largest <= LARGEST_VALUE and scatter.scale >= SMALLEST_VALUE):
         raise ValueError(
             f"The readings (up to {largest:.3g} in magnitude, varying by {scatter.scale:.3g}) "
-            f"are outside {_SMALLEST_VALUE:g} to {_LARGEST_VALUE:g}, where the squares of "
+            f"are outside {SMALLEST_VALUE:g} to {LARGEST_VALUE:g}, where the squares of "
             "the Jacobian's entries stay within float64; express them in another unit."
         )
     _require_spread(scatter, model, unit)
     start = _algebraic_fit(scatter, model, target)
-    parameters, sums, converged, iterations = _refine(raw, weight_array, model, start, target)
-    return _result(
-        model, parameters, sums, target, field, unit, converged, iterations, n_parameters
-    )
 
-
-def _as_field(field: float | None) -> float:
-    """The target magnitude: ``field`` checked, or 1 for ``None``."""
-    if field is None:
-        return 1.0
-    if isinstance(field, bool):
-        raise ValueError(f"Expected `field` to be a positive number or None, got {field!r}.")
-    try:
-        value = float(field)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"Expected `field` to be a positive number or None, got {field!r}."
-        ) from None
-    if not (np.isfinite(value) and _SMALLEST_VALUE <= value <= _LARGEST_VALUE):
-        raise ValueError(
-            f"Expected `field` to be a positive, finite number or None, got {field!r}."
+    def refinement_pass(parameters: NDArray[np.float64]) -> RefinementSums:
+        sums = reduce(
+            lambda chunk: RefinementSums.from_chunk(
+                chunk["readings"],
+                chunk.weights,
+                model=model,
+                parameters=parameters,
+                target=target,
+            ),
+            source,
+            chunk_rows=chunk_rows,
         )
-    return value
+        if sums is None:
+            raise ValueError("No readings to fit: the source yielded none.")
+        return sums
+
+    parameters, sums, converged, iterations = _refine(refinement_pass, model, start, target)
+    return _result(model, parameters, sums, target, field, unit, sensor_name, converged, iterations)
 
 
-def _turn_advice(axis: int | None) -> str:
-    if axis is None:
-        return "turn the sensor about more than one axis so that the field sweeps every direction"
-    others = " or ".join(name for index, name in enumerate("xyz") if index != axis)
-    return f"turn the sensor about its {others} axis as well, so that the field sweeps all axes"
+def intrinsic_residuals(intrinsic: Intrinsic, chunk: Chunk) -> NDArray[np.float64]:
+    """``|calibrated| - field`` of each row of a chunk, ``(m,)``: the magnitude's residual."""
+    target = 1.0 if intrinsic.field is None else intrinsic.field
+    calibrated = (chunk["readings"] - intrinsic.offset) @ intrinsic.matrix.T
+    return np.sqrt(np.einsum("ij,ij->i", calibrated, calibrated)) - target
+
+
+def fit_intrinsic_robust(
+    readings: ArrayLike,
+    *,
+    field: float | None = None,
+    model: str = DEFAULT_INTRINSIC_MODEL,
+    weights: ArrayLike | None = None,
+    loss: str = "huber",
+    unit: str = "nT",
+    sensor_name: str | None = None,
+    chunk_rows: int = DEFAULT_CHUNK_ROWS,
+) -> RobustFit[Intrinsic]:
+    """Intrinsic calibration with a robust loss on ``|M (x - o)| - field``, and its outliers.
+
+    Iteratively reweighted passes of :func:`fit_intrinsic` (:mod:`magalign.estimators.robust`).
+
+    Parameters
+    ----------
+    readings : array_like
+        Raw readings ``(N, 3)``, in ``unit``.
+    field, model, unit, sensor_name, chunk_rows
+        As for :func:`fit_intrinsic`.
+    weights : array_like, optional
+        Prior weights ``(N,)``, multiplied by the robust ones.
+    loss : {"huber", "tukey"}, optional
+        Robust loss.
+
+    Returns
+    -------
+    RobustFit
+        ``result`` is an :class:`~magalign.Intrinsic`; ``weights`` and ``outliers`` give each
+        reading's final weight and whether it was set aside.
+    """
+    as_choice(loss, "loss", ROBUST_LOSSES)
+    source, options = _array_source(
+        readings, weights, field, model, unit, sensor_name, chunk_rows, check_finite=True
+    )
+    return reweight(
+        source,
+        lambda weighted: fit_intrinsic_source(weighted, chunk_rows=chunk_rows, **options),
+        intrinsic_residuals,
+        loss=loss,
+        chunk_rows=chunk_rows,
+        rows=source.rows,
+    )
 
 
 def _require_spread(scatter: QuadricScatter, model: str, unit: str) -> None:
@@ -684,7 +513,7 @@ def _require_spread(scatter: QuadricScatter, model: str, unit: str) -> None:
     ratio = float(np.sqrt(eigenvalues[0] / eigenvalues[-1]))
     if ratio >= DEGENERATE_EXCITATION_RATIO:
         return
-    name, axis = _direction_name(eigenvectors[:, 0])
+    name, axis = direction_name(eigenvectors[:, 0])
     rms = scatter.scale * np.sqrt(eigenvalues)
     gains = {
         "sphere": "the offset along it",
@@ -696,7 +525,7 @@ def _require_spread(scatter: QuadricScatter, model: str, unit: str) -> None:
         f"(spread {rms[0]:.3g} {unit} RMS against {rms[-1]:.3g} {unit} along the strongest "
         f"direction), so they all lie in one plane, as a turn about one axis only gives (the "
         f"field then sweeps a circle or a cone about that axis); {gains} cannot be "
-        f"determined; {_turn_advice(axis)}."
+        f"determined; {turn_advice(axis, 'sensor')}."
     )
 
 
@@ -758,7 +587,7 @@ def _algebraic_fit(scatter: QuadricScatter, model: str, target: float) -> NDArra
     )
     linear_solve = np.linalg.solve(s22, s12.T)  # S22 is regular: the readings are not planar
     reduced = s11 - s12 @ linear_solve
-    reduced = 0.5 * (reduced + reduced.T)
+    reduced = symmetric(reduced)
     eigenvalues, eigenvectors = scipy.linalg.eig(reduced, constraint)
     best = None
     for value, vector in zip(eigenvalues, eigenvectors.T, strict=True):
@@ -788,7 +617,7 @@ def _algebraic_fit(scatter: QuadricScatter, model: str, target: float) -> NDArra
     offset = scatter.centre + scatter.scale * centre
     eigenvalues, eigenvectors = np.linalg.eigh(shape)
     matrix = target / scatter.scale * (eigenvectors * np.sqrt(eigenvalues)) @ eigenvectors.T
-    return parameters_of(model, offset, 0.5 * (matrix + matrix.T))
+    return intrinsic_parameters(model, offset, symmetric(matrix))
 
 
 def _refuse_non_ellipsoid(scatter: NDArray, coefficients: NDArray) -> None:
@@ -828,24 +657,10 @@ def _refuse_non_ellipsoid(scatter: NDArray, coefficients: NDArray) -> None:
 
 def _scales(model: str, parameters: NDArray, target: float) -> NDArray[np.float64]:
     """Natural size of each parameter: the data's radius for the offset, |M| for the matrix."""
-    matrix = matrix_of(model, parameters[3:])
+    matrix = intrinsic_matrix(model, parameters[3:])
     singular = np.linalg.svd(matrix, compute_uv=False)
     radius = target / singular[-1] if singular[-1] > 0 else np.inf
     return np.concatenate([np.full(3, radius), np.full(parameters.size - 3, singular[0])])
-
-
-def _solve_scaled(normal: NDArray, rhs: NDArray, damping: float) -> NDArray[np.float64]:
-    """``(N + damping · diag N) x = rhs``, solved with unit-diagonal scaling."""
-    diagonal = np.diag(normal).copy()
-    scale = np.where(diagonal > 0.0, 1.0 / np.sqrt(np.where(diagonal > 0.0, diagonal, 1.0)), 0.0)
-    scaled = normal * scale[:, None] * scale[None, :] + damping * np.eye(normal.shape[0])
-    try:
-        solution = np.linalg.solve(scaled, rhs * scale)
-    except np.linalg.LinAlgError:
-        solution = np.linalg.lstsq(scaled, rhs * scale, rcond=None)[0]
-    if not np.all(np.isfinite(solution)):
-        solution = np.linalg.lstsq(scaled, rhs * scale, rcond=None)[0]
-    return solution * scale
 
 
 def _step_is_negligible(
@@ -863,12 +678,18 @@ def _step_is_negligible(
 
 
 def _refine(
-    raw: NDArray, weights: NDArray | None, model: str, start: NDArray, target: float
-) -> tuple[NDArray, RefinementSums, bool, int]:
-    """Levenberg-Marquardt from ``start``: parameters, their sums, converged, passes made."""
+    refinement_pass: Callable[[NDArray[np.float64]], RefinementSums],
+    model: str,
+    start: NDArray[np.float64],
+    target: float,
+) -> tuple[NDArray[np.float64], RefinementSums, bool, int]:
+    """Levenberg-Marquardt from ``start``: parameters, their sums, converged, passes made.
+
+    ``refinement_pass(parameters)`` is one pass over the readings at those parameters.
+    """
     n_parameters = start.size
     parameters = start
-    sums = _refinement_pass(raw, weights, model, parameters, target)
+    sums = refinement_pass(parameters)
     if not np.isfinite(sums.cost):
         raise FitError(
             "The algebraic start gives non-finite residuals: no calibration can be made."
@@ -877,13 +698,13 @@ def _refine(
     iterations = 0
     while iterations < MAX_ITERATIONS:
         scales = _scales(model, parameters, target)
-        gauss_newton = _solve_scaled(sums.normal, -sums.gradient, 0.0)
+        gauss_newton = solve_scaled(sums.normal, -sums.gradient)
         if _step_is_negligible(gauss_newton, sums, scales, n_parameters):
             return parameters, sums, True, iterations
         while True:
-            step = _solve_scaled(sums.normal, -sums.gradient, damping)
+            step = solve_scaled(sums.normal, -sums.gradient, damping=damping)
             trial = parameters + step
-            trial_sums = _refinement_pass(raw, weights, model, trial, target)
+            trial_sums = refinement_pass(trial)
             iterations += 1
             if np.isfinite(trial_sums.cost) and trial_sums.cost <= sums.cost:
                 parameters, sums = trial, trial_sums
@@ -895,7 +716,7 @@ def _refine(
                 # sums where the Gauss-Newton step is tiny, otherwise a stall.
                 stalled_at_minimum = bool(np.all(np.abs(gauss_newton) <= STALL_STEP * scales))
                 return parameters, sums, stalled_at_minimum, iterations
-    gauss_newton = _solve_scaled(sums.normal, -sums.gradient, 0.0)
+    gauss_newton = solve_scaled(sums.normal, -sums.gradient)
     converged = _step_is_negligible(
         gauss_newton, sums, _scales(model, parameters, target), n_parameters
     )
@@ -908,11 +729,11 @@ def _refine(
 def _icosahedron() -> NDArray[np.float64]:
     """The 12 unit vertices of an icosahedron: a spherical 5-design."""
     golden = (1.0 + np.sqrt(5.0)) / 2.0
-    vertices = []
+    corners: list[tuple[float, float, float]] = []
     for a in (-1.0, 1.0):
         for b in (-golden, golden):
-            vertices += [(0.0, a, b), (a, b, 0.0), (b, 0.0, a)]
-    vertices = np.array(vertices)
+            corners += [(0.0, a, b), (a, b, 0.0), (b, 0.0, a)]
+    vertices = np.array(corners)
     return vertices / np.linalg.norm(vertices, axis=1, keepdims=True)
 
 
@@ -920,15 +741,15 @@ def _uniform_information(model: str, matrix: NDArray, weight: float, target: flo
     """``H₀``: ``JᵀWJ`` of readings of the same weight spread evenly over the sphere."""
     directions = _icosahedron()
     centred = target * np.linalg.solve(matrix, directions.T).T  # d = F M⁻¹ u
-    jacobian = _jacobian(model, directions, centred, matrix)
-    return weight / directions.shape[0] * (jacobian.T @ jacobian)
+    derivatives = jacobian(model, directions, centred, matrix)
+    return weight / directions.shape[0] * (derivatives.T @ derivatives)
 
 
 def _excitation(
     model: str, parameters: NDArray, sums: RefinementSums, target: float, coverage: float
 ) -> tuple[float, float]:
     """Condition number and weakest ratio of the information; refuse what is not determined."""
-    matrix = matrix_of(model, parameters[3:])
+    matrix = intrinsic_matrix(model, parameters[3:])
     uniform = _uniform_information(model, matrix, sums.weight, target)
     scale = 1.0 / np.sqrt(np.diag(uniform))
     eigenvalues, eigenvectors = scipy.linalg.eigh(
@@ -966,13 +787,14 @@ def _result(
     target: float,
     field: float | None,
     unit: str,
+    sensor_name: str | None,
     converged: bool,
     iterations: int,
-    n_parameters: int,
 ) -> Intrinsic:
+    n_parameters = _MODEL_PARAMETERS[model]
     if not (np.all(np.isfinite(parameters)) and np.isfinite(sums.cost)):
         raise FitError("The refinement diverged to non-finite parameters: no calibration.")
-    offset, matrix = parameters[:3].copy(), matrix_of(model, parameters[3:])
+    offset, matrix = parameters[:3].copy(), intrinsic_matrix(model, parameters[3:])
     eigenvalues = np.linalg.eigvalsh(matrix)
     if not eigenvalues[0] > 0.0:
         raise FitError(
@@ -1009,11 +831,7 @@ def _result(
     dof = sums.count - n_parameters
     covariance = None
     if dof > 0:
-        variance = sums.cost / dof
-        diagonal = np.sqrt(np.diag(sums.normal))
-        inverse = np.linalg.inv(sums.normal / diagonal[:, None] / diagonal[None, :])
-        covariance = variance * inverse / diagonal[:, None] / diagonal[None, :]
-        covariance = 0.5 * (covariance + covariance.T)
+        covariance = sums.cost / dof * inverse_scaled(sums.normal)
     else:
         notes.append("No degree of freedom is left to estimate the noise: covariance is None.")
     for note in notes:
@@ -1036,5 +854,6 @@ def _result(
         converged=converged,
         iterations=iterations,
         unit=unit,
+        sensor_name=sensor_name,
         warnings=tuple(notes),
     )

@@ -1,31 +1,12 @@
-r"""Sensors read at different instants: resampling onto a common time base, and delay estimates.
+r"""The delay between two sensors' sampling instants, estimated jointly with their alignment.
 
 While an array turns, the field each sensor sees changes by :math:`\dot s \approx |\omega| B`
 per second (about 260 nT per sample at 30°/s and 100 Hz in a 50,000 nT field). Two sensors
 read :math:`d` seconds apart then disagree by :math:`d\,\dot s`, which a fit of
 ``reference ≈ H @ sensor`` takes partly for a misalignment and leaves partly in the residual.
 
-Resampling. :func:`resample` carries readings taken at a sensor's own instants onto other
-instants with the *not-a-knot cubic spline* through the samples, component by component
-(:class:`scipy.interpolate.CubicSpline`, [1]_). The field seen by a turning sensor is smooth (a
-sum of sinusoids at the turning rates), and for a function with four continuous derivatives the
-interpolation error is of fourth order in the spacing :math:`h`,
-
-.. math::
-
-    \lVert f - S f \rVert_\infty \le K h^4 \lVert f^{(4)} \rVert_\infty ,
-
-with :math:`K = 5/384` for a spline with exact end slopes [2]_; the not-a-knot ends, which need
-no slopes, have a constant of the same order [1]_ (measured here on sinusoids: about
-:math:`2.2 \times 5/384` within a few samples of the ends, :math:`0.2 \times 5/384` in the
-interior, so that :math:`K = 2.5 \times 5/384 \approx 1/30` holds throughout). Cubic
-polynomials are reproduced exactly. For a field of magnitude :math:`B` turning at
-:math:`\omega`, :math:`\lVert f^{(4)} \rVert \lesssim B \omega^4`, so the error is about
-:math:`\tfrac{5}{384} B (\omega h)^4` away from the ends: 5e-7 nT at 30°/s and 0.01 nT at
-360°/s, for 50,000 nT sampled at 100 Hz. The spline is linear in the data, so noise stays
-Gaussian and zero-mean after resampling; a shape-preserving interpolant (PCHIP, [3]_) is not: it
-flattens every local extremum of the noisy data, where a turning sensor's components peak, and
-is only of third order. Targets outside the sampled span are never extrapolated.
+Resampling is :mod:`magalign.resample`: the not-a-knot cubic spline through the samples,
+linear in the data, of fourth order in the spacing, never extrapolated.
 
 Delay. The sensor's row :math:`j` is taken :math:`\tau` samples after the reference's row
 :math:`j`, so that with :math:`Y` the spline through the sensor's rows (in sample units),
@@ -49,6 +30,13 @@ linear and affine models; the delay thus enters linearly to first order, through
 time derivative taken from the same spline. It starts from the best whole-sample lag within
 ``max_delay_samples`` and converges in three to five steps, as the model is nearly linear in
 :math:`\tau` while the delay is short beside the time the array takes to turn.
+
+Passes. Every step reads the recording through windows of rows with their neighbours
+(:func:`magalign.reductions.sources.windows`), so that any source streams: one pass counts the
+rows and sums the sensor's fourth differences, one fits every whole-sample lag at once, and
+each Gauss-Newton step makes two, the alignment at the current delay, then the sums of
+:class:`magalign.reductions.delay.DelaySums` at it. The spline through each window's samples
+agrees with the one through every sample to far below rounding (:mod:`magalign.resample`).
 
 Uncertainty. With :math:`A = \sum J_i^T J_i` and the residuals' long-run covariance
 :math:`\Omega`, the covariance of :math:`(p, \tau)` is the sandwich
@@ -89,11 +77,6 @@ absorbs. Such recordings are refused.
 
 References
 ----------
-.. [1] C. de Boor, "A Practical Guide to Splines", revised ed., Springer, 2001, ch. IV-V.
-.. [2] C. A. Hall, W. W. Meyer, "Optimal error bounds for cubic spline interpolation",
-   J. Approximation Theory 16(2), 1976.
-.. [3] F. N. Fritsch, R. E. Carlson, "Monotone piecewise cubic interpolation", SIAM J.
-   Numerical Analysis 17(2), 1980.
 .. [4] G. H. Golub, V. Pereyra, "Separable nonlinear least squares: the variable projection
    method and its applications", Inverse Problems 19(2), 2003.
 .. [5] W. K. Newey, K. D. West, "A simple, positive semi-definite, heteroskedasticity and
@@ -107,33 +90,42 @@ from __future__ import annotations
 import functools
 import math
 import warnings
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.interpolate import CubicSpline
 
+from magalign._linalg import symmetric, unit_diagonal_scale
 from magalign._validation import (
     as_choice,
+    as_count,
+    as_name,
     as_positive,
-    as_times,
+    as_unit,
     as_vectors,
-    require_increasing,
     require_same_rows,
 )
-from magalign.align import MODELS, fit_alignment
-from magalign.calibration import Alignment
-from magalign.errors import CalibrationWarning, DegenerateDataError
-from magalign.rotation import euler_rate_matrix
+from magalign.calibration.alignment import Alignment
+from magalign.calibration.delay import DelayFit
+from magalign.errors import CalibrationWarning, DegenerateDataError, option
+from magalign.estimators.alignment import fit_alignment_source, solve_alignment
+from magalign.models import ALIGNMENT_MODELS, DEFAULT_ALIGNMENT_MODEL, by_row_order
+from magalign.reductions.alignment import AlignmentMoments
+from magalign.reductions.delay import DelaySums, DifferenceSums
+from magalign.reductions.engine import Joint, reduce
+from magalign.reductions.sources import (
+    DEFAULT_CHUNK_ROWS,
+    ArraySource,
+    Chunk,
+    ChunkSource,
+    Window,
+    windows,
+)
+from magalign.resample import SPLINE_HALO, spline
+from magalign.rotation import GENERATORS, turn_information, turn_to_euler
 
-__all__ = ["OUTSIDE", "DelayFit", "fit_delay", "resample"]
-
-OUTSIDE = ("raise", "nan")
-"""What :func:`resample` does with target times outside the sampled span."""
-
-# Fewest samples for a genuine not-a-knot cubic: with three or two, scipy's spline falls back to
-# a parabola or a line, of lower order than documented.
-_MINIMUM_SPLINE_SAMPLES = 4
+__all__ = ["DELAY_BLOCK_ROWS", "fit_delay", "fit_delay_source"]
 
 # Lags of the residuals' autocovariance summed into the long-run covariance. The resampled
 # noise's autocorrelation falls by about 0.27 per lag (the spline's weights); beyond 4 lags what
@@ -175,160 +167,9 @@ _NOISE_DIFFERENCE_ORDER = 4
 # by 0.27 per sample, so the weights beyond 20 samples (below 1e-11) are left out.
 _CARDINAL_HALF_WIDTH = 20
 
-# The Euler angles' part of the joint covariance is NaN this close to gimbal lock, as
-# fit_alignment's covariance is None there.
-_COVARIANCE_GIMBAL_COS_BETA = 1e-6
-
-# Generators of the small rotations: [u]× = Σ_k u_k E_k.
-_GENERATORS = np.array(
-    [
-        [[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]],
-        [[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]],
-        [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
-    ]
-)
-
-
-def _spline(times: NDArray[np.float64], values: NDArray[np.float64]) -> CubicSpline:
-    """The interpolant of the module: not-a-knot cubic spline per component, no extrapolation."""
-    return CubicSpline(times, values, axis=0, bc_type="not-a-knot", extrapolate=False)
-
-
-def resample(
-    times: ArrayLike,
-    values: ArrayLike,
-    onto: ArrayLike,
-    *,
-    outside: str = "raise",
-) -> NDArray[np.float64]:
-    """Readings taken at a sensor's own instants, interpolated onto other instants.
-
-    Interpolates each component with the not-a-knot cubic spline through the samples (see the
-    module notes: error below ``h⁴ max|f''''| / 30`` for a smooth field, ``h`` the largest
-    spacing; exact for cubic polynomials). Never extrapolates.
-
-    Parameters
-    ----------
-    times : array_like
-        Instants at which ``values`` were taken, shape ``(N,)``, strictly increasing, in any
-        time unit (the same as ``onto``), at least 4 samples.
-    values : array_like
-        Readings, shape ``(N, 3)``, nT (any unit: the interpolation is linear in the data).
-    onto : array_like
-        Instants to interpolate at, shape ``(M,)``, in any order, same unit as ``times``.
-    outside : {"raise", "nan"}, optional
-        For targets outside ``[times[0], times[-1]]`` (ends included): refuse them (default),
-        or return NaN in their rows.
-
-    Returns
-    -------
-    numpy.ndarray
-        Shape ``(M, 3)``: the readings at ``onto``, in the unit of ``values``.
-
-    Raises
-    ------
-    ValueError
-        For arrays of the wrong shape or length, NaN or inf, times that are not strictly
-        increasing, fewer than 4 samples, targets outside the span with ``outside="raise"``,
-        or an unknown ``outside``.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> t = np.array([0.0, 0.01, 0.02, 0.03, 0.04])
-    >>> values = np.stack([t, t**2, t**3], axis=1)
-    >>> bool(np.allclose(resample(t, values, [0.015]), [[0.015, 0.015**2, 0.015**3]]))
-    True
-    """
-    as_choice(outside, "outside", OUTSIDE)
-    sample_times = as_times(times, "times")
-    readings = as_vectors(values, "values")
-    require_same_rows(sample_times, readings, ("times", "values"))
-    targets = as_times(onto, "onto")
-    if sample_times.size < _MINIMUM_SPLINE_SAMPLES:
-        raise ValueError(
-            f"Resampling needs at least {_MINIMUM_SPLINE_SAMPLES} samples for a cubic spline, "
-            f"got {sample_times.size}."
-        )
-    require_increasing(sample_times, "times")
-    beyond = (targets < sample_times[0]) | (targets > sample_times[-1])
-    if outside == "raise" and beyond.any():
-        first = int(np.argmax(beyond))
-        raise ValueError(
-            f"`onto` has {int(beyond.sum())} time(s) outside the sampled span "
-            f"[{float(sample_times[0])!r}, {float(sample_times[-1])!r}] of `times`, the first at "
-            f"index {first} (t={float(targets[first])!r}); trim `onto`, or pass outside='nan' "
-            "to get NaN there."
-        )
-    result = _spline(sample_times, readings)(targets)
-    result[beyond] = np.nan  # the spline returns NaN there already; this makes it explicit
-    return result
-
-
-@dataclass(frozen=True, eq=False)
-class DelayFit:
-    """A constant delay between two sensors' sampling instants, and the alignment at it.
-
-    The sensor's row ``i`` was taken ``delay_seconds`` after the reference's row ``i``
-    (``delay_samples`` sampling intervals; negative: before). A sensor whose output lags the
-    field (a filter delay) shows a negative delay. To bring the sensor onto the reference's
-    instants ``t``: ``resample(t + fit.delay_seconds, sensor, t)``, then
-    ``fit.alignment.apply``.
-
-    Attributes
-    ----------
-    delay_samples : float
-        Estimated delay, in sampling intervals.
-    delay_seconds : float
-        The same, seconds (``delay_samples / rate_hz``).
-    stderr_samples : float
-        Standard error of ``delay_samples``, in sampling intervals: from the Jacobian of the
-        joint fit and the residuals' long-run covariance (module notes), to first order in the
-        noise over the change of the field per sample (a warning says when that is not
-        small). It includes the loss from fitting the alignment at the same time.
-    alignment : Alignment
-        :func:`magalign.fit_alignment` on the reference's rows and the sensor resampled at the
-        estimated delay (the first and last ``ceil(max_delay_samples) + 1`` rows left out).
-        Its ``covariance`` is :func:`~magalign.fit_alignment`'s, conditional on the delay and
-        for independent residuals; :attr:`covariance` here has the joint one.
-    iterations : int
-        Gauss-Newton steps taken after the whole-sample start.
-    converged : bool
-        Whether the last step fell below a thousandth of the standard error, with the delay
-        inside ``±max_delay_samples``. When not, a :class:`CalibrationWarning` says why.
-    rate_hz : float
-        Sampling rate the seconds were computed with, Hz.
-    covariance : numpy.ndarray
-        Joint covariance of the alignment's parameters (in the order of
-        ``alignment.parameter_names``: Euler angles in rad², or matrix entries and offset)
-        and the delay (last, samples²), shape ``(P + 1, P + 1)``. Unlike the alignment's own, it
-        includes the delay's uncertainty and the correlation of the resampled noise. The Euler
-        angles' rows and columns are NaN at gimbal lock (``beta`` at ±90°).
-    noise_share : float
-        The sensor noise's expected share of the energy of the sensor's change from sample to
-        sample (of ``Σ |H Y'|²``, module notes). The standard error is a first-order result
-        that holds while this is small: a :class:`CalibrationWarning` is emitted above 0.2.
-    """
-
-    delay_samples: float
-    delay_seconds: float
-    stderr_samples: float
-    alignment: Alignment
-    iterations: int
-    converged: bool
-    rate_hz: float
-    covariance: NDArray[np.float64]
-    noise_share: float
-
-    @property
-    def stderr_seconds(self) -> float:
-        """Standard error of :attr:`delay_seconds`, seconds."""
-        return self.stderr_samples / self.rate_hz
-
-    @property
-    def parameter_names(self) -> tuple[str, ...]:
-        """Names of the parameters in :attr:`covariance`: the alignment's, then ``"delay"``."""
-        return (*self.alignment.parameter_names, "delay")
+# Rows interpolated at a time: the spline through a window holds 4 × 3 coefficients a row, so
+# 65,536 rows cost about 6 MiB however long the recording.
+DELAY_BLOCK_ROWS = 1 << 16
 
 
 def fit_delay(
@@ -336,8 +177,12 @@ def fit_delay(
     sensor: ArrayLike,
     *,
     rate_hz: float = 1.0,
-    model: str = "rotation",
+    model: str = DEFAULT_ALIGNMENT_MODEL,
     max_delay_samples: float = 5.0,
+    unit: str = "nT",
+    reference_name: str | None = None,
+    sensor_name: str | None = None,
+    chunk_rows: int = DEFAULT_CHUNK_ROWS,
 ) -> DelayFit:
     r"""Estimate a constant delay of ``sensor``'s sampling instants, jointly with the alignment.
 
@@ -349,18 +194,24 @@ def fit_delay(
     Parameters
     ----------
     reference : array_like
-        Readings of the reference sensor, shape ``(N, 3)``, nT, at a constant sampling rate.
+        Readings of the reference sensor, shape ``(N, 3)``, in ``unit``, at a constant sampling
+        rate.
     sensor : array_like
-        Readings of the sensor, shape ``(N, 3)``, nT, row for row with ``reference``, at the same
-        rate but possibly a constant fraction or a few samples later or earlier.
+        Readings of the sensor, shape ``(N, 3)``, in ``unit``, row for row with ``reference``,
+        at the same rate but possibly a constant fraction or a few samples later or earlier.
     rate_hz : float, optional
         Sampling rate of both, Hz; used only to express the delay in seconds. Default 1.
     model : {"linear", "affine", "rotation"}, optional
-        Alignment model, as for :func:`magalign.fit_alignment` (least squares). Default
-        ``"rotation"``.
+        Alignment model, as for :func:`magalign.fit_alignment` (least squares); default
+        ``"linear"``, as there.
     max_delay_samples : float, optional
         Largest delay searched, either sign, in samples (> 0). That many rows plus one are
         left out at each end, so that the shifted sensor stays inside its sampled span.
+    unit, reference_name, sensor_name : str, optional
+        As for :func:`magalign.fit_alignment`: recorded in the alignment.
+    chunk_rows : int, optional
+        Rows per chunk of each pass (at most :data:`DELAY_BLOCK_ROWS` at a time are
+        interpolated).
 
     Returns
     -------
@@ -388,49 +239,100 @@ def fit_delay(
     --------
     >>> import magalign as ma
     >>> sim = ma.simulate_turning(3000, rate_hz=100.0, delay_samples=0.3, noise=1.0, rng=0)
-    >>> fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=100.0)
+    >>> fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=100.0, model="rotation")
     >>> bool(abs(fit.delay_samples - 0.3) < 5 * fit.stderr_samples)
     True
     """
-    as_choice(model, "model", MODELS)
+    as_choice(model, "model", ALIGNMENT_MODELS)
     reference_array = as_vectors(reference, "reference")
     sensor_array = as_vectors(sensor, "sensor")
     require_same_rows(reference_array, sensor_array, ("reference", "sensor"))
+    return fit_delay_source(
+        ArraySource({"reference": reference_array, "sensor": sensor_array}),
+        rate_hz=rate_hz,
+        model=model,
+        max_delay_samples=max_delay_samples,
+        unit=unit,
+        reference_name=reference_name,
+        sensor_name=sensor_name,
+        chunk_rows=chunk_rows,
+    )
+
+
+def fit_delay_source(
+    source: ChunkSource,
+    *,
+    rate_hz: float = 1.0,
+    model: str = DEFAULT_ALIGNMENT_MODEL,
+    max_delay_samples: float = 5.0,
+    unit: str = "nT",
+    reference_name: str | None = None,
+    sensor_name: str | None = None,
+    chunk_rows: int = DEFAULT_CHUNK_ROWS,
+) -> DelayFit:
+    """:func:`fit_delay` of the rows of any source of chunks, by passes over windows of rows.
+
+    Parameters
+    ----------
+    source : ChunkSource
+        Chunks holding ``"reference"`` and ``"sensor"`` readings ``(m, 3)``, finite, every row
+        of the recording in order (a row left out would break the constant rate).
+    rate_hz, model, max_delay_samples, unit, reference_name, sensor_name, chunk_rows
+        As for :func:`fit_delay`.
+
+    Returns
+    -------
+    DelayFit
+    """
+    as_choice(model, "model", ALIGNMENT_MODELS)
     rate = as_positive(rate_hz, "rate_hz", "a sampling rate > 0 in Hz")
     limit = as_positive(max_delay_samples, "max_delay_samples", "a number of samples > 0")
-    count = reference_array.shape[0]
+    block = min(as_count(chunk_rows, "chunk_rows"), DELAY_BLOCK_ROWS)
+    names = {
+        "unit": as_unit(unit),
+        "reference_name": as_name(reference_name, "reference_name"),
+        "sensor_name": as_name(sensor_name, "sensor_name"),
+    }
+    noise_sums = reduce(
+        lambda window: DifferenceSums.from_rows(
+            window["sensor"], window.stop - window.start, _NOISE_DIFFERENCE_ORDER
+        ),
+        windows(source, block, before=_NOISE_DIFFERENCE_ORDER, after=0),
+    )
+    count = 0 if noise_sums is None else noise_sums.rows
     margin = int(np.ceil(limit)) + 1
-    if count - 2 * margin < _MINIMUM_DELAY_ROWS:
+    if noise_sums is None or count - 2 * margin < _MINIMUM_DELAY_ROWS:
         raise ValueError(
             f"fit_delay needs at least {_MINIMUM_DELAY_ROWS} rows besides the {margin} left out "
-            f"at each end for max_delay_samples={limit:g}, i.e. {_MINIMUM_DELAY_ROWS + 2 * margin}"
-            f" samples; got {count}."
+            f"at each end for {option('max_delay_samples', f'{limit:g}')}, i.e. "
+            f"{_MINIMUM_DELAY_ROWS + 2 * margin} samples; got {count}."
         )
-    rows = np.arange(margin, count - margin)
-    target = reference_array[rows]
-    spline = _spline(np.arange(count, dtype=np.float64), sensor_array)
-    sensor_noise = _noise_covariance(sensor_array)
+    sensor_noise = noise_sums.outer / (
+        noise_sums.differences * math.comb(2 * _NOISE_DIFFERENCE_ORDER, _NOISE_DIFFERENCE_ORDER)
+    )
+    recording = _Recording(source, block, count, margin)
 
-    def quiet_fit(shifted: NDArray[np.float64]) -> Alignment:
+    def quiet_fit(delay: float) -> Alignment:
         # Warnings of the intermediate fits would repeat the final fit's; it emits them.
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", CalibrationWarning)
-            return fit_alignment(target, shifted, model=model)
+            return fit_alignment_source(
+                recording.at_delay(delay), model=model, chunk_rows=block, **names
+            )
 
     # Start: the whole-sample lag with the smallest residual (no interpolation needed there).
     whole = int(np.floor(limit))
     lags = np.arange(-whole, whole + 1)
-    residuals = [np.sum(quiet_fit(sensor_array[rows - lag]).residual_rms ** 2) for lag in lags]
+    residuals = recording.lag_residuals(lags, model)
     delay = float(lags[int(np.argmin(residuals))])
 
     converged = False
     iterations = 0
     while iterations < _MAXIMUM_ITERATIONS:
         iterations += 1
-        shifted, slope = spline(rows - delay), spline(rows - delay, 1)
-        alignment = quiet_fit(shifted)
+        alignment = quiet_fit(delay)
         step, covariance, _ = _gauss_newton(
-            model, alignment, target, shifted, slope, delay, sensor_noise
+            model, alignment, recording.sums(alignment, delay), delay, sensor_noise
         )
         moved = float(np.clip(delay + step, -limit, limit)) - delay
         delay += moved
@@ -441,34 +343,33 @@ def fit_delay(
             converged = True
             break
 
-    shifted, slope = spline(rows - delay), spline(rows - delay, 1)
-    alignment = fit_alignment(target, shifted, model=model)
-    _, covariance, noise_share = _gauss_newton(
-        model, alignment, target, shifted, slope, delay, sensor_noise
+    alignment = fit_alignment_source(
+        recording.at_delay(delay), model=model, chunk_rows=block, **names
     )
+    _, covariance, noise_share = _gauss_newton(
+        model, alignment, recording.sums(alignment, delay), delay, sensor_noise
+    )
+    notes = []
     if noise_share > _NOISE_SHARE_WARNING:
-        warnings.warn(
+        notes.append(
             f"The sensor noise makes up {noise_share:.0%} of the energy of its readings' change "
             "from sample to sample: the delay's standard error is understated (by about 10% at "
-            "25%, a third at 55%); turn the array faster.",
-            CalibrationWarning,
-            stacklevel=2,
+            "25%, a third at 55%); turn the array faster."
         )
     if abs(delay) >= limit:
         converged = False
-        warnings.warn(
-            f"The delay reached the end of the search range, max_delay_samples={limit:g}: the "
-            "best fit may lie beyond it; raise max_delay_samples.",
-            CalibrationWarning,
-            stacklevel=2,
+        notes.append(
+            f"The delay reached the end of the search range, "
+            f"{option('max_delay_samples', f'{limit:g}')}: the best fit may lie beyond it; "
+            f"raise {option('max_delay_samples')}."
         )
     elif not converged:
-        warnings.warn(
+        notes.append(
             f"The delay did not converge in {_MAXIMUM_ITERATIONS} Gauss-Newton steps; the "
-            "estimate may be off by more than its standard error.",
-            CalibrationWarning,
-            stacklevel=2,
+            "estimate may be off by more than its standard error."
         )
+    for note in notes:
+        warnings.warn(note, CalibrationWarning, stacklevel=2)
     return DelayFit(
         delay_samples=delay,
         delay_seconds=delay / rate,
@@ -479,7 +380,118 @@ def fit_delay(
         rate_hz=rate,
         covariance=covariance,
         noise_share=noise_share,
+        warnings=tuple(notes),
     )
+
+
+class _Recording:
+    """The rows of a delay fit, read in windows of rows with their neighbours.
+
+    The reference's rows ``[margin, count - margin)`` are fitted, the sensor's around them
+    interpolated.
+    """
+
+    def __init__(self, source: ChunkSource, block: int, count: int, margin: int) -> None:
+        self.source = source
+        self.block = block
+        self.count = count
+        self.margin = margin
+
+    def _windows(self, after: int = 0) -> Iterator[tuple[Window, int, int]]:
+        """Windows with their kept rows ``[low, high)`` (indices among all rows)."""
+        context = self.margin + SPLINE_HALO
+        for window in windows(self.source, self.block, before=context, after=context + after):
+            low = max(window.start, self.margin)
+            high = min(window.stop, self.count - self.margin)
+            if high > low:
+                yield window, low, high
+
+    def _shifted(
+        self, window: Window, rows: NDArray[np.float64], delay: float, derivative: bool = False
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        """The spline through the window's sensor rows at ``rows - delay`` (and its slope)."""
+        first = window.start - window.core.start
+        samples = np.arange(first, first + len(window["sensor"]), dtype=np.float64)
+        curve = spline(samples, window["sensor"])
+        points = rows - delay
+        return curve(points), (curve(points, 1) if derivative else None)
+
+    def _target(self, window: Window, low: int, high: int) -> NDArray[np.float64]:
+        first = window.start - window.core.start
+        return window["reference"][low - first : high - first]
+
+    def at_delay(self, delay: float) -> _Chunks:
+        """The reference's kept rows and the sensor interpolated at ``delay``, as a source."""
+
+        def chunks(_: int) -> Iterator[Chunk]:
+            start = 0
+            for window, low, high in self._windows():
+                shifted, _ = self._shifted(window, np.arange(low, high, dtype=np.float64), delay)
+                yield Chunk(
+                    {"reference": self._target(window, low, high), "sensor": shifted}, None, start
+                )
+                start += high - low
+
+        return _Chunks(("reference", "sensor"), chunks)
+
+    def lag_residuals(self, lags: NDArray[np.int64], model: str) -> list[float]:
+        """The sum of squared residuals of the alignment at each whole-sample lag: one pass."""
+        intercept = model == "affine"
+
+        def of_window(item: tuple[Window, int, int]) -> Joint:
+            window, low, high = item
+            first = window.start - window.core.start
+            target = self._target(window, low, high)
+            parts = []
+            for lag in lags:
+                shifted = window["sensor"][low - lag - first : high - lag - first]
+                parts.append(
+                    AlignmentMoments.from_chunk(
+                        target, shifted, intercept=intercept, quadratic=False
+                    )
+                )
+            return Joint(tuple(parts))
+
+        joint = reduce(of_window, self._windows())
+        if joint is None:
+            raise ValueError("No rows to fit the delay on.")
+        residuals = []
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", CalibrationWarning)
+            for moments in joint.parts:
+                fit = solve_alignment(moments, model=model)
+                residuals.append(float(np.sum(fit.residual_rms**2)))
+        return residuals
+
+    def sums(self, alignment: Alignment, delay: float) -> DelaySums:
+        """The sums of one Gauss-Newton step at ``delay`` and ``alignment``: one pass."""
+
+        def of_window(item: tuple[Window, int, int]) -> DelaySums:
+            window, low, high = item
+            end = min(high + _LONG_RUN_LAGS, self.count - self.margin)
+            rows = np.arange(low, end, dtype=np.float64)
+            shifted, slope = self._shifted(window, rows, delay, derivative=True)
+            target = self._target(window, low, end)
+            residual = target - shifted @ alignment.matrix.T - alignment.offset
+            return DelaySums.from_rows(
+                shifted, slope, residual, own_rows=high - low, lags=_LONG_RUN_LAGS
+            )
+
+        sums = reduce(of_window, self._windows(after=_LONG_RUN_LAGS))
+        if sums is None:
+            raise ValueError("No rows to fit the delay on.")
+        return sums
+
+
+class _Chunks:
+    """A source made of a function that yields chunks (one pass per call)."""
+
+    def __init__(self, names: tuple[str, ...], chunks: Callable[[int], Iterator[Chunk]]) -> None:
+        self.names = names
+        self._chunks = chunks
+
+    def chunks(self, chunk_rows: int) -> Iterator[Chunk]:
+        return self._chunks(chunk_rows)
 
 
 @functools.cache
@@ -505,28 +517,18 @@ def _resampled_noise_gains(fraction: float) -> tuple[float, float]:
     return float(2.0 * np.dot(weights, slopes)), float(np.dot(slopes, slopes))
 
 
-def _noise_covariance(readings: NDArray[np.float64]) -> NDArray[np.float64]:
-    """The noise covariance of a smoothly varying signal from its k-th differences, ``(3, 3)``."""
-    order = _NOISE_DIFFERENCE_ORDER
-    differences = np.diff(readings, n=order, axis=0)
-    return differences.T @ differences / (len(differences) * math.comb(2 * order, order))
-
-
-def _long_run_covariance(residual: NDArray[np.float64], dof: int) -> NDArray[np.float64]:
-    """``Σ_{|L| ≤ K} Γ_L`` of the residuals, ``(3, 3)`` nT²: their spectral level near zero."""
-    omega = residual.T @ residual
+def _long_run_covariance(sums: DelaySums, dof: int) -> NDArray[np.float64]:
+    """``Σ_{|L| ≤ K} Γ_L`` of the residuals, ``(3, 3)``: their spectral level near zero."""
+    omega = sums.lagged[0].copy()
     for lag in range(1, _LONG_RUN_LAGS + 1):
-        gamma = residual[lag:].T @ residual[:-lag]
-        omega += gamma + gamma.T
+        omega += sums.lagged[lag] + sums.lagged[lag].T
     return omega / max(dof, 1)
 
 
 def _gauss_newton(
     model: str,
     alignment: Alignment,
-    target: NDArray[np.float64],
-    shifted: NDArray[np.float64],
-    slope: NDArray[np.float64],
+    sums: DelaySums,
     delay: float,
     sensor_noise: NDArray[np.float64],
 ) -> tuple[float, NDArray[np.float64], float]:
@@ -537,29 +539,26 @@ def _gauss_newton(
     ``alignment.parameter_names`` then the delay. The noise share is the sensor noise's
     expected part of ``Σ |g|²``.
     """
-    residual = target - shifted @ alignment.matrix.T - alignment.offset
-    derivative = slope @ alignment.matrix.T  # g = H Y': the model's derivative is -g, nT/sample
-    omega = _long_run_covariance(residual, alignment.degrees_of_freedom)
+    h = alignment.matrix
+    omega = _long_run_covariance(sums, alignment.degrees_of_freedom)
     if model == "rotation":
-        turned = shifted @ alignment.matrix.T  # u = H Y
-        scatter = turned.T @ turned
-        cross = derivative.T @ turned  # Σ g uᵀ
+        scatter = h @ sums.regressor[:3, :3] @ h.T  # Σ u uᵀ, u = H Y
+        cross = h @ sums.slope_regressor[:, :3] @ h.T  # Σ g uᵀ, g = H Y'
+        residual_turned = sums.residual_regressor[:, :3] @ h.T  # Σ e uᵀ
         # J_p = -[u]×, J_τ = -g.
-        a_pp = np.einsum("kl,kai,laj->ij", scatter, _GENERATORS, _GENERATORS)
-        a_pt = np.einsum("kai,ak->i", _GENERATORS, cross)
-        b_p = -np.einsum("kai,ak->i", _GENERATORS, residual.T @ turned)
-        m_pp = np.einsum("kl,kai,ab,lbj->ij", scatter, _GENERATORS, omega, _GENERATORS)
-        m_pt = np.einsum("kai,ab,bk->i", _GENERATORS, omega, cross)
+        a_pp = turn_information(scatter)
+        a_pt = np.einsum("kai,ak->i", GENERATORS, cross)
+        b_p = -np.einsum("kai,ak->i", GENERATORS, residual_turned)
+        m_pp = turn_information(scatter, omega)
+        m_pt = np.einsum("kai,ab,bk->i", GENERATORS, omega, cross)
     else:
-        regressor = (
-            shifted if model == "linear" else np.column_stack([shifted, np.ones(len(shifted))])
-        )
-        gram = regressor.T @ regressor
-        cross = derivative.T @ regressor  # Σ g xᵀ, (3, k)
+        k = 3 if model == "linear" else 4
+        gram = sums.regressor[:k, :k]
+        cross = h @ sums.slope_regressor[:, :k]  # Σ g xᵀ, (3, k)
         # J_p = I₃ ⊗ xᵀ for the coefficients row by row, J_τ = -g.
         a_pp = np.kron(np.eye(3), gram)
         a_pt = -cross.ravel()
-        b_p = (residual.T @ regressor).ravel()
+        b_p = sums.residual_regressor[:, :k].ravel()
         m_pp = np.kron(omega, gram)
         m_pt = -(omega @ cross).ravel()
     # The spline's derivative carries the sensor noise too: Σ g gᵀ less its expected share
@@ -567,8 +566,8 @@ def _gauss_newton(
     # And the noise's pull on the delay, ½ n v'(φ) tr(H Σ_s Hᵀ), is taken off the gradient
     # (x = i - τ, so that φ = frac(-τ) and dv/dτ = -v'(φ)).
     gain_slope, slope_gain = _resampled_noise_gains(float(np.mod(-delay, 1.0)))
-    mapped_noise = len(residual) * alignment.matrix @ sensor_noise @ alignment.matrix.T
-    total = derivative.T @ derivative
+    mapped_noise = sums.count * h @ sensor_noise @ h.T
+    total = h @ sums.slope @ h.T  # Σ g gᵀ
     slopes = total - slope_gain * mapped_noise
     noise_share = float(slope_gain * np.trace(mapped_noise) / np.trace(total))
     pull = 0.5 * gain_slope * np.trace(mapped_noise)
@@ -579,11 +578,13 @@ def _gauss_newton(
     meat = np.empty((size, size))
     meat[:-1, :-1], meat[:-1, -1], meat[-1, :-1] = m_pp, m_pt, m_pt
     meat[-1, -1] = np.trace(omega @ slopes)
-    gradient = np.append(b_p, -np.sum(derivative * residual) - pull)
+    # Σ g·e = Σ eᵀ H Y' = tr(H Σ Y' eᵀ).
+    gradient = np.append(b_p, -np.trace(h @ sums.slope_residual) - pull)
 
     separation = 0.0
+    inverse = np.zeros((size, size))
     if information[-1, -1] > 0.0:
-        scale = 1.0 / np.sqrt(np.diag(information))
+        scale = unit_diagonal_scale(information)
         inverse = np.linalg.inv(information * scale[:, None] * scale[None, :])
         inverse = inverse * scale[:, None] * scale[None, :]
         separation = 1.0 / (inverse[-1, -1] * information[-1, -1])
@@ -602,8 +603,7 @@ def _gauss_newton(
             "is fitted); turn the array about an axis that changes direction, e.g. tumble it."
         )
     step = float((inverse @ gradient)[-1])
-    covariance = inverse @ meat @ inverse
-    covariance = 0.5 * (covariance + covariance.T)
+    covariance = symmetric(inverse @ meat @ inverse)
     return step, _in_parameter_order(model, alignment, covariance), noise_share
 
 
@@ -615,20 +615,16 @@ def _in_parameter_order(
     if model == "rotation":
         # Small turns δθ of R = exp([δθ]×) R̂ → Euler angles, as for fit_alignment; undefined
         # at gimbal lock, where the delay's variance still is.
-        angles = alignment.euler
         result = covariance.copy()
-        if abs(np.cos(angles[1])) < _COVARIANCE_GIMBAL_COS_BETA:
+        to_angles = turn_to_euler(alignment.euler)
+        if to_angles is None:
             result[:3, :] = np.nan
             result[:, :3] = np.nan
             result[-1, -1] = covariance[-1, -1]
             return result
-        to_angles = np.linalg.inv(euler_rate_matrix(angles))
         result[:3, :3] = to_angles @ covariance[:3, :3] @ to_angles.T
         result[:3, -1] = result[-1, :3] = to_angles @ covariance[:3, -1]
         return result
-    if model == "affine":
-        # Coefficients row by row [h_k1, h_k2, h_k3, o_k] → the matrix row by row, then offset.
-        order = [row * 4 + column for row in range(3) for column in range(3)]
-        order += [row * 4 + 3 for row in range(3)] + [size - 1]
-        return covariance[np.ix_(order, order)]
-    return covariance
+    # Coefficients row by row [h_k1, h_k2, h_k3, (o_k)] → the parameter order, then the delay.
+    order = [*by_row_order(model), size - 1]
+    return covariance[np.ix_(order, order)]

@@ -1,23 +1,14 @@
-r"""Whole arrays from raw readings: each sensor calibrated, then aligned to one frame.
-
-For every sensor :math:`k` of an array sampled together while it turns in a uniform field:
-
-1. its own errors are removed by :func:`magalign.fit_intrinsic`,
-   :math:`c_k = M_k (r_k - o_k)` with :math:`M_k` symmetric, so that :math:`|c_k|` is the
-   field's magnitude; what is left of the sensor's attitude is a rotation;
-2. that rotation relative to the reference sensor is estimated by
-   :func:`magalign.fit_alignment` on the calibrated readings,
-   :math:`c_{ref} \approx A_k c_k` (by default a rotation, as the paper's premise now holds).
+"""The calibration of a whole array: each sensor's intrinsic calibration and its alignment.
 
 The corrected reading of sensor :math:`k` in the reference's calibrated frame is
-:math:`A_k M_k (r_k - o_k)`; for the reference, :math:`A = I`.
+:math:`A_k M_k (r_k - o_k)`, with :math:`M_k, o_k` its :class:`~magalign.Intrinsic` and
+:math:`A_k` its :class:`~magalign.Alignment` to the reference (the identity for the reference
+itself). Made by :func:`magalign.fit_array`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import json
-import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -25,20 +16,12 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from magalign._validation import as_vectors
 from magalign._version import __version__
-from magalign.align import fit_alignment
-from magalign.calibration import (
-    Alignment,
-    CalibrationDocument,
-    Intrinsic,
-    read_document,
-    register,
-)
-from magalign.errors import CalibrationWarning
-from magalign.intrinsic import fit_intrinsic
+from magalign.calibration.alignment import Alignment
+from magalign.calibration.document import CalibrationDocument, read_document, register
+from magalign.calibration.intrinsic import Intrinsic
 
-__all__ = ["ArrayCalibration", "fit_array"]
+__all__ = ["ArrayCalibration"]
 
 
 @register
@@ -71,19 +54,26 @@ class ArrayCalibration(CalibrationDocument):
         """Sensor names, the reference first."""
         return [self.reference, *(name for name in self.intrinsics if name != self.reference)]
 
-    def apply(self, readings: Mapping[str, ArrayLike]) -> dict[str, NDArray[np.float64]]:
+    def apply(
+        self, readings: Mapping[str, ArrayLike], *, unit: str | None = None
+    ) -> dict[str, NDArray[np.float64]]:
         """Correct raw readings of the array into the reference sensor's calibrated frame.
 
         Parameters
         ----------
         readings : mapping of str to array_like
-            Raw readings ``(N, 3)`` by sensor name, in the unit of the calibration; sensors
-            the calibration does not know are refused.
+            Raw readings ``(N, 3)`` by sensor name, in ``unit``; sensors the calibration does
+            not know are refused.
+        unit : str, optional
+            Unit of the readings (default: the calibration's). Another physical unit converts
+            the offsets (:meth:`Intrinsic.apply`); ``counts`` against a physical unit is
+            refused.
 
         Returns
         -------
         dict of str to numpy.ndarray
-            Corrected readings ``(N, 3)``, by name.
+            Corrected readings ``(N, 3)``, by name: in ``unit`` where the sensors were
+            calibrated to a field, of unit magnitude where they were not (``field`` None).
         """
         unknown = [name for name in readings if name not in self.intrinsics]
         if unknown:
@@ -91,11 +81,20 @@ class ArrayCalibration(CalibrationDocument):
             raise ValueError(f"No calibration for sensor(s) {', '.join(unknown)}; it has {known}.")
         corrected = {}
         for name, values in readings.items():
-            calibrated = self.intrinsics[name].apply(values)
+            intrinsic = self.intrinsics[name]
+            calibrated = intrinsic.apply(values, unit=unit)
             if name != self.reference:
-                calibrated = self.alignments[name].apply(calibrated)
+                # Readings calibrated to unit magnitude are dimensionless, as the alignment's
+                # data were: no unit to convert.
+                aligned_unit = None if intrinsic.field is None else unit
+                calibrated = self.alignments[name].apply(calibrated, unit=aligned_unit)
             corrected[name] = calibrated
         return corrected
+
+    @property
+    def unit(self) -> str:
+        """The unit the array was calibrated in (that of its reference sensor)."""
+        return self.intrinsics[self.reference].unit
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready fields, with ``type`` and ``format_version``; each part nested whole."""
@@ -148,73 +147,3 @@ class ArrayCalibration(CalibrationDocument):
         )
 
     __hash__ = None  # type: ignore[assignment]  # holds arrays
-
-
-def fit_array(
-    readings: Mapping[str, ArrayLike],
-    *,
-    reference: str,
-    field: float | None = None,
-    intrinsic: str = "ellipsoid",
-    alignment: str = "rotation",
-    positions: Mapping[str, ArrayLike] | None = None,
-    unit: str = "nT",
-) -> ArrayCalibration:
-    """Calibrate every sensor of an array and align it to the reference sensor's frame.
-
-    Parameters
-    ----------
-    readings : mapping of str to array_like
-        Raw readings ``(N, 3)`` by sensor name, sampled together while the array turned in a
-        uniform field; one unit for all (nT, or counts with ``field=None``).
-    reference : str
-        The sensor whose calibrated frame is the array's.
-    field : float, optional
-        Local field magnitude in the readings' unit; None calibrates to unit magnitude.
-    intrinsic : {"sphere", "diagonal", "ellipsoid"}, optional
-        Model of each sensor's own errors (:func:`magalign.fit_intrinsic`).
-    alignment : {"rotation", "linear", "affine"}, optional
-        Model of the alignment of calibrated readings (:func:`magalign.fit_alignment`).
-    positions : mapping of str to array_like, optional
-        Sensor positions ``(3,)`` in metres, kept for gradients.
-    unit : str, optional
-        Unit of the readings, recorded in every part of the result.
-
-    Returns
-    -------
-    ArrayCalibration
-    """
-    if reference not in readings:
-        raise ValueError(
-            f"No sensor {reference!r} among the readings ({', '.join(readings)}); name the "
-            "reference sensor."
-        )
-    if len(readings) < 2:
-        raise ValueError("An array needs at least two sensors.")
-    arrays = {name: as_vectors(values, f"readings[{name!r}]") for name, values in readings.items()}
-    lengths = {len(values) for values in arrays.values()}
-    if len(lengths) != 1:
-        raise ValueError("Every sensor's readings must have the same number of rows.")
-    intrinsics = {}
-    calibrated = {}
-    for name, values in arrays.items():
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", CalibrationWarning)
-            intrinsics[name] = dataclasses.replace(
-                fit_intrinsic(values, field=field, model=intrinsic), unit=unit
-            )
-        for warning in caught:
-            warnings.warn(f"{name}: {warning.message}", CalibrationWarning, stacklevel=2)
-        calibrated[name] = intrinsics[name].apply(values)
-    alignments = {
-        name: dataclasses.replace(
-            fit_alignment(calibrated[reference], calibrated[name], model=alignment),
-            reference_name=reference,
-            sensor_name=name,
-            unit=unit,
-        )
-        for name in arrays
-        if name != reference
-    }
-    where = {} if positions is None else {k: np.asarray(v, float) for k, v in positions.items()}
-    return ArrayCalibration(reference, intrinsics, alignments, where)

@@ -37,8 +37,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from magalign._linalg import solve_scaled, symmetric
 from magalign.errors import DegenerateDataError, FitError
-from magalign.moments import QuadraticMoments, solve_normal_equations
+from magalign.reductions.quadratic import QuadraticMoments
 
 __all__ = ["covariance", "solve_squared_rows"]
 
@@ -78,14 +79,10 @@ def solve_squared_rows(
             "The readings do not determine the six quadratic products of the paper's method "
             f"(condition {condition:.3g}); turn the array through more orientations."
         )
-    a = solve_normal_equations(quadratic.gram, quadratic.cross)  # Eq. 8, one column per row
+    a = solve_scaled(quadratic.gram, quadratic.cross)  # Eq. 8, one column per row
     rows = np.empty((3, 3))
     for row in range(3):
-        a1, a2, a3, a4, a5, a6 = a[:, row]
-        outer = np.array(  # h hᵀ, from Eq. 6
-            [[a1, a4 / 2, a5 / 2], [a4 / 2, a2, a6 / 2], [a5 / 2, a6 / 2, a3]]
-        )
-        eigenvalues, eigenvectors = np.linalg.eigh(outer)
+        eigenvalues, eigenvectors = np.linalg.eigh(_rank_one_matrix(a[:, row]))
         if not eigenvalues[-1] > 0.0:
             raise FitError(
                 f"The paper's method found no real solution for row {row + 1} of the matrix "
@@ -96,7 +93,7 @@ def solve_squared_rows(
     return rows
 
 
-def _symmetric(a: NDArray[np.float64]) -> NDArray[np.float64]:
+def _rank_one_matrix(a: NDArray[np.float64]) -> NDArray[np.float64]:
     """The matrix ``A`` of Eq. 6 from ``a = (a1 … a6)``: ``h hᵀ`` for an exact row."""
     a1, a2, a3, a4, a5, a6 = a
     return np.array([[a1, a4 / 2, a5 / 2], [a4 / 2, a2, a6 / 2], [a5 / 2, a6 / 2, a3]])
@@ -110,7 +107,7 @@ def _row_jacobian(h: NDArray[np.float64]) -> NDArray[np.float64]:
     norm2 = float(h @ h)
     columns = []
     for index in range(6):
-        change = _symmetric(np.eye(6)[index])
+        change = _rank_one_matrix(np.eye(6)[index])
         moved = change @ h
         columns.append(moved / norm2 - h * (h @ moved) / (2.0 * norm2**2))
     return np.array(columns).T
@@ -175,4 +172,4 @@ def covariance(
             coefficients = 4.0 * noise[k, l] * inverse @ bracket[k, l] @ inverse
             block = jacobians[k] @ coefficients @ jacobians[l].T
             result[3 * k : 3 * k + 3, 3 * l : 3 * l + 3] = block
-    return 0.5 * (result + result.T)
+    return symmetric(result)

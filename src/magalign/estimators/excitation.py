@@ -26,9 +26,17 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from magalign._linalg import symmetric
 from magalign.errors import DegenerateDataError
 
-__all__ = ["DEGENERATE_EXCITATION_RATIO", "WEAK_EXCITATION_RATIO", "Excitation", "assess"]
+__all__ = [
+    "DEGENERATE_EXCITATION_RATIO",
+    "WEAK_EXCITATION_RATIO",
+    "Excitation",
+    "assess",
+    "direction_name",
+    "turn_advice",
+]
 
 # Along a direction seen with less than 0.1% of the strongest RMS field (50 nT of a 50,000 nT
 # field), a 1 nT noise already makes the column uncertain by a few percent: no usable estimate.
@@ -59,7 +67,7 @@ class Excitation:
     warnings: tuple[str, ...]
 
 
-def _direction_name(direction: NDArray[np.float64]) -> tuple[str, int | None]:
+def direction_name(direction: NDArray[np.float64]) -> tuple[str, int | None]:
     """Describe a unit vector of the sensor frame; the axis index where it is nearly one."""
     axis = int(np.argmax(np.abs(direction)))
     if abs(direction[axis]) > 0.99:
@@ -69,24 +77,42 @@ def _direction_name(direction: NDArray[np.float64]) -> tuple[str, int | None]:
     return f"the direction ({x:.2f}, {y:.2f}, {z:.2f}) of the sensor's frame", None
 
 
-def _turn_advice(axis: int | None) -> str:
+def turn_advice(axis: int | None, what: str = "array") -> str:
+    """What to do about readings that miss a direction: turn ``what`` about the other axes.
+
+    Parameters
+    ----------
+    axis : int or None
+        The sensor axis (0, 1, 2) the readings hardly vary along, or None for a direction
+        that is no axis.
+    what : str, optional
+        What is turned: ``"array"`` or ``"sensor"``.
+    """
     if axis is None:
-        return "turn the array about more than one axis so that the field sweeps every direction"
+        return f"turn the {what} about more than one axis so that the field sweeps every direction"
     others = " or ".join(name for index, name in enumerate(_AXES) if index != axis)
-    return f"turn the array about its {others} axis as well, so that the field sweeps all axes"
+    return f"turn the {what} about its {others} axis as well, so that the field sweeps all axes"
 
 
-def assess(second_moment: NDArray[np.float64], mean: NDArray[np.float64], model: str) -> Excitation:
+def assess(
+    second_moment: NDArray[np.float64],
+    mean: NDArray[np.float64],
+    model: str,
+    *,
+    unit: str = "nT",
+) -> Excitation:
     """Check that the readings excite every parameter of ``model``.
 
     Parameters
     ----------
     second_moment : numpy.ndarray
-        ``Σ w s sᵀ / Σ w`` of the sensor readings, shape ``(3, 3)``, nT².
+        ``Σ w s sᵀ / Σ w`` of the sensor readings, shape ``(3, 3)``, unit of the data squared.
     mean : numpy.ndarray
-        ``Σ w s / Σ w``, shape ``(3,)``, nT.
+        ``Σ w s / Σ w``, shape ``(3,)``, unit of the data.
     model : str
         ``"linear"``, ``"affine"`` or ``"rotation"``.
+    unit : str, optional
+        Unit of the readings, for the messages.
 
     Returns
     -------
@@ -99,7 +125,7 @@ def assess(second_moment: NDArray[np.float64], mean: NDArray[np.float64], model:
         If a parameter is not determined; the message names it and the motion that is missing.
     """
     matrix = second_moment - np.outer(mean, mean) if model == "affine" else second_moment
-    eigenvalues, eigenvectors = np.linalg.eigh(0.5 * (matrix + matrix.T))
+    eigenvalues, eigenvectors = np.linalg.eigh(symmetric(matrix))
     eigenvalues = np.clip(eigenvalues, 0.0, None)
     strongest = eigenvalues[-1]
     if not strongest > 0.0:
@@ -110,23 +136,24 @@ def assess(second_moment: NDArray[np.float64], mean: NDArray[np.float64], model:
     if model == "rotation":
         return _assess_rotation(matrix, eigenvalues, eigenvectors)
     ratio = float(np.sqrt(eigenvalues[0] / strongest))
-    weakest_name, axis = _direction_name(eigenvectors[:, 0])
+    weakest_name, axis = direction_name(eigenvectors[:, 0])
     rms = np.sqrt(eigenvalues)
     if model == "affine":
         seen = (
-            f"the sensor's readings hardly varied along {weakest_name} (spread {rms[0]:.3g} nT "
-            f"RMS against {rms[-1]:.3g} nT along the strongest direction)"
+            f"the sensor's readings hardly varied along {weakest_name} (spread {rms[0]:.3g} "
+            f"{unit} RMS against {rms[-1]:.3g} {unit} along the strongest direction)"
         )
         lost = "the offset and the matrix column for that direction cannot be told apart"
     else:
         seen = (
             f"the field seen by the sensor had hardly any component along {weakest_name} "
-            f"({rms[0]:.3g} nT RMS against {rms[-1]:.3g} nT along the strongest direction)"
+            f"({rms[0]:.3g} {unit} RMS against {rms[-1]:.3g} {unit} along the strongest "
+            "direction)"
         )
         lost = "the matrix column for that direction cannot be determined"
     if axis is not None:
         lost += f" ({_COLUMN_OF_AXIS[axis]})"
-    advice = _turn_advice(axis)
+    advice = turn_advice(axis)
     if ratio < DEGENERATE_EXCITATION_RATIO:
         raise DegenerateDataError(
             f"The recording does not excite the {model} model: {seen}, so {lost}; {advice}."
@@ -145,7 +172,7 @@ def _assess_rotation(
     # Readings along a single direction leave the turn about it free: the middle eigenvalue of
     # M measures the spread away from the dominant direction.
     ratio = float(np.sqrt(eigenvalues[1] / eigenvalues[2]))
-    dominant, _ = _direction_name(eigenvectors[:, 2])
+    dominant, _ = direction_name(eigenvectors[:, 2])
     message = (
         f"every reading of the sensor pointed along {dominant}, so the rotation about that "
         "direction cannot be determined; turn the array so that the field is seen from at "

@@ -1,6 +1,6 @@
 r"""The Cramér-Rao lower bound of the alignment parameters, both sensors noisy.
 
-The model is the functional errors-in-variables model of :mod:`magalign.eiv`: at sample
+The model is the functional errors-in-variables model of :mod:`magalign.estimators.tls`: at sample
 :math:`i` the sensor sees the true field :math:`s^0_i` (unknown) and reads
 :math:`s_i = s^0_i + n_{s,i}`, the reference reads :math:`r_i = H s^0_i + o + n_{r,i}`, with
 independent Gaussian noise of standard deviations :math:`\sigma_s` and :math:`\sigma_r` on
@@ -71,10 +71,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from magalign._validation import as_choice, as_matrix, as_vectors
-from magalign.calibration import PARAMETER_NAMES
-from magalign.excitation import assess
-from magalign.rotation import GIMBAL_LOCK_COS_BETA, euler_rate_matrix, matrix_to_euler
+from magalign._linalg import inverse_scaled, symmetric
+from magalign._validation import as_choice, as_matrix, as_noise, as_vectors
+from magalign.calibration.document import ParameterEstimate
+from magalign.estimators.excitation import assess
+from magalign.models import ALIGNMENT_MODELS, DEFAULT_ALIGNMENT_MODEL, PARAMETER_NAMES, by_row_order
+from magalign.rotation import matrix_to_euler, turn_information, turn_to_euler
 
 __all__ = ["Bound", "crlb"]
 
@@ -82,13 +84,10 @@ __all__ = ["Bound", "crlb"]
 # |det H - 1|): a fitted or Euler-built rotation is one to rounding, and 1e-6 still admits one
 # written to seven significant digits.
 ROTATION_TOLERANCE = 1e-6
-# Euler-angle bounds are not given this close to gimbal lock, as for a fit's covariance
-# (magalign.align): T is nearly singular there and the angles no longer describe the turn.
-_BOUND_GIMBAL_COS_BETA = max(GIMBAL_LOCK_COS_BETA, 1e-6)
 
 
 @dataclass(frozen=True, eq=False)
-class Bound:
+class Bound(ParameterEstimate):
     """The Cramér-Rao lower bound of one recording's alignment parameters.
 
     Attributes
@@ -122,23 +121,6 @@ class Bound:
         """Names of the parameters, in the order of :attr:`covariance`."""
         return PARAMETER_NAMES[self.model]
 
-    @property
-    def stderr(self) -> NDArray[np.float64] | None:
-        """The bound on each parameter's standard error (square roots of the diagonal)."""
-        if self.covariance is None:
-            return None
-        return np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
-
-
-def _noise_level(value: float, name: str) -> float:
-    try:
-        level = float(value)
-    except (TypeError, ValueError):
-        level = float("nan")
-    if not (np.isfinite(level) and level >= 0.0):
-        raise ValueError(f"Expected `{name}` to be a standard deviation >= 0 in nT, got {value!r}.")
-    return level
-
 
 def _rotation(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
     departure = max(
@@ -153,16 +135,11 @@ def _rotation(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
     return matrix
 
 
-def _skew(vector: NDArray[np.float64]) -> NDArray[np.float64]:
-    x, y, z = vector
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
 def crlb(
     sensor: ArrayLike,
     *,
     noise: float,
-    model: str = "rotation",
+    model: str = DEFAULT_ALIGNMENT_MODEL,
     reference_noise: float | None = None,
     matrix: ArrayLike | None = None,
 ) -> Bound:
@@ -176,9 +153,9 @@ def crlb(
         ``3 noise² / F²`` relatively (see :mod:`magalign.bound`).
     noise : float
         Standard deviation of the sensor's noise on each component, ``σ_s``, nT.
-    model : {"rotation", "linear", "affine"}, optional
+    model : {"linear", "affine", "rotation"}, optional
         The model whose parameters are bounded (``PARAMETER_NAMES[model]``). Default
-        ``"rotation"``.
+        ``"linear"``, as for :func:`magalign.fit_alignment`.
     reference_noise : float, optional
         Standard deviation of the reference's noise on each component, ``σ_r``, nT. Default:
         ``noise`` (two sensors of one type).
@@ -207,16 +184,14 @@ def crlb(
     >>> import numpy as np
     >>> import magalign as ma
     >>> octahedron = 50_000.0 * np.vstack([np.eye(3), -np.eye(3)])  # even over the sphere
-    >>> bound = ma.crlb(np.tile(octahedron, (100, 1)), noise=1.0)
+    >>> bound = ma.crlb(np.tile(octahedron, (100, 1)), noise=1.0, model="rotation")
     >>> bool(np.allclose(bound.stderr, np.sqrt(3 * 2.0 / (2 * 600 * 50_000.0**2))))
     True
     """
-    as_choice(model, "model", tuple(PARAMETER_NAMES))
+    as_choice(model, "model", ALIGNMENT_MODELS)
     readings = as_vectors(sensor, "sensor")
-    sigma_s = _noise_level(noise, "noise")
-    sigma_r = (
-        sigma_s if reference_noise is None else _noise_level(reference_noise, "reference_noise")
-    )
+    sigma_s = as_noise(noise, "noise")
+    sigma_r = sigma_s if reference_noise is None else as_noise(reference_noise, "reference_noise")
     h = np.eye(3) if matrix is None else as_matrix(matrix, "matrix")
     if model == "rotation":
         h = _rotation(h)
@@ -244,15 +219,9 @@ def crlb(
     if model == "rotation":
         # D_i = ∂(exp([δθ]×) R₀ s_i)/∂δθ = -[u_i]× with u_i = R₀ s_i, and [u]× = Σ_k u_k E_k
         # for the generators E_k = [e_k]×: J = Σ_kl U_kl E_kᵀ Σ⁻¹ E_l with U = Σ u uᵀ.
-        rotated = h @ gram @ h.T
-        generators = np.array([_skew(axis) for axis in np.eye(3)])
-        information = np.einsum("kl,kai,ab,lbj->ij", rotated, generators, weight, generators)
-        turn = _symmetric_inverse(information)
-        angles = matrix_to_euler(h)
-        covariance = None
-        if abs(np.cos(angles[1])) >= _BOUND_GIMBAL_COS_BETA:
-            to_angles = np.linalg.inv(euler_rate_matrix(angles))
-            covariance = _symmetric(to_angles @ turn @ to_angles.T)
+        turn = inverse_scaled(turn_information(h @ gram @ h.T, weight))
+        to_angles = turn_to_euler(matrix_to_euler(h))
+        covariance = None if to_angles is None else symmetric(to_angles @ turn @ to_angles.T)
         return Bound(model, covariance, turn, residual, n)
 
     # D_i = ∂(H s_i + o)/∂θ = I ⊗ x_iᵀ for θ = vec(C) row by row, C = H or [H, o] and
@@ -260,20 +229,7 @@ def crlb(
     if model == "affine":
         total = readings.sum(axis=0)
         gram = np.block([[gram, total[:, None]], [total[None, :], np.array([[float(n)]])]])
-    k = gram.shape[0]
     information = np.kron(weight, gram)  # index: row * k + regressor
-    order = [row * k + column for row in range(3) for column in range(3)]
-    order += [row * k + 3 for row in range(3)] if model == "affine" else []
+    order = by_row_order(model)
     information = information[np.ix_(order, order)]
-    return Bound(model, _symmetric_inverse(information), None, residual, n)
-
-
-def _symmetric(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
-    return 0.5 * (matrix + matrix.T)
-
-
-def _symmetric_inverse(information: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Inverse of a positive-definite information matrix, scaled to a unit diagonal first."""
-    scale = 1.0 / np.sqrt(np.diag(information))
-    inverse = np.linalg.inv(information * scale[:, None] * scale[None, :])
-    return _symmetric(inverse * scale[:, None] * scale[None, :])
+    return Bound(model, inverse_scaled(information), None, residual, n)

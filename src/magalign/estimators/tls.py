@@ -1,7 +1,8 @@
 r"""Errors-in-variables alignment: both sensors noisy (``method="tls"``).
 
-Least squares (:mod:`magalign.align`) treats the sensor's readings as exact regressors. Both
-sensors of an array are noisy, and the model is the *functional* errors-in-variables model [1]_:
+Least squares (:mod:`magalign.estimators.alignment`) treats the sensor's readings as exact
+regressors. Both sensors of an array are noisy, and the model is the *functional*
+errors-in-variables model [1]_:
 the true field seen by the sensor at sample :math:`i`, :math:`s^0_i`, is an unknown (nuisance)
 parameter, and
 
@@ -43,7 +44,7 @@ generalised eigenvectors of smallest eigenvalue of
 **Digits.** :math:`M` in :math:`[s, r]` holds numbers of order :math:`N F^2` whose small
 differences are the answer. The eigenproblem is therefore posed in the coordinates
 :math:`y' = [s; e]` with :math:`e = r - C_0 s` the residuals about the anchor :math:`C_0` of
-:class:`magalign.moments.LinearMoments`: a unit triangular change of basis, under which
+:class:`magalign.reductions.linear.LinearMoments`: a unit triangular change of basis, under which
 :math:`M' = \begin{bmatrix} G & P \\ P^T & E \end{bmatrix}` is exactly the statistic the
 reduction holds, :math:`Q' = \begin{bmatrix} \kappa^2 I & -\kappa^2 C_0^T \\ -\kappa^2 C_0 &
 I + \kappa^2 C_0 C_0^T \end{bmatrix}` (in units of :math:`\sigma_r^2`), and the solution is
@@ -66,7 +67,7 @@ maximum likelihood.
 
 **Uncertainty.** To first order in noise over field the estimate's covariance is
 :math:`\operatorname{Cov}(\operatorname{vec} H) = \Sigma \otimes G^{-1}`, the Cramér-Rao bound
-of the functional model (:mod:`magalign.bound`), with :math:`\Sigma` estimated as
+of the functional model (:mod:`magalign.estimators.bound`), with :math:`\Sigma` estimated as
 :math:`S(\hat H, \hat o) / \nu`. Gleser [4]_ shows the estimate consistent and asymptotically
 normal; its covariance exceeds this one by a relative amount of order
 :math:`\sigma_s^2 \sigma_r^2 / (\sigma_{\mathrm{eff}}^2 F^2)`, about 1.5e-4 at a noise of 1% of
@@ -89,10 +90,11 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
+from magalign._validation import as_noise_ratio
 from magalign.errors import FitError
-from magalign.moments import LinearMoments
+from magalign.reductions.linear import LinearMoments
 
-__all__ = ["DEFAULT_NOISE_RATIO", "as_noise_ratio", "solve_total_least_squares"]
+__all__ = ["DEFAULT_NOISE_RATIO", "solve_total_least_squares"]
 
 DEFAULT_NOISE_RATIO = 1.0
 """Sensor noise over reference noise assumed by ``method="tls"``: two sensors of one type."""
@@ -102,23 +104,6 @@ DEFAULT_NOISE_RATIO = 1.0
 # number beyond 1e10 means the noise is comparable to the field along some direction, and the
 # digits of H that would come out are not worth reporting.
 _MAXIMUM_BLOCK_CONDITION = 1e10
-
-
-def as_noise_ratio(value: float) -> float:
-    """``value`` as a finite ratio ``σ_s / σ_r >= 0`` of the sensor's noise to the reference's."""
-    try:
-        ratio = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(
-            f"Expected `noise_ratio` to be a number (sensor noise / reference noise), "
-            f"got {value!r}."
-        ) from None
-    if not (np.isfinite(ratio) and ratio >= 0.0):
-        raise ValueError(
-            f"Expected `noise_ratio` to be a finite ratio >= 0 of the sensor's noise to the "
-            f"reference's, got {value!r}."
-        )
-    return ratio
 
 
 def _centred(

@@ -1,0 +1,227 @@
+"""The alignment of one sensor to a reference: ``reference ≈ matrix @ sensor + offset``.
+
+An :class:`Alignment` maps one sensor's readings into a reference sensor's frame (the paper's
+Eq. 2, plus an offset for the affine model). It is made by :func:`magalign.fit_alignment`, not
+by hand, and carries what the fit knows of its own quality: residuals, parameter covariance,
+excitation condition, warnings.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from magalign._validation import as_vector_or_vectors
+from magalign._version import __version__
+from magalign.calibration.document import (
+    CalibrationDocument,
+    Fields,
+    ParameterEstimate,
+    register,
+)
+from magalign.models import METHODS, PARAMETER_NAMES, ROBUST_LOSSES
+from magalign.rotation import matrix_to_euler
+from magalign.units import normalise_unit, scale_between
+
+__all__ = ["Alignment"]
+
+
+@register
+@dataclass(frozen=True, eq=False)
+class Alignment(ParameterEstimate, CalibrationDocument):
+    r"""Misalignment of a sensor relative to a reference sensor, and how well it is known.
+
+    The model is ``reference ≈ matrix @ sensor + offset`` for readings as column vectors,
+    i.e. ``reference ≈ sensor @ matrix.T + offset`` for ``(N, 3)`` rows (Eq. 2).
+
+    Attributes
+    ----------
+    matrix : numpy.ndarray
+        ``H``, shape ``(3, 3)``, dimensionless: the sensor's axes expressed in the reference
+        frame. A rotation for ``model="rotation"``.
+    offset : numpy.ndarray
+        Shape ``(3,)``, in :attr:`unit`. Zero unless ``model="affine"``.
+    model : str
+        ``"linear"`` (9 parameters), ``"affine"`` (12) or ``"rotation"`` (3).
+    method : str
+        ``"lstsq"`` (direct least squares), ``"quadratic"`` (the paper's Eq. 5-8) or ``"tls"``
+        (total least squares: both sensors noisy).
+    n_samples : int
+        Samples used (those with a positive weight).
+    residual_rms : numpy.ndarray
+        Shape ``(3,)``, in :attr:`unit`: RMS of ``reference - apply(sensor)`` per component
+        (weighted RMS for a weighted fit). The residual of an alignment is a 3-vector; that of
+        an intrinsic calibration a magnitude, whose ``residual_rms`` is one number.
+    covariance : numpy.ndarray or None
+        Covariance of the estimated parameters, in the order of :attr:`parameter_names`
+        (``PARAMETER_NAMES[model]``): the matrix row by row, then the offset (:attr:`unit`);
+        or the Euler angles ``alpha, beta, gamma`` (radians) for the rotation model. The noise
+        model: residuals independent from sample to sample, zero mean, with one 3×3 covariance
+        estimated from the residuals; noise on the sensor enters to first order, which holds
+        while it is small against the field. ``None`` where it cannot be estimated: no degree
+        of freedom left, or Euler angles at gimbal lock (:attr:`warnings` says which). For the
+        paper's method it is the first-order (delta-method) covariance of
+        :func:`magalign.estimators.paper.covariance`.
+    condition_number : float
+        Condition number of the excitation (see :mod:`magalign.estimators.excitation`): 1 for
+        readings spread evenly over the sphere, large where some direction was barely seen.
+    degrees_of_freedom : int
+        Samples minus parameters per component, used to estimate the noise.
+    unit : str
+        Unit of the data the fit was made on (canonical spelling, :mod:`magalign.units`); the
+        offset and the residuals are in it.
+    reference_name, sensor_name : str or None
+        Names of the sensors in the recording, where known.
+    warnings : tuple of str
+        What the fit found questionable (also emitted as :class:`CalibrationWarning`).
+    excitation_ratio : float or None
+        The coverage figure of the recording for this model: RMS field along the least-seen
+        direction over that along the best-seen one (:mod:`magalign.estimators.excitation`); 1
+        for readings spread evenly over the sphere, below 0.1 a warning, below 0.001 a
+        refusal. None in files written before it was recorded.
+    loss : str or None
+        The robust loss of a reweighted fit (``"huber"``, ``"tukey"``), None for plain least
+        squares; the covariance is then that of the fit at the final weights.
+    n_outliers : int or None
+        Samples a robust fit set aside as outliers; None for a plain fit.
+    """
+
+    TYPE: ClassVar[str] = "alignment"
+    FORMAT_VERSION: ClassVar[int] = 1
+
+    matrix: NDArray[np.float64]
+    offset: NDArray[np.float64]
+    model: str
+    method: str
+    n_samples: int
+    residual_rms: NDArray[np.float64]
+    covariance: NDArray[np.float64] | None
+    condition_number: float
+    degrees_of_freedom: int
+    unit: str = "nT"
+    reference_name: str | None = None
+    sensor_name: str | None = None
+    warnings: tuple[str, ...] = ()
+    excitation_ratio: float | None = None
+    loss: str | None = None
+    n_outliers: int | None = None
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        """Names of the estimated parameters, in the order of :attr:`covariance`."""
+        return PARAMETER_NAMES[self.model]
+
+    @property
+    def parameters(self) -> NDArray[np.float64]:
+        """Estimated parameter values, in the order of :attr:`parameter_names`."""
+        if self.model == "rotation":
+            return self.euler
+        if self.model == "affine":
+            return np.concatenate([self.matrix.ravel(), self.offset])
+        return self.matrix.ravel()
+
+    @property
+    def euler(self) -> NDArray[np.float64]:
+        """``[alpha, beta, gamma]`` (rad, Eq. 1) of the rotation nearest to :attr:`matrix`."""
+        return matrix_to_euler(self.matrix)
+
+    @property
+    def euler_stderr_degrees(self) -> NDArray[np.float64] | None:
+        """Standard errors of ``alpha, beta, gamma`` in degrees (rotation model), else None."""
+        stderr = self.stderr
+        if self.model != "rotation" or stderr is None:
+            return None
+        return np.rad2deg(stderr)
+
+    def offset_in(self, unit: str | None) -> NDArray[np.float64]:
+        """:attr:`offset` expressed in ``unit`` (default :attr:`unit`).
+
+        Raises
+        ------
+        ValueError
+            For an unknown unit, or between ``counts`` and a physical unit: a calibration made
+            on counts applies only to counts, and one made on a physical unit not to counts.
+        """
+        if unit is None:
+            return self.offset
+        return self.offset * scale_between(self.unit, normalise_unit(unit))
+
+    def apply(self, sensor: ArrayLike, *, unit: str | None = None) -> NDArray[np.float64]:
+        """Carry sensor readings into the reference frame: ``matrix @ sensor + offset``.
+
+        Parameters
+        ----------
+        sensor : array_like
+            Readings of the sensor, shape ``(N, 3)`` or ``(3,)``, in ``unit``.
+        unit : str, optional
+            Unit of ``sensor`` (default :attr:`unit`). Another physical unit converts the
+            offset; ``counts`` against a physical unit (either way) is refused.
+
+        Returns
+        -------
+        numpy.ndarray
+            The same shape, in the reference sensor's frame, in ``unit``.
+
+        Raises
+        ------
+        ValueError
+            For readings of the wrong shape or not finite, an unknown unit, or counts against
+            a physical unit.
+        """
+        offset = self.offset_in(unit)
+        readings = as_vector_or_vectors(sensor, "sensor")
+        return readings @ self.matrix.T + offset
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as plain JSON-ready values, with ``type`` and ``format_version``."""
+        return {
+            "type": self.TYPE,
+            "format_version": self.FORMAT_VERSION,
+            "magalign_version": __version__,
+            "direction": "reference = matrix @ sensor + offset",
+            "model": self.model,
+            "method": self.method,
+            "unit": self.unit,
+            "reference_name": self.reference_name,
+            "sensor_name": self.sensor_name,
+            "matrix": self.matrix.tolist(),
+            "offset": self.offset.tolist(),
+            "n_samples": self.n_samples,
+            "degrees_of_freedom": self.degrees_of_freedom,
+            "residual_rms": self.residual_rms.tolist(),
+            "condition_number": self.condition_number,
+            "excitation_ratio": self.excitation_ratio,
+            "loss": self.loss,
+            "n_outliers": self.n_outliers,
+            "parameter_names": list(self.parameter_names),
+            "covariance": None if self.covariance is None else self.covariance.tolist(),
+            "warnings": list(self.warnings),
+        }
+
+    @classmethod
+    def from_dict(cls, document: dict[str, Any]) -> Alignment:
+        """Rebuild from :meth:`to_dict`'s output, checking every field."""
+        fields = Fields(document)
+        model = fields.choice("model", tuple(PARAMETER_NAMES))
+        loss, n_outliers = fields.loss(ROBUST_LOSSES)
+        return cls(
+            matrix=fields.array("matrix", (3, 3)),
+            offset=fields.array("offset", (3,)),
+            model=model,
+            method=fields.choice("method", METHODS),
+            n_samples=fields.typed("n_samples", int),
+            residual_rms=fields.array("residual_rms", (3,)),
+            covariance=fields.covariance(len(PARAMETER_NAMES[model])),
+            condition_number=float(fields.typed("condition_number", (int, float))),
+            degrees_of_freedom=fields.typed("degrees_of_freedom", int),
+            unit=fields.unit(),
+            reference_name=fields.typed("reference_name", str, optional=True),
+            sensor_name=fields.typed("sensor_name", str, optional=True),
+            warnings=fields.strings("warnings"),
+            excitation_ratio=fields.optional_number("excitation_ratio"),
+            loss=loss,
+            n_outliers=n_outliers,
+        )

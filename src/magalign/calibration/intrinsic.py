@@ -1,0 +1,250 @@
+"""One sensor's intrinsic calibration: ``calibrated = matrix @ (raw - offset)``.
+
+An :class:`Intrinsic` removes a sensor's own errors (offset or hard iron, gains,
+non-orthogonality, soft iron). It is made by :func:`magalign.fit_intrinsic` and carries its
+residuals, covariance, excitation, coverage of the sphere of directions and convergence.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from magalign._validation import as_vector_or_vectors
+from magalign._version import __version__
+from magalign.calibration.document import (
+    CalibrationDocument,
+    Fields,
+    ParameterEstimate,
+    register,
+)
+from magalign.models import (
+    INTRINSIC_MODELS,
+    INTRINSIC_PARAMETER_NAMES,
+    ROBUST_LOSSES,
+    intrinsic_parameters,
+)
+from magalign.units import normalise_unit, scale_between
+
+__all__ = ["Intrinsic"]
+
+
+def _model_matrix(fields: Fields, model: str) -> NDArray[np.float64]:
+    """The ``matrix`` field, which must have the structure of ``model``."""
+    matrix = fields.array("matrix", (3, 3))
+    off_diagonal = matrix[~np.eye(3, dtype=bool)]
+    if model == "ellipsoid" and not np.array_equal(matrix, matrix.T):
+        raise ValueError("Calibration field 'matrix' of an 'ellipsoid' model must be symmetric.")
+    if model == "diagonal" and np.any(off_diagonal != 0.0):
+        raise ValueError("Calibration field 'matrix' of a 'diagonal' model must be diagonal.")
+    if model == "sphere" and (
+        np.any(off_diagonal != 0.0) or not np.all(np.diag(matrix) == matrix[0, 0])
+    ):
+        raise ValueError(
+            "Calibration field 'matrix' of a 'sphere' model must be a multiple of the identity."
+        )
+    return matrix
+
+
+@register
+@dataclass(frozen=True, eq=False)
+class Intrinsic(ParameterEstimate, CalibrationDocument):
+    r"""Intrinsic calibration of one sensor: ``calibrated = matrix @ (raw - offset)``.
+
+    For readings as ``(N, 3)`` rows, ``calibrated = (raw - offset) @ matrix.T``. The calibrated
+    readings of a uniform field have the magnitude :attr:`field` (1 where it is None). The
+    matrix is fixed by the readings only up to a rotation; it is the symmetric
+    positive-definite one (see :mod:`magalign.estimators.intrinsic`), and the rotation that
+    remains is what an alignment to another frame estimates.
+
+    Attributes
+    ----------
+    matrix : numpy.ndarray
+        ``M``, shape ``(3, 3)``: symmetric positive definite (``"ellipsoid"``), diagonal with
+        positive gains (``"diagonal"``), or a positive multiple of the identity (``"sphere"``).
+        Dimensionless where :attr:`field` is given, per :attr:`unit` where it is None.
+    offset : numpy.ndarray
+        Shape ``(3,)``, in :attr:`unit`: the raw reading of a zero field (hard iron included).
+    model : str
+        ``"ellipsoid"`` (9 parameters), ``"diagonal"`` (6) or ``"sphere"`` (4).
+    field : float or None
+        The field magnitude the readings were calibrated to, in :attr:`unit`; None for unit
+        magnitude (counts, or a field not known).
+    n_samples : int
+        Readings used (those with a positive weight).
+    residual_rms : float
+        RMS of ``|calibrated| - field`` (weighted RMS for a weighted fit), in :attr:`unit`;
+        relative (dimensionless) where :attr:`field` is None. One number: the residual of an
+        intrinsic calibration is the magnitude's.
+    covariance : numpy.ndarray or None
+        Covariance of the parameters, shape ``(p, p)``, in the order of
+        :attr:`parameter_names`: ``o1 o2 o3`` (:attr:`unit`), then the matrix's independent
+        entries, ``m11 m12 m13 m22 m23 m33`` (ellipsoid, upper triangle row by row),
+        ``g1 g2 g3`` (diagonal) or ``g`` (sphere). The Gauss-Newton normal matrix's inverse
+        times the residual variance: residuals independent, zero mean, of one variance, to
+        first order in the noise over the field. ``None`` where no degree of freedom is left.
+    degrees_of_freedom : int
+        Readings minus parameters, used to estimate the residual variance.
+    condition_number : float
+        Of the information against that of a recording spread evenly over the sphere (see
+        :mod:`magalign.estimators.intrinsic`): 1 for such a recording, large where some
+        combination of the parameters was barely seen.
+    magnitude_spread : float
+        Standard deviation of ``|calibrated|`` over its mean (weighted), dimensionless: what
+        the calibration leaves of the magnitude's variation.
+    coverage : float
+        Fraction of the cells of an equal-area grid of 100 cells on the sphere of directions
+        into which the calibrated readings fell: 1 for a full tumble.
+    converged : bool
+        Whether the maximum-likelihood refinement converged.
+    iterations : int
+        Passes over the data that the refinement made after its start.
+    unit : str
+        Unit of the raw readings (canonical spelling, :mod:`magalign.units`); the offset is in
+        it.
+    sensor_name : str or None
+        Name of the sensor in the recording, where known.
+    warnings : tuple of str
+        What the fit found questionable (also emitted as :class:`CalibrationWarning`).
+    loss : str or None
+        The robust loss of a reweighted fit (``"huber"``, ``"tukey"``), None for a plain one.
+    n_outliers : int or None
+        Readings a robust fit set aside as outliers; None for a plain fit.
+    """
+
+    TYPE: ClassVar[str] = "intrinsic"
+    FORMAT_VERSION: ClassVar[int] = 1
+
+    matrix: NDArray[np.float64]
+    offset: NDArray[np.float64]
+    model: str
+    field: float | None
+    n_samples: int
+    residual_rms: float
+    covariance: NDArray[np.float64] | None
+    degrees_of_freedom: int
+    condition_number: float
+    magnitude_spread: float
+    coverage: float
+    converged: bool
+    iterations: int
+    unit: str = "nT"
+    sensor_name: str | None = None
+    warnings: tuple[str, ...] = ()
+    loss: str | None = None
+    n_outliers: int | None = None
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        """Names of the estimated parameters, in the order of :attr:`covariance`."""
+        return INTRINSIC_PARAMETER_NAMES[self.model]
+
+    @property
+    def parameters(self) -> NDArray[np.float64]:
+        """Estimated parameter values, in the order of :attr:`parameter_names`."""
+        return intrinsic_parameters(self.model, self.offset, self.matrix)
+
+    def in_unit(self, unit: str | None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``(matrix, offset)`` that calibrate raw readings in ``unit`` (default :attr:`unit`).
+
+        With :attr:`field` given, the calibrated readings come out in ``unit`` too: only the
+        offset is converted. Calibrated to unit magnitude (``field`` None), they stay of unit
+        magnitude: the matrix takes the factor.
+
+        Raises
+        ------
+        ValueError
+            For an unknown unit, or between ``counts`` and a physical unit.
+        """
+        if unit is None:
+            return self.matrix, self.offset
+        into_calibration = scale_between(normalise_unit(unit), self.unit)
+        offset = self.offset / into_calibration
+        if self.field is None:
+            return self.matrix * into_calibration, offset
+        return self.matrix, offset
+
+    def apply(self, raw: ArrayLike, *, unit: str | None = None) -> NDArray[np.float64]:
+        """Calibrate raw readings: ``matrix @ (raw - offset)``.
+
+        Parameters
+        ----------
+        raw : array_like
+            Raw readings of the sensor, shape ``(N, 3)`` or ``(3,)``, in ``unit``.
+        unit : str, optional
+            Unit of ``raw`` (default :attr:`unit`); another physical unit converts the offset,
+            ``counts`` against a physical unit (either way) is refused.
+
+        Returns
+        -------
+        numpy.ndarray
+            The same shape: calibrated readings in ``unit`` (of magnitude :attr:`field`), or of
+            unit magnitude where :attr:`field` is None.
+
+        Raises
+        ------
+        ValueError
+            For readings of the wrong shape or not finite, an unknown unit, or counts against
+            a physical unit.
+        """
+        matrix, offset = self.in_unit(unit)
+        readings = as_vector_or_vectors(raw, "raw")
+        return (readings - offset) @ matrix.T
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields as plain JSON-ready values, with ``type`` and ``format_version``."""
+        return {
+            "type": self.TYPE,
+            "format_version": self.FORMAT_VERSION,
+            "magalign_version": __version__,
+            "direction": "calibrated = matrix @ (raw - offset)",
+            "model": self.model,
+            "unit": self.unit,
+            "field": self.field,
+            "sensor_name": self.sensor_name,
+            "matrix": self.matrix.tolist(),
+            "offset": self.offset.tolist(),
+            "n_samples": self.n_samples,
+            "degrees_of_freedom": self.degrees_of_freedom,
+            "residual_rms": self.residual_rms,
+            "magnitude_spread": self.magnitude_spread,
+            "coverage": self.coverage,
+            "condition_number": self.condition_number,
+            "converged": self.converged,
+            "iterations": self.iterations,
+            "loss": self.loss,
+            "n_outliers": self.n_outliers,
+            "parameter_names": list(self.parameter_names),
+            "covariance": None if self.covariance is None else self.covariance.tolist(),
+            "warnings": list(self.warnings),
+        }
+
+    @classmethod
+    def from_dict(cls, document: dict[str, Any]) -> Intrinsic:
+        """Rebuild from :meth:`to_dict`'s output, checking every field."""
+        fields = Fields(document)
+        model = fields.choice("model", INTRINSIC_MODELS)
+        loss, n_outliers = fields.loss(ROBUST_LOSSES)
+        return cls(
+            matrix=_model_matrix(fields, model),
+            offset=fields.array("offset", (3,)),
+            model=model,
+            field=fields.number("field", optional=True),
+            n_samples=fields.typed("n_samples", int),
+            residual_rms=float(fields.typed("residual_rms", (int, float))),
+            covariance=fields.covariance(len(INTRINSIC_PARAMETER_NAMES[model])),
+            degrees_of_freedom=fields.typed("degrees_of_freedom", int),
+            condition_number=float(fields.typed("condition_number", (int, float))),
+            magnitude_spread=float(fields.typed("magnitude_spread", (int, float))),
+            coverage=float(fields.typed("coverage", (int, float))),
+            converged=fields.boolean("converged"),
+            iterations=fields.typed("iterations", int),
+            unit=fields.unit(),
+            sensor_name=fields.typed("sensor_name", str, optional=True),
+            warnings=fields.strings("warnings"),
+            loss=loss,
+            n_outliers=n_outliers,
+        )

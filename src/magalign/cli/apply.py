@@ -1,0 +1,105 @@
+"""``magalign apply``: a recording corrected with a calibration, streamed, every row kept."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from magalign.calibration.alignment import Alignment
+from magalign.calibration.array import ArrayCalibration
+from magalign.calibration.document import load
+from magalign.cli.common import EXIT_OK, add_data_options, columns_of, progress_line
+from magalign.io.files import apply_file
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(commands: Any) -> None:
+    """Add the ``apply`` command."""
+    command = commands.add_parser(
+        "apply",
+        help="correct a recording into the reference frame with a calibration",
+        description=(
+            "Correct every row of the calibrated sensor into the reference sensor's frame, "
+            "streaming the file: the sensor's columns are replaced under the same names, all "
+            "other columns are written through unchanged, rows keep their count and order. "
+            "The output is complete or absent: it is written to a temporary file and renamed."
+        ),
+    )
+    command.add_argument("data", metavar="DATA", help="recording (.csv or .parquet)")
+    command.add_argument(
+        "-c",
+        "--calibration",
+        required=True,
+        metavar="CAL.json",
+        help="an alignment or an array calibration, as magalign fit writes it",
+    )
+    command.add_argument(
+        "-o",
+        "--out",
+        required=True,
+        metavar="OUT",
+        help="output file; .csv or .parquet by its extension",
+    )
+    command.add_argument("--force", action="store_true", help="replace an existing OUT")
+    command.add_argument(
+        "--unit",
+        metavar="UNIT",
+        help="unit of the data: nT, uT, mG, G, T or counts (default: the calibration's); the "
+        "offsets are converted between physical units, counts against a physical unit refused",
+    )
+    command.add_argument(
+        "--keep-original",
+        action="store_true",
+        help="keep the uncorrected values as <column>_uncorrected",
+    )
+    command.add_argument(
+        "--drop-invalid",
+        action="store_true",
+        help="drop rows whose sensor values are missing or not finite "
+        "(default: keep them, with the corrected values left missing)",
+    )
+    add_data_options(command)
+    command.set_defaults(handler=run)
+
+
+def run(arguments: argparse.Namespace) -> int:
+    """Correct the recording into ``--out``."""
+    calibration = load(arguments.calibration)
+    if not isinstance(calibration, Alignment | ArrayCalibration):
+        raise ValueError(
+            f"{arguments.calibration!r} holds a {calibration.TYPE!r}, which apply cannot use."
+        )
+    progress = progress_line("apply", arguments)
+    try:
+        report = apply_file(
+            arguments.data,
+            calibration,
+            arguments.out,
+            unit=arguments.unit,
+            columns=columns_of(arguments),
+            skip_rows=arguments.skip_rows,
+            keep_original=arguments.keep_original,
+            drop_invalid=arguments.drop_invalid,
+            force=arguments.force,
+            progress=progress,
+        )
+    finally:
+        progress.close()
+    invalid = ""
+    if report.rows_invalid:
+        fate = "dropped" if arguments.drop_invalid else "kept with missing corrected values"
+        invalid = f"; {report.rows_invalid} rows with missing or non-finite values {fate}"
+    if isinstance(calibration, ArrayCalibration):
+        what = f"sensors {', '.join(calibration.sensors)} corrected into the frame of " + repr(
+            calibration.reference
+        )
+    else:
+        what = (
+            f"sensor {calibration.sensor_name!r} corrected into the frame of "
+            f"{calibration.reference_name!r}"
+        )
+    print(
+        f"wrote {arguments.out}: {report.rows_written} of {report.rows_read} rows, {what}{invalid}"
+    )
+    return EXIT_OK

@@ -1,0 +1,189 @@
+"""What every command of the command line shares: the parser, exit codes, option types, options.
+
+Each command lives in a module of its own (``demo``, ``simulate``, ``fit``, ``apply``,
+``info``) with an ``add_parser(commands)`` and a ``run(arguments)``; the options several
+commands take are added here, once. :data:`FLAGS` names each library keyword by the flag that
+sets it, so that a library message read on the command line names the flag
+(:func:`magalign.errors.option`).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any, NoReturn
+
+from magalign._atomic import require_folder
+from magalign._validation import as_noise
+from magalign.io.columns import Triplet, parse_sensor_option
+from magalign.progress import ProgressLine
+
+__all__ = [
+    "EXIT_BAD_INPUT",
+    "EXIT_FIT_FAILED",
+    "EXIT_OK",
+    "FLAGS",
+    "Parser",
+    "add_data_options",
+    "choices_help",
+    "columns_of",
+    "euler_triplet",
+    "location",
+    "noise",
+    "positive_float",
+    "positive_int",
+    "progress_line",
+    "refuse_existing",
+    "refuse_outputs",
+]
+
+EXIT_OK, EXIT_FIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+FLAGS = {
+    "columns": "--columns",
+    "skip_rows": "--skip-rows",
+    "unit": "--unit",
+    "reference": "--reference",
+    "sensor": "--sensor",
+    "model": "--model",
+    "method": "--method",
+    "loss": "--robust",
+    "field": "--field",
+    "rate_hz": "--rate",
+    "max_delay_samples": "--max-delay",
+    "time": "--time",
+    "sensor_time": "--sensor-time",
+    "force": "--force",
+    "noise": "--noise",
+    "samples": "--samples",
+    "seed": "--seed",
+}
+"""The flag of each keyword argument that library messages name."""
+
+
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line and exit with code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        """Exit with code 2 and one line that points to ``--help``."""
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def choices_help(text: str, choices: dict[str, str], default: str | None = None) -> str:
+    """A help text that names every choice and what it means, and the default."""
+    listed = "; ".join(f"{name}: {meaning}" for name, meaning in choices.items())
+    tail = "" if default is None else f" (default: {default})"
+    return f"{text}: {listed}{tail}"
+
+
+def positive_int(text: str) -> int:
+    """An option's whole number of at least 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a number of at least 1, got {value}")
+    return value
+
+
+def positive_float(text: str) -> float:
+    """An option's finite number above zero."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (value > 0.0 and value != float("inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
+
+
+def noise(text: str) -> float:
+    """An option's noise standard deviation, nT (:func:`magalign._validation.as_noise`)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of nT, got {text!r}") from None
+    try:
+        return as_noise(value, "noise")
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a finite noise >= 0 nT, got {text!r}") from None
+
+
+def _three_numbers(text: str) -> tuple[float, float, float] | None:
+    try:
+        values = tuple(float(part) for part in text.split(","))
+    except ValueError:
+        return None
+    return (values[0], values[1], values[2]) if len(values) == 3 else None
+
+
+def euler_triplet(text: str) -> tuple[float, float, float]:
+    """Three Euler angles ``A,B,G``."""
+    values = _three_numbers(text)
+    if values is None:
+        raise argparse.ArgumentTypeError(f"expected three angles A,B,G, got {text!r}")
+    return values
+
+
+def location(text: str) -> tuple[float, float, float]:
+    """A place ``LAT,LON,ALT`` (degrees, degrees, metres)."""
+    values = _three_numbers(text)
+    if values is None:
+        raise argparse.ArgumentTypeError(
+            f"expected LAT,LON,ALT (degrees, degrees, metres), got {text!r}"
+        )
+    return values
+
+
+def _column_mapping(text: str) -> tuple[str, Triplet]:
+    try:
+        return parse_sensor_option(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def add_data_options(command: argparse.ArgumentParser) -> None:
+    """``--columns``, ``--skip-rows`` and ``--quiet``: how a recording's columns are read."""
+    command.add_argument(
+        "--columns",
+        action="append",
+        type=_column_mapping,
+        default=[],
+        metavar="NAME=X,Y,Z",
+        help="give a sensor's three columns explicitly (repeatable), e.g. s1=bx1,by1,bz1; "
+        "otherwise sensors are found by name: NAME_x, NAME_y, NAME_z (or NAMEx, NAME.x)",
+    )
+    command.add_argument(
+        "--skip-rows",
+        type=int,
+        default=0,
+        metavar="N",
+        help="lines before the header row to skip (default: 0)",
+    )
+    command.add_argument("--quiet", action="store_true", help="no progress line on standard error")
+
+
+def columns_of(arguments: argparse.Namespace) -> dict[str, Triplet] | None:
+    """The explicit sensor columns of ``--columns``, or None."""
+    return dict(arguments.columns) or None
+
+
+def progress_line(label: str, arguments: argparse.Namespace) -> ProgressLine:
+    """The progress line of a command, silent with ``--quiet``."""
+    return ProgressLine(label, enabled=not arguments.quiet)
+
+
+def refuse_existing(path: str, force: bool) -> None:
+    """Refuse an output that is a folder, or exists without ``--force``."""
+    if Path(path).is_dir():
+        raise ValueError(f"Output {path!r} is a folder; give a file name.")
+    if Path(path).exists() and not force:
+        raise ValueError(f"Output {path!r} exists; pass --force to replace it.")
+
+
+def refuse_outputs(paths: list[Any], force: bool) -> None:
+    """Check every output before anything is written: none left behind by a later refusal."""
+    for path in filter(None, paths):
+        refuse_existing(path, force)
+        require_folder(path)

@@ -1,0 +1,478 @@
+"""``magalign fit``: a calibration from a recording, streamed in constant memory on every path.
+
+One command, five ways to fit, each streaming the file through the same estimators as the
+Python API:
+
+- the alignment of ``--sensor`` to ``--reference`` (the default): one pass;
+- ``--robust LOSS``: reweighted passes that set spikes aside;
+- ``--time T --sensor-time T``: the sensor resampled onto the reference's instants on the fly;
+- ``--fit-delay``: a constant delay of the sensor, jointly with the alignment;
+- ``--array``: every sensor's intrinsic calibration, and its alignment to the reference.
+
+Which options go with which path is declared once (:data:`_OWNED`, :data:`_CONFLICTS`), and
+checked before the file is read. Every path fits in the unit of the data (``--unit``) and
+records it; no flag changes the model or the unit behind the user's back: the defaults are
+the ones ``--help`` states.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+from magalign._atomic import require_folder
+from magalign._validation import as_unit
+from magalign.calibration.alignment import Alignment
+from magalign.calibration.document import save
+from magalign.cli.common import (
+    EXIT_OK,
+    add_data_options,
+    choices_help,
+    columns_of,
+    location,
+    progress_line,
+    refuse_existing,
+)
+from magalign.estimators.alignment import alignment_residuals, fit_alignment_source
+from magalign.estimators.array import DEFAULT_ARRAY_ALIGNMENT_MODEL, fit_array_source
+from magalign.estimators.delay import fit_delay_source
+from magalign.estimators.robust import reweight
+from magalign.io.columns import find_sensors, list_columns
+from magalign.io.files import fit_file, sensor_source
+from magalign.io.sources import FileSource
+from magalign.io.tables import open_table
+from magalign.models import (
+    ALIGNMENT_MODELS,
+    DEFAULT_ALIGNMENT_MODEL,
+    DEFAULT_INTRINSIC_MODEL,
+    INTRINSIC_MODELS,
+    METHODS,
+    ROBUST_LOSSES,
+)
+from magalign.progress import ProgressLine
+from magalign.reductions.sources import DEFAULT_CHUNK_ROWS, ChunkSource
+from magalign.report import alignment_summary, array_summary
+from magalign.resample import ResampledSource
+from magalign.units import scale_between
+
+__all__ = ["add_parser", "run"]
+
+_MODEL_CHOICES = {
+    "linear": "a general 3x3 matrix, 9 parameters (the paper's)",
+    "affine": "the matrix and an offset, 12",
+    "rotation": "a rotation, 3 (sensors already calibrated)",
+}
+_METHOD_CHOICES = {
+    "lstsq": "direct least squares",
+    "quadratic": "the paper's squared-row estimator (Eq. 5-8, linear model only)",
+    "tls": "total least squares, both sensors noisy (MEMS)",
+}
+_INTRINSIC_CHOICES = {
+    "ellipsoid": "offset and a symmetric matrix (gains, non-orthogonality, soft iron), 9",
+    "diagonal": "offset and three gains, 6",
+    "sphere": "offset and one gain, 4",
+}
+_LOSS_CHOICES = {
+    "huber": "down-weights large residuals",
+    "tukey": "gives gross outliers no weight at all",
+}
+_DEFAULT_RATE_HZ = 1.0
+_DEFAULT_MAX_DELAY = 5.0
+
+# Options that only one path of `fit` uses, with the flag that chooses the path.
+_OWNED = (
+    (("field", "location", "date", "intrinsic"), "array"),
+    (("rate", "max_delay"), "fit_delay"),
+)
+# Pairs of options that exclude each other, and why, in the order they are checked.
+_CONFLICTS = (
+    ("array", "sensor", "`--sensor` does not go with --array, which calibrates every sensor."),
+    ("array", "method", "`--array` aligns by least squares only; drop --method."),
+    ("array", "fit_delay", "`--fit-delay` does not go with --array."),
+    ("array", "sensor_time", "`--time` and `--sensor-time` do not go with --array."),
+    ("robust", "fit_delay", "Give --robust or --fit-delay, not both."),
+    (
+        "fit_delay",
+        "sensor_time",
+        "`--fit-delay` fits a constant lag on one time base; drop --sensor-time.",
+    ),
+    ("robust", "method", "`--robust` reweights least squares; drop --method."),
+    ("fit_delay", "method", "`--fit-delay` refits by least squares; drop --method."),
+)
+# An option counts as given when it differs from this (None or False otherwise).
+_UNSET = {"method": "lstsq"}
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def add_parser(commands: Any) -> None:
+    """Add the ``fit`` command."""
+    command = commands.add_parser(
+        "fit",
+        help="estimate the alignment of a sensor to a reference (or calibrate a whole array)",
+        description=(
+            "Fit reference ≈ H @ sensor (+ offset) to two sensors of a CSV or Parquet "
+            "recording of the array turned in a uniform field; or, with --array, calibrate "
+            "every sensor from raw readings. Every path streams the file in constant memory. "
+            "The calibration is made and recorded in the unit of the data (--unit); a summary "
+            "is printed and the calibration written as JSON."
+        ),
+    )
+    command.add_argument("data", metavar="DATA", help="recording (.csv or .parquet)")
+    command.add_argument(
+        "--reference", metavar="NAME", help="reference sensor (with --array: the first found)"
+    )
+    command.add_argument("--sensor", metavar="NAME", help="sensor to align (not with --array)")
+    command.add_argument(
+        "--model",
+        choices=ALIGNMENT_MODELS,
+        help=choices_help(
+            "alignment model",
+            _MODEL_CHOICES,
+            f"{DEFAULT_ALIGNMENT_MODEL}, or {DEFAULT_ARRAY_ALIGNMENT_MODEL} with --array",
+        ),
+    )
+    command.add_argument(
+        "--method",
+        choices=METHODS,
+        help=choices_help("estimation method", _METHOD_CHOICES, "lstsq"),
+    )
+    command.add_argument(
+        "--unit",
+        default="nT",
+        metavar="UNIT",
+        help="unit of the sensor columns: nT, uT, mG, G, T or counts; the calibration is made "
+        "and recorded in it (default: %(default)s)",
+    )
+    command.add_argument(
+        "--robust",
+        choices=ROBUST_LOSSES,
+        help=choices_help(
+            "fit with a robust loss, so that spikes do not move the estimate, and report the "
+            "outliers",
+            _LOSS_CHOICES,
+        ),
+    )
+    command.add_argument(
+        "--time",
+        metavar="COL",
+        help="with --sensor-time: the reference's time column, seconds",
+    )
+    command.add_argument(
+        "--sensor-time",
+        metavar="COL",
+        help="the sensor's own time column, seconds: its readings are resampled onto the "
+        "reference's instants (--time) by cubic spline before the fit; rows outside the "
+        "sensor's span are skipped and counted",
+    )
+    command.add_argument(
+        "--fit-delay",
+        action="store_true",
+        help="estimate a constant delay of the sensor behind the reference jointly with the "
+        "alignment (of --model); rows must be evenly sampled at --rate",
+    )
+    command.add_argument(
+        "--rate",
+        type=float,
+        metavar="HZ",
+        help=f"with --fit-delay: the sample rate, to give the delay in seconds "
+        f"(default: {_DEFAULT_RATE_HZ:g})",
+    )
+    command.add_argument(
+        "--max-delay",
+        type=float,
+        metavar="N",
+        help=f"with --fit-delay: the largest delay searched, in samples "
+        f"(default: {_DEFAULT_MAX_DELAY:g})",
+    )
+    command.add_argument(
+        "--array",
+        action="store_true",
+        help="calibrate every sensor found from raw readings (intrinsic calibration, then "
+        "alignment to the reference)",
+    )
+    command.add_argument(
+        "--intrinsic",
+        choices=INTRINSIC_MODELS,
+        help=choices_help(
+            "with --array: model of each sensor's own errors",
+            _INTRINSIC_CHOICES,
+            DEFAULT_INTRINSIC_MODEL,
+        ),
+    )
+    command.add_argument(
+        "--field",
+        type=float,
+        metavar="NT",
+        help="with --array: the local field magnitude in nT (in counts for --unit counts); "
+        "default: calibrate to unit magnitude",
+    )
+    command.add_argument(
+        "--location",
+        type=location,
+        metavar="LAT,LON,ALT",
+        help="with --array, instead of --field: the IGRF field magnitude at this place "
+        "(degrees, degrees, metres) on --date; needs magalign[igrf]",
+    )
+    command.add_argument("--date", metavar="YYYY-MM-DD", help="the date for --location")
+    command.add_argument(
+        "-o", "--out", required=True, metavar="CAL.json", help="calibration file to write"
+    )
+    command.add_argument("--force", action="store_true", help="replace an existing CAL.json")
+    command.add_argument(
+        "--output",
+        choices=("text", "json"),
+        default="text",
+        help="summary on standard output as text or JSON (default: text)",
+    )
+    add_data_options(command)
+    command.set_defaults(handler=run)
+
+
+def _given(arguments: argparse.Namespace, name: str) -> bool:
+    value = getattr(arguments, name)
+    return value not in (None, False, _UNSET.get(name))
+
+
+def _check_options(arguments: argparse.Namespace) -> None:
+    """Refuse options that do not go with the chosen path, before anything is read."""
+    for first, second, message in _CONFLICTS:
+        if _given(arguments, first) and _given(arguments, second):
+            raise ValueError(message)
+    for names, owner in _OWNED:
+        if not _given(arguments, owner) and any(_given(arguments, name) for name in names):
+            flags = [f"`{_flag(name)}`" for name in names]
+            listed = ", ".join(flags[:-1]) + f" and {flags[-1]}"
+            raise ValueError(f"{listed} go with {_flag(owner)}.")
+    if not arguments.array and (arguments.sensor is None or arguments.reference is None):
+        raise ValueError(
+            "`fit` needs --reference and --sensor (or --array to calibrate every sensor)."
+        )
+    if (arguments.time is None) != (arguments.sensor_time is None):
+        raise ValueError("`--time` and `--sensor-time` go together: the two sensors' clocks.")
+    if arguments.rate is not None and not arguments.rate > 0.0:
+        raise ValueError("`--rate` must be positive (samples per second).")
+
+
+def run(arguments: argparse.Namespace) -> int:
+    """Fit by the path the options choose, write the calibration, print the summary."""
+    refuse_existing(arguments.out, arguments.force)
+    require_folder(arguments.out)  # before the fit, not after it
+    _check_options(arguments)
+    unit = as_unit(arguments.unit)
+    progress = progress_line("fit", arguments)
+    try:
+        if arguments.array:
+            return _fit_array(arguments, unit, progress)
+        if arguments.fit_delay:
+            return _fit_delay(arguments, unit, progress)
+        if arguments.robust or arguments.sensor_time:
+            return _fit_streamed(arguments, unit, progress)
+        return _fit_alignment(arguments, unit, progress)
+    finally:
+        progress.close()
+
+
+def _print_document(document: dict[str, Any], rows: tuple[int, int, int], **extra: Any) -> None:
+    read, used, skipped = rows
+    document["rows"] = {"read": read, "used": used, "skipped": skipped}
+    document.update(extra)
+    print(json.dumps(document, indent=2))
+
+
+def _fit_alignment(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
+    """The plain path: one pass of the alignment moments."""
+    alignment, report = fit_file(
+        arguments.data,
+        reference=arguments.reference,
+        sensor=arguments.sensor,
+        model=arguments.model or DEFAULT_ALIGNMENT_MODEL,
+        method=arguments.method or "lstsq",
+        unit=unit,
+        columns=columns_of(arguments),
+        skip_rows=arguments.skip_rows,
+        progress=progress,
+    )
+    save(alignment, arguments.out)
+    rows = (report.rows_read, report.rows_used, report.rows_skipped)
+    if arguments.output == "json":
+        before = report.residual_rms_before.tolist()
+        _print_document(alignment.to_dict(), rows, residual_rms_before=before)
+    else:
+        print(
+            alignment_summary(
+                alignment,
+                rows_read=report.rows_read,
+                rows_skipped=report.rows_skipped,
+                residual_rms_before=report.residual_rms_before,
+            )
+        )
+        print(f"wrote {arguments.out}")
+    return EXIT_OK
+
+
+def _pair_source(
+    arguments: argparse.Namespace, progress: ProgressLine, **options: Any
+) -> FileSource:
+    times = None
+    if arguments.sensor_time is not None:
+        times = {"time": arguments.time, "sensor_time": arguments.sensor_time}
+    return sensor_source(
+        arguments.data,
+        {"reference": arguments.reference, "sensor": arguments.sensor},
+        columns=columns_of(arguments),
+        single=times,
+        skip_rows=arguments.skip_rows,
+        progress=progress,
+        **options,
+    )
+
+
+def _fit_streamed(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
+    """``--robust`` and ``--sensor-time``: an alignment from several passes or resampled rows."""
+    options = {
+        "model": arguments.model or DEFAULT_ALIGNMENT_MODEL,
+        "method": arguments.method or "lstsq",
+        "unit": unit,
+        "reference_name": arguments.reference,
+        "sensor_name": arguments.sensor,
+        "chunk_rows": DEFAULT_CHUNK_ROWS,
+    }
+    notes, extra = [], {}
+    with _pair_source(arguments, progress) as file:
+        source: ChunkSource = file
+        resampled = None
+        if arguments.sensor_time is not None:
+            resampled = ResampledSource(file)
+            source = resampled
+            notes.append(
+                f"  {arguments.sensor!r} resampled onto the instants of {arguments.reference!r}"
+            )
+        if arguments.robust:
+            robust = reweight(
+                source,
+                lambda weighted: fit_alignment_source(weighted, **options),
+                alignment_residuals,
+                loss=arguments.robust,
+                chunk_rows=DEFAULT_CHUNK_ROWS,
+            )
+            alignment: Alignment = robust.result
+            extra = {"outliers": robust.n_outliers, "robust_iterations": robust.iterations}
+            notes.append(
+                f"  robust {arguments.robust} fit: {robust.n_outliers} samples judged "
+                f"outliers, {robust.iterations} reweighted passes"
+            )
+        else:
+            alignment = fit_alignment_source(source, **options)
+    outside = 0 if resampled is None else resampled.rows_outside
+    skipped = file.rows_skipped + outside
+    rows = (file.rows_read, file.rows_used - outside, skipped)
+    save(alignment, arguments.out)
+    if arguments.output == "json":
+        _print_document(alignment.to_dict(), rows, **extra)
+    else:
+        print(alignment_summary(alignment, rows_read=file.rows_read, rows_skipped=skipped))
+        for note in notes:
+            print(note)
+        print(f"wrote {arguments.out}")
+    return EXIT_OK
+
+
+def _fit_delay(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
+    """``--fit-delay``: the delay and the alignment at it, from passes over windows of rows."""
+    rate = _DEFAULT_RATE_HZ if arguments.rate is None else arguments.rate
+    with _pair_source(
+        arguments, progress, refuse_missing="`--fit-delay` needs evenly sampled rows"
+    ) as file:
+        delay = fit_delay_source(
+            file,
+            rate_hz=rate,
+            model=arguments.model or DEFAULT_ALIGNMENT_MODEL,
+            max_delay_samples=(
+                _DEFAULT_MAX_DELAY if arguments.max_delay is None else arguments.max_delay
+            ),
+            unit=unit,
+            reference_name=arguments.reference,
+            sensor_name=arguments.sensor,
+        )
+    alignment = delay.alignment
+    save(alignment, arguments.out)
+    rows = (file.rows_read, file.rows_used, file.rows_skipped)
+    if arguments.output == "json":
+        _print_document(
+            alignment.to_dict(),
+            rows,
+            delay_samples=delay.delay_samples,
+            delay_seconds=delay.delay_seconds,
+            delay_stderr_samples=delay.stderr_samples,
+        )
+    else:
+        print(alignment_summary(alignment, rows_read=file.rows_read, rows_skipped=0))
+        print(
+            f"  delay of the sensor: {delay.delay_samples:+.5f} ± {delay.stderr_samples:.1e} "
+            f"samples ({delay.delay_seconds:+.3e} s at {rate:g} Hz); the calibration holds "
+            "the alignment at that delay (apply does not shift rows)"
+        )
+        print(f"wrote {arguments.out}")
+    return EXIT_OK
+
+
+def _array_field(arguments: argparse.Namespace, unit: str) -> float | None:
+    """The field magnitude in the unit of the data, from ``--field`` or IGRF."""
+    field = arguments.field
+    if arguments.location is not None or arguments.date is not None:
+        if field is not None:
+            raise ValueError("Give either --field or --location with --date, not both.")
+        if arguments.location is None or arguments.date is None:
+            raise ValueError("`--location` and `--date` go together.")
+        if unit == "counts":
+            raise ValueError("A field from --location is in nT; it cannot scale data in counts.")
+        from magalign.geomagnetic import field_magnitude  # the optional extra magalign[igrf]
+
+        latitude, longitude, altitude = arguments.location
+        field = field_magnitude(latitude, longitude, altitude, arguments.date)
+        print(f"IGRF field magnitude at {arguments.location} on {arguments.date}: {field:.1f} nT")
+    if field is None or unit == "counts":
+        return field
+    return float(field) * scale_between("nT", unit)
+
+
+def _fit_array(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
+    """``--array``: every sensor calibrated and aligned, each part from passes of its own."""
+    with open_table(arguments.data, skip_rows=arguments.skip_rows) as table:
+        names = table.column_names
+    triplets = find_sensors(names, columns_of(arguments))
+    if len(triplets) < 2:
+        raise ValueError(
+            f"`--array` needs two or more sensors; found {', '.join(triplets) or 'none'} "
+            f"(columns: {list_columns(names)})."
+        )
+    reference = arguments.reference or next(iter(triplets))
+    if reference not in triplets:
+        raise ValueError(
+            f"No sensor {reference!r} (--reference) in the data; found {', '.join(triplets)}."
+        )
+    field = _array_field(arguments, unit)
+    with FileSource(
+        arguments.data, arrays=triplets, skip_rows=arguments.skip_rows, progress=progress
+    ) as file:
+        calibration = fit_array_source(
+            file,
+            reference=reference,
+            field=field,
+            intrinsic_model=arguments.intrinsic or DEFAULT_INTRINSIC_MODEL,
+            alignment_model=arguments.model or DEFAULT_ARRAY_ALIGNMENT_MODEL,
+            loss=arguments.robust,
+            unit=unit,
+        )
+    save(calibration, arguments.out)
+    rows = (file.rows_read, file.rows_used, file.rows_skipped)
+    if arguments.output == "json":
+        _print_document(calibration.to_dict(), rows)
+    else:
+        print(array_summary(calibration, rows_read=file.rows_read, rows_skipped=file.rows_skipped))
+        print(f"wrote {arguments.out}")
+    return EXIT_OK

@@ -1,0 +1,638 @@
+r"""Alignment of one sensor to a reference sensor: ``reference ≈ H @ sensor (+ offset)``.
+
+Three models of the map (the paper's Eq. 2 and its premise):
+
+- ``"linear"``, 9 parameters: :math:`r = H s`, a general matrix (Table 1's is not a rotation);
+- ``"affine"``, 12 parameters: :math:`r = H s + o`;
+- ``"rotation"``, 3 parameters: :math:`r = R s` with :math:`R \in SO(3)`, for two sensors that
+  are each already orthogonal and equally scaled.
+
+And three methods:
+
+- ``"lstsq"`` (default), direct least squares of the model,
+  :math:`\min \sum_i w_i \lVert r_i - H s_i - o \rVert^2`, linear in the parameters; for the
+  rotation model it is Wahba's problem [1]_, solved by the SVD of
+  :math:`B = \sum w_i r_i s_i^T = U S V^T` as :math:`R = U \operatorname{diag}(1, 1,
+  \det U V^T) V^T`, never a reflection [2]_;
+- ``"quadratic"``, the paper's estimator (Eq. 5-8, :mod:`magalign.estimators.paper`), linear
+  model only;
+- ``"tls"``, errors in variables (:mod:`magalign.estimators.tls`): the maximum-likelihood
+  estimate when both sensors are noisy, with the ratio of their noise levels known (equal by
+  default), by total least squares of the same moments. Least squares takes the sensor's
+  readings as exact and shrinks :math:`H` by about :math:`3\sigma_s^2 / F^2` (3e-4 at a noise
+  of 1% of the field :math:`F`); this does not. For the rotation model Wahba's solution is
+  already the maximum likelihood with isotropic noise on both sensors, and ``"tls"`` returns
+  it.
+
+Every fit is a reduction (:mod:`magalign.reductions`): one pass over a source of chunks into
+fixed-size moments (:class:`~magalign.reductions.alignment.AlignmentMoments`), then a small
+solve in :func:`solve_alignment`. In-memory arrays (:func:`fit_alignment`) and files
+(:func:`fit_alignment_source` with a :class:`magalign.io.sources.FileSource`) fit with the same
+code; :func:`fit_alignment_robust` repeats the pass with weights
+(:mod:`magalign.estimators.robust`).
+
+Uncertainty. The residuals :math:`e_i = r_i - \hat H s_i - \hat o` are taken as independent,
+zero-mean, with one 3×3 covariance :math:`\Sigma` estimated as :math:`S(\hat C) / \nu`
+(:math:`\nu` the degrees of freedom per component). Noise on the sensor enters the residual as
+:math:`-H n_s` and is thereby included, to first order in noise over field. Then
+
+- linear and affine: :math:`\operatorname{Cov}(\operatorname{vec} C) = \Sigma \otimes G^{-1}`
+  with :math:`G = \sum w x x^T` and :math:`x = s` or :math:`[s, 1]` (the Gauss-Markov result
+  for a multivariate regression; for ``"tls"`` the same, to first order, at its estimate);
+- rotation: the information of a small turn :math:`\delta\theta` of
+  :math:`R = \exp([\delta\theta]_\times)\hat R` is
+  :math:`J = \sum w_i [u_i]_\times^T \Sigma^{-1} [u_i]_\times` with :math:`u_i = \hat R s_i`,
+  and the Euler angles' covariance is :math:`T^{-1} J^{-1} T^{-T}` with :math:`T` of
+  :func:`magalign.rotation.euler_rate_matrix` (:func:`magalign.rotation.turn_information`).
+
+References
+----------
+.. [1] G. Wahba, "A Least Squares Estimate of Satellite Attitude", SIAM Review 7(3), 1965.
+.. [2] F. L. Markley, "Attitude determination using vector observations and the singular value
+   decomposition", J. Astronautical Sciences 36(3), 1988.
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from magalign._linalg import inverse_scaled, symmetric
+from magalign._validation import (
+    as_choice,
+    as_count,
+    as_name,
+    as_noise_ratio,
+    as_unit,
+    as_vectors,
+    as_weights,
+    require_finite,
+    require_same_rows,
+)
+from magalign.calibration.alignment import Alignment
+from magalign.calibration.robust import RobustFit
+from magalign.errors import CalibrationWarning, option
+from magalign.estimators.excitation import assess
+from magalign.estimators.paper import covariance as paper_covariance
+from magalign.estimators.paper import solve_squared_rows
+from magalign.estimators.robust import reweight
+from magalign.estimators.tls import DEFAULT_NOISE_RATIO, solve_total_least_squares
+from magalign.models import (
+    ALIGNMENT_MODELS,
+    DEFAULT_ALIGNMENT_MODEL,
+    METHODS,
+    PARAMETER_NAMES,
+    ROBUST_LOSSES,
+    by_row_order,
+)
+from magalign.reductions.alignment import AlignmentMoments
+from magalign.reductions.engine import reduce
+from magalign.reductions.sources import DEFAULT_CHUNK_ROWS, ArraySource, Chunk, ChunkSource
+from magalign.rotation import matrix_to_euler, turn_information, turn_to_euler
+
+__all__ = [
+    "alignment_moments",
+    "alignment_residuals",
+    "difference_rms",
+    "fit_alignment",
+    "fit_alignment_robust",
+    "fit_alignment_source",
+    "reduce_alignment",
+    "solve_alignment",
+]
+
+# Unknowns per reference component: the fewest samples that determine each model.
+_UNKNOWNS_PER_ROW = {
+    ("linear", "lstsq"): 3,
+    ("affine", "lstsq"): 4,
+    ("rotation", "lstsq"): 1,
+    ("linear", "quadratic"): 6,
+    ("linear", "tls"): 3,
+    ("affine", "tls"): 4,
+    ("rotation", "tls"): 1,
+}
+# Solving needs at least this many samples even where the unknowns per row are fewer.
+_MINIMUM_SAMPLES = {key: max(unknowns, 2) for key, unknowns in _UNKNOWNS_PER_ROW.items()}
+
+
+def _check_options(
+    model: str, method: str, noise_ratio: float | None, loss: str | None = None
+) -> float:
+    """Refuse an unknown or impossible combination; the noise ratio ``method="tls"`` assumes."""
+    as_choice(model, "model", ALIGNMENT_MODELS)
+    as_choice(method, "method", METHODS)
+    if method == "quadratic" and model != "linear":
+        raise ValueError(
+            f"method='quadratic' (the paper's Eq. 5-8) estimates the linear model only, not "
+            f"model={model!r}; use method='lstsq' for it."
+        )
+    if loss is not None:
+        as_choice(loss, "loss", ROBUST_LOSSES)
+        if method != "lstsq" or noise_ratio is not None:
+            raise ValueError(
+                f"{option('loss')} reweights direct least squares; use method='lstsq'."
+            )
+    if noise_ratio is None:
+        return DEFAULT_NOISE_RATIO
+    if method != "tls":
+        raise ValueError(
+            f"`noise_ratio` is the errors-in-variables assumption of method='tls'; "
+            f"method={method!r} takes the sensor's readings as exact and has none."
+        )
+    return as_noise_ratio(noise_ratio)
+
+
+def alignment_moments(model: str, method: str) -> Callable[..., AlignmentMoments]:
+    """The ``from_chunk`` function whose reduction :func:`solve_alignment` needs.
+
+    Parameters
+    ----------
+    model, method : str
+        As for :func:`fit_alignment`.
+
+    Returns
+    -------
+    callable
+        ``from_chunk(reference, sensor, weights=None, **hints) -> AlignmentMoments``.
+    """
+    _check_options(model, method, None)
+    return functools.partial(
+        AlignmentMoments.from_chunk, intercept=model == "affine", quadratic=method == "quadratic"
+    )
+
+
+def fit_alignment(
+    reference: ArrayLike,
+    sensor: ArrayLike,
+    *,
+    model: str = DEFAULT_ALIGNMENT_MODEL,
+    method: str = "lstsq",
+    weights: ArrayLike | None = None,
+    noise_ratio: float | None = None,
+    loss: str | None = None,
+    unit: str = "nT",
+    reference_name: str | None = None,
+    sensor_name: str | None = None,
+    chunk_rows: int = DEFAULT_CHUNK_ROWS,
+) -> Alignment:
+    r"""Estimate the map from ``sensor`` readings to ``reference`` readings.
+
+    Finds :math:`H` (and :math:`o`) such that ``reference ≈ H @ sensor + o`` for readings of the
+    same field taken together by both sensors while the array turns (Eq. 2).
+
+    Parameters
+    ----------
+    reference : array_like
+        Readings of the reference sensor, shape ``(N, 3)``, in ``unit``.
+    sensor : array_like
+        Readings of the sensor to align, shape ``(N, 3)``, in ``unit``, row for row with
+        ``reference``.
+    model : {"linear", "affine", "rotation"}, optional
+        ``H`` a general matrix (9 parameters), plus an offset (12), or a rotation (3).
+    method : {"lstsq", "quadratic", "tls"}, optional
+        Direct least squares (default), the paper's squared-row estimator (Eq. 5-8, linear
+        model only), or errors in variables (both sensors noisy:
+        :mod:`magalign.estimators.tls`), unbiased where the noise is not small against the
+        field (MEMS sensors).
+    weights : array_like, optional
+        Non-negative weight of each sample, shape ``(N,)``: relative inverse noise variances
+        (of both sensors for ``method="tls"``).
+    noise_ratio : float, optional
+        ``method="tls"`` only: the sensor's noise standard deviation over the reference's,
+        dimensionless, >= 0. Default 1 (two sensors of one type); 0 gives least squares. The
+        rotation's estimate does not depend on it.
+    loss : {"huber", "tukey"}, optional
+        Fit with a robust loss by reweighted passes (:mod:`magalign.estimators.robust`), so
+        that spikes and interference do not move the estimate; the result records the loss
+        and how many samples it set aside, and :func:`fit_alignment_robust` also returns the
+        weights and which samples. Default: plain least squares.
+    unit : str, optional
+        Unit of both sensors' readings (:mod:`magalign.units`), recorded in the result: the
+        offset and the residuals are in it. Default nT.
+    reference_name, sensor_name : str, optional
+        Names of the two sensors, recorded in the result.
+    chunk_rows : int, optional
+        Rows per chunk of the reduction: memory does not depend on it, only the Python work
+        per chunk does.
+
+    Returns
+    -------
+    Alignment
+        The estimate with its residuals, covariance and excitation condition.
+
+    Raises
+    ------
+    ValueError
+        For arrays of the wrong shape or length, NaN or inf, too few samples, or an unknown
+        model, method, loss or unit.
+    DegenerateDataError
+        If the readings do not excite every parameter; the message says which and the motion
+        that would.
+
+    Warns
+    -----
+    CalibrationWarning
+        If some parameter is only weakly excited, or a covariance cannot be given.
+
+    Examples
+    --------
+    >>> import magalign as ma
+    >>> sim = ma.simulate(500, misalignment=[0.01, -0.02, 0.005], noise=1.0, rng=0)
+    >>> fit = ma.fit_alignment(sim.reference, sim.sensor, model="rotation")
+    >>> bool(abs(fit.euler - [0.01, -0.02, 0.005]).max() < 1e-4)
+    True
+    """
+    if loss is not None:
+        return fit_alignment_robust(
+            reference,
+            sensor,
+            model=model,
+            method=method,
+            weights=weights,
+            noise_ratio=noise_ratio,
+            loss=loss,
+            unit=unit,
+            reference_name=reference_name,
+            sensor_name=sensor_name,
+            chunk_rows=chunk_rows,
+        ).result
+    source, options = _array_source(
+        reference,
+        sensor,
+        weights,
+        model,
+        method,
+        noise_ratio,
+        None,
+        unit,
+        reference_name,
+        sensor_name,
+        chunk_rows,
+        check_finite=False,
+    )
+    with np.errstate(over="ignore", invalid="ignore"):  # non-finite data: reported below
+        moments = _reduce(source, model, method, chunk_rows)
+    if not moments.is_finite():
+        # A NaN or inf in the data makes the moments non-finite: find it for the message.
+        require_finite(source.arrays["reference"], "reference")
+        require_finite(source.arrays["sensor"], "sensor")
+        raise ValueError(
+            "The readings are too large for their squares to be summed in float64; "
+            "express them in a larger unit."
+        )
+    return solve_alignment(moments, **options)
+
+
+def _array_source(
+    reference: ArrayLike,
+    sensor: ArrayLike,
+    weights: ArrayLike | None,
+    model: str,
+    method: str,
+    noise_ratio: float | None,
+    loss: str | None,
+    unit: str,
+    reference_name: str | None,
+    sensor_name: str | None,
+    chunk_rows: int,
+    *,
+    check_finite: bool,
+) -> tuple[ArraySource, dict[str, Any]]:
+    """Every option and array checked, as a source and the keywords of :func:`solve_alignment`."""
+    _check_options(model, method, noise_ratio, loss)
+    options = {
+        "model": model,
+        "method": method,
+        "noise_ratio": noise_ratio,
+        "unit": as_unit(unit),
+        "reference_name": as_name(reference_name, "reference_name"),
+        "sensor_name": as_name(sensor_name, "sensor_name"),
+    }
+    as_count(chunk_rows, "chunk_rows")
+    reference_array = as_vectors(reference, "reference", check_finite=check_finite)
+    sensor_array = as_vectors(sensor, "sensor", check_finite=check_finite)
+    require_same_rows(reference_array, sensor_array, ("reference", "sensor"))
+    weight_array = as_weights(weights, sensor_array.shape[0])
+    _require_samples(sensor_array.shape[0], model, method)
+    source = ArraySource({"reference": reference_array, "sensor": sensor_array}, weight_array)
+    return source, options
+
+
+def _reduce(source: ChunkSource, model: str, method: str, chunk_rows: int) -> AlignmentMoments:
+    """One pass of the alignment moments over chunks holding ``reference`` and ``sensor``.
+
+    Unchecked: the moments may be non-finite (:func:`reduce_alignment` checks them).
+    """
+    from_chunk = alignment_moments(model, method)
+
+    def of_chunk(chunk: Chunk, **hints: Any) -> AlignmentMoments:
+        return from_chunk(chunk["reference"], chunk["sensor"], chunk.weights, **hints)
+
+    moments = reduce(of_chunk, source, chunk_rows=chunk_rows)
+    if moments is None:
+        raise ValueError("No rows to fit: the source yielded none.")
+    return moments
+
+
+def reduce_alignment(
+    source: ChunkSource,
+    *,
+    model: str = DEFAULT_ALIGNMENT_MODEL,
+    method: str = "lstsq",
+    chunk_rows: int = DEFAULT_CHUNK_ROWS,
+) -> AlignmentMoments:
+    """The moments of an alignment fit from one pass over a source, checked.
+
+    Parameters
+    ----------
+    source : ChunkSource
+        Chunks holding ``"reference"`` and ``"sensor"`` arrays ``(m, 3)``, finite, with
+        optional weights.
+    model, method, chunk_rows
+        As for :func:`fit_alignment`.
+
+    Returns
+    -------
+    AlignmentMoments
+        For :func:`solve_alignment`.
+
+    Raises
+    ------
+    ValueError
+        For no rows with a positive weight, or readings too large to be summed in float64.
+    """
+    _check_options(model, method, None)
+    with np.errstate(over="ignore", invalid="ignore"):  # non-finite sums: reported below
+        moments = _reduce(source, model, method, chunk_rows)
+    if moments.linear.count == 0:
+        raise ValueError("No rows with a positive weight to fit.")
+    if not moments.is_finite():
+        raise ValueError(
+            f"The readings are too large to be summed in float64; check the unit "
+            f"({option('unit')})."
+        )
+    return moments
+
+
+def fit_alignment_source(
+    source: ChunkSource,
+    *,
+    model: str = DEFAULT_ALIGNMENT_MODEL,
+    method: str = "lstsq",
+    noise_ratio: float | None = None,
+    unit: str = "nT",
+    reference_name: str | None = None,
+    sensor_name: str | None = None,
+    chunk_rows: int = DEFAULT_CHUNK_ROWS,
+) -> Alignment:
+    """:func:`fit_alignment` of the rows of any source of chunks, in one pass.
+
+    Parameters
+    ----------
+    source : ChunkSource
+        Chunks holding ``"reference"`` and ``"sensor"`` arrays ``(m, 3)``, finite, in ``unit``,
+        with optional weights.
+    model, method, noise_ratio, unit, reference_name, sensor_name, chunk_rows
+        As for :func:`fit_alignment`.
+
+    Returns
+    -------
+    Alignment
+
+    Raises
+    ------
+    ValueError
+        For no rows, too few, or readings too large to be summed in float64.
+    """
+    _check_options(model, method, noise_ratio)
+    moments = reduce_alignment(source, model=model, method=method, chunk_rows=chunk_rows)
+    return solve_alignment(
+        moments,
+        model=model,
+        method=method,
+        noise_ratio=noise_ratio,
+        unit=unit,
+        reference_name=reference_name,
+        sensor_name=sensor_name,
+    )
+
+
+def difference_rms(moments: AlignmentMoments) -> NDArray[np.float64]:
+    """RMS of ``reference - sensor`` per component, from the moments: the misalignment before.
+
+    ``S(C)`` at ``H = I`` (and no offset) of :class:`~magalign.reductions.linear.LinearMoments`,
+    exact; weighted RMS for weighted moments, in the data's unit, shape ``(3,)``.
+    """
+    linear = moments.linear
+    identity = np.zeros_like(linear.anchor)
+    identity[:, :3] = np.eye(3)
+    residual = linear.residual_at(identity)
+    return np.sqrt(np.clip(np.diag(residual), 0.0, None) / max(linear.weight, 1.0))
+
+
+def alignment_residuals(alignment: Alignment, chunk: Chunk) -> NDArray[np.float64]:
+    """``reference - apply(sensor)`` of each row of a chunk, ``(m, 3)``, in its unit."""
+    return chunk["reference"] - (chunk["sensor"] @ alignment.matrix.T + alignment.offset)
+
+
+def fit_alignment_robust(
+    reference: ArrayLike,
+    sensor: ArrayLike,
+    *,
+    model: str = DEFAULT_ALIGNMENT_MODEL,
+    method: str = "lstsq",
+    weights: ArrayLike | None = None,
+    noise_ratio: float | None = None,
+    loss: str = "huber",
+    unit: str = "nT",
+    reference_name: str | None = None,
+    sensor_name: str | None = None,
+    chunk_rows: int = DEFAULT_CHUNK_ROWS,
+) -> RobustFit[Alignment]:
+    """Fit ``reference ≈ H @ sensor (+ offset)`` with a robust loss; say which samples it set aside.
+
+    Iteratively reweighted passes of :func:`fit_alignment` (:mod:`magalign.estimators.robust`).
+
+    Parameters
+    ----------
+    reference, sensor : array_like
+        Readings ``(N, 3)`` in ``unit``, row for row.
+    model, method, noise_ratio, unit, reference_name, sensor_name, chunk_rows
+        As for :func:`fit_alignment` (direct least squares only: the losses reweight it).
+    weights : array_like, optional
+        Prior weights ``(N,)``, multiplied by the robust ones.
+    loss : {"huber", "tukey"}, optional
+        Robust loss.
+
+    Returns
+    -------
+    RobustFit
+        ``result`` is an :class:`~magalign.Alignment`; ``weights`` and ``outliers`` give each
+        sample's final weight and whether it was set aside.
+    """
+    source, options = _array_source(
+        reference,
+        sensor,
+        weights,
+        model,
+        method,
+        noise_ratio,
+        loss,
+        unit,
+        reference_name,
+        sensor_name,
+        chunk_rows,
+        check_finite=True,
+    )
+    return reweight(
+        source,
+        lambda weighted: fit_alignment_source(weighted, chunk_rows=chunk_rows, **options),
+        alignment_residuals,
+        loss=loss,
+        chunk_rows=chunk_rows,
+        rows=source.rows,
+    )
+
+
+def _require_samples(count: int, model: str, method: str) -> None:
+    minimum = _MINIMUM_SAMPLES[(model, method)]
+    if count < minimum:
+        raise ValueError(
+            f"The {model} model by method={method!r} needs at least {minimum} samples "
+            f"({len(PARAMETER_NAMES[model])} parameters), got {count}."
+        )
+
+
+def solve_alignment(
+    moments: AlignmentMoments,
+    *,
+    model: str = DEFAULT_ALIGNMENT_MODEL,
+    method: str = "lstsq",
+    unit: str = "nT",
+    reference_name: str | None = None,
+    sensor_name: str | None = None,
+    noise_ratio: float | None = None,
+) -> Alignment:
+    """Solve the alignment from reduced moments (the last step of :func:`fit_alignment`).
+
+    Parameters
+    ----------
+    moments : AlignmentMoments
+        Merged statistic of all chunks, built with :func:`alignment_moments`.
+    model, method : str
+        As for :func:`fit_alignment`; must match what ``moments`` was gathered for.
+    unit : str, optional
+        Unit of the data, recorded in the result.
+    reference_name, sensor_name : str, optional
+        Names of the sensors, recorded in the result.
+    noise_ratio : float, optional
+        As for :func:`fit_alignment` (``method="tls"`` only).
+
+    Returns
+    -------
+    Alignment
+    """
+    ratio = _check_options(model, method, noise_ratio)
+    unit = as_unit(unit)
+    linear = moments.linear
+    if linear.intercept != (model == "affine") or (moments.quadratic is None) != (
+        method != "quadratic"
+    ):
+        raise ValueError(f"These moments were not gathered for model={model!r}, method={method!r}.")
+    _require_samples(linear.count, model, method)
+    mean = linear.gram[:3, 3] / linear.weight if linear.intercept else np.zeros(3)
+    excitation = assess(linear.gram[:3, :3] / linear.weight, mean, model, unit=unit)
+    notes = list(excitation.warnings)
+    dof = linear.count - _UNKNOWNS_PER_ROW[(model, method)]
+
+    offset = np.zeros(3)
+    covariance: NDArray[np.float64] | None = None
+    if moments.quadratic is not None:
+        matrix = solve_squared_rows(moments.quadratic, linear.cross[:, :3])
+        residual = linear.residual_at(matrix)
+        if dof > 0:
+            covariance = paper_covariance(moments.quadratic, matrix, residual / dof)
+    elif model == "rotation":
+        # Wahba's solution is also the maximum likelihood of method="tls" (estimators.tls).
+        matrix = _wahba(linear.cross)
+        residual = linear.residual_at(matrix)
+        if dof > 0:
+            covariance = _rotation_covariance(matrix, linear.gram, residual / dof, notes)
+    else:
+        if method == "tls":
+            coefficients = solve_total_least_squares(linear, noise_ratio=ratio)
+        else:
+            coefficients = linear.solution()
+        matrix = coefficients[:, :3].copy()
+        if model == "affine":
+            offset = coefficients[:, 3].copy()
+        residual = linear.residual_at(coefficients)
+        if dof > 0:
+            covariance = _regression_covariance(linear.gram, residual / dof, model)
+    if dof <= 0:
+        notes.append("No degree of freedom is left to estimate the noise: covariance is None.")
+    for note in notes:
+        warnings.warn(note, CalibrationWarning, stacklevel=3)
+    residual_rms = np.sqrt(np.clip(np.diag(residual), 0.0, None) / linear.weight)
+    return Alignment(
+        matrix=matrix,
+        offset=offset,
+        model=model,
+        method=method,
+        n_samples=linear.count,
+        residual_rms=residual_rms,
+        covariance=covariance,
+        condition_number=excitation.condition_number,
+        excitation_ratio=excitation.ratio,
+        degrees_of_freedom=max(dof, 0),
+        unit=unit,
+        reference_name=reference_name,
+        sensor_name=sensor_name,
+        warnings=tuple(notes),
+    )
+
+
+def _wahba(cross: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rotation maximising ``trace(Rᵀ B)`` for ``B = Σ w r sᵀ``: SVD with the sign correction."""
+    u, _, vt = np.linalg.svd(cross)
+    correction = np.diag([1.0, 1.0, np.sign(np.linalg.det(u) * np.linalg.det(vt)) or 1.0])
+    return np.asarray(u @ correction @ vt, dtype=np.float64)
+
+
+def _regression_covariance(
+    gram: NDArray[np.float64], noise: NDArray[np.float64], model: str
+) -> NDArray[np.float64]:
+    """``Σ ⊗ G⁻¹`` of the coefficients, reordered as ``PARAMETER_NAMES[model]``."""
+    by_row = np.kron(noise, inverse_scaled(gram))  # index: row * k + regressor
+    order = by_row_order(model)
+    return by_row[np.ix_(order, order)]
+
+
+def _rotation_covariance(
+    rotation: NDArray[np.float64],
+    gram: NDArray[np.float64],
+    noise: NDArray[np.float64],
+    notes: list[str],
+) -> NDArray[np.float64] | None:
+    """Covariance of the Euler angles ``(alpha, beta, gamma)`` of a Wahba fit, rad²."""
+    try:
+        np.linalg.cholesky(noise)
+    except np.linalg.LinAlgError:
+        # Exact data, or residuals confined to a plane or a line: no noise model to speak of.
+        notes.append(
+            "The residual covariance is singular (exact data, or a rotation that does not fit): "
+            "the covariance is None."
+        )
+        return None
+    rotated = rotation @ gram[:3, :3] @ rotation.T  # Σ w u uᵀ with u = R s
+    turn_covariance = np.linalg.inv(turn_information(rotated, np.linalg.inv(noise)))
+    to_angles = turn_to_euler(matrix_to_euler(rotation))
+    if to_angles is None:
+        notes.append("beta is at ±90° (gimbal lock): the Euler angles' covariance is None.")
+        return None
+    return symmetric(to_angles @ turn_covariance @ to_angles.T)

@@ -1,0 +1,288 @@
+r"""The reweighting engine of the robust fits: iteratively reweighted passes of any estimator.
+
+Real recordings carry spikes, a motor switched on, a sample read twice. Least squares gives
+each sample a pull proportional to its residual, so a few spikes of 1000 nT move a fit made
+of thousands of clean 1 nT samples. A robust fit gives each sample a weight :math:`w(d)` of its
+normalised residual :math:`d` and refits, until the weights settle (iteratively reweighted least
+squares [1]_). Every pass is a reduction over the source with the weights computed chunk by
+chunk from the last fit, so memory stays constant and files are handled like arrays; no weight
+is ever stored.
+
+This module knows no estimator: :func:`reweight` takes the fit to repeat and the residuals of
+its result as functions (:func:`magalign.fit_alignment_robust` and
+:func:`magalign.fit_intrinsic_robust` pass theirs).
+
+Normalised residual. A vector residual :math:`e_i` (an alignment's
+:math:`r_i - H s_i - o`) gives :math:`d_i = \sqrt{e_i^T \hat\Sigma^{-1} e_i}`, with
+:math:`\hat\Sigma` the weighted covariance of the residuals of the current fit, rescaled so
+that the median of :math:`d_i^2` is that of a :math:`\chi^2_3` variable (2.366): the scale of
+the clean majority, not of the spikes. A scalar residual (an intrinsic calibration's
+:math:`|M(x - o)| - F`) is centred on its median and normalised by its median absolute
+deviation (÷ 0.6745). Medians are exact (:func:`magalign.reductions.residuals.median`), over
+the samples of positive weight.
+
+Losses:
+
+- ``"huber"``: :math:`w = 1` for :math:`d \le k`, :math:`k/d` beyond (:data:`HUBER_K`):
+  convex, a unique solution, 95 % efficient on clean Gaussian data;
+- ``"tukey"``: the redescending biweight :math:`w = (1 - (d/c)^2)^2` for :math:`d < c`, 0
+  beyond (:data:`TUKEY_C`): gross outliers get no weight at all; started from the Huber
+  solution, since a redescending loss has local minima.
+
+References
+----------
+.. [1] P. J. Huber, E. M. Ronchetti, "Robust Statistics", 2nd ed., Wiley, 2009, §7.8.
+.. [2] J. W. Tukey, A. E. Beaton, "The fitting of power series, meaning polynomials,
+   illustrated on band-spectroscopic data", Technometrics 16(2), 1974.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from typing import TypeVar
+
+import numpy as np
+from numpy.typing import NDArray
+
+from magalign._validation import as_choice
+from magalign.calibration.alignment import Alignment
+from magalign.calibration.intrinsic import Intrinsic
+from magalign.calibration.robust import RobustFit
+from magalign.errors import CalibrationWarning, FitError
+from magalign.models import ROBUST_LOSSES
+from magalign.reductions.engine import NoHints, reduce
+from magalign.reductions.residuals import ResidualMoments, median
+from magalign.reductions.sources import Chunk, ChunkSource, DerivedSource
+
+__all__ = ["HUBER_K", "OUTLIER_DISTANCE", "TUKEY_C", "loss_weights", "reweight"]
+
+# Huber's threshold on the normalised residual: 1.345 gives 95 % efficiency for one Gaussian
+# component; for the norm of three it is the 90 % point of the chi distribution with 3 degrees
+# of freedom, 2.50, which keeps the same efficiency for a vector residual.
+HUBER_K = 2.50
+# Tukey's biweight cut-off: 4.685 for one component (95 % efficiency); for a 3-vector norm the
+# equivalent, sqrt of the chi-square(3) 99.99 % point, 4.70 — nearly the same.
+TUKEY_C = 4.70
+# Median of a chi-square variable with 3 degrees of freedom, and 1/Φ⁻¹(3/4) for the MAD.
+_CHI2_3_MEDIAN = 2.366
+_MAD_TO_SIGMA = 1.0 / 0.6745
+# Iterations stop when no weight moves by more than this, or after _MAX_ITERATIONS passes.
+_WEIGHT_TOLERANCE = 1e-6
+_MAX_ITERATIONS = 50
+# Samples whose normalised residual at the end exceeds this are reported as outliers: a clean
+# Gaussian 3-vector residual does so about once in 10,000 samples (chi-square(3) at 22.1).
+OUTLIER_DISTANCE = 4.70
+
+ResultT = TypeVar("ResultT", Alignment, Intrinsic)
+Residuals = Callable[[ResultT, Chunk], NDArray[np.float64]]
+
+
+def loss_weights(distance: NDArray[np.float64], loss: str) -> NDArray[np.float64]:
+    """IRLS weights ``w(d)`` of normalised residuals ``d >= 0`` for ``loss``."""
+    if loss == "huber":
+        return np.minimum(1.0, HUBER_K / np.maximum(distance, 1e-300))
+    ratio = distance / TUKEY_C
+    return np.where(ratio < 1.0, (1.0 - ratio**2) ** 2, 0.0)
+
+
+@dataclass(frozen=True, eq=False)
+class _Normaliser:
+    """How a fit's residuals become normalised distances ``d``.
+
+    Vector residuals: ``d = sqrt(|L⁻¹ e|² / scale)``; scalar ones: ``|e - centre| / scale``.
+    ``scale`` 0 (exact data) makes every distance 0.
+    """
+
+    whitening: NDArray[np.float64] | None  # L⁻¹ of the residual covariance's Cholesky factor
+    centre: float
+    scale: float
+
+    def distances(self, residuals: NDArray[np.float64]) -> NDArray[np.float64]:
+        if not self.scale > 0.0:
+            return np.zeros(len(residuals))
+        if self.whitening is None:
+            return np.abs(residuals - self.centre) / self.scale
+        whitened = residuals @ self.whitening.T
+        return np.sqrt(np.sum(whitened**2, axis=1) / self.scale)
+
+
+@dataclass(frozen=True, eq=False)
+class _Weighting:
+    """The weights of one pass: the prior, times the loss of the last fit's distances."""
+
+    result: Alignment | Intrinsic | None  # None: the prior weights alone
+    normaliser: _Normaliser | None
+    loss: str
+    residuals: Callable[..., NDArray[np.float64]]
+
+    def __call__(self, chunk: Chunk) -> NDArray[np.float64]:
+        prior = np.ones(chunk.rows) if chunk.weights is None else chunk.weights
+        if self.result is None or self.normaliser is None:
+            return prior
+        distances = self.normaliser.distances(self.residuals(self.result, chunk))
+        return prior * loss_weights(distances, self.loss)
+
+
+@dataclass(frozen=True, eq=False)
+class _Change(NoHints):
+    """Largest change of a weight between two weightings, and the new weights' sum."""
+
+    moved: float
+    total: float
+
+    def merge(self, other: _Change) -> _Change:
+        return _Change(max(self.moved, other.moved), self.total + other.total)
+
+
+def _normaliser(
+    source: ChunkSource,
+    result: Alignment | Intrinsic,
+    residuals: Callable[..., NDArray[np.float64]],
+    weighting: _Weighting,
+    chunk_rows: int,
+) -> _Normaliser:
+    """The scale of the clean majority of ``result``'s residuals (module notes): 3-7 passes."""
+
+    def used_residuals() -> Iterator[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+        for chunk in source.chunks(chunk_rows):
+            weights = weighting(chunk)
+            used = weights > 0.0
+            yield residuals(result, chunk)[used], weights[used]
+
+    moments = reduce(
+        lambda part: ResidualMoments.from_residuals(*part), used_residuals(), chunk_rows=chunk_rows
+    )
+    if moments is None or moments.count == 0:
+        raise FitError(
+            "The robust fit gave every sample zero weight; the data do not follow the model at all."
+        )
+    if moments.total.shape == (1,):  # a scalar residual: median and MAD
+        centre = median(lambda: (values for values, _ in used_residuals()))
+        spread = median(lambda: (np.abs(values - centre) for values, _ in used_residuals()))
+        return _Normaliser(None, centre, spread * _MAD_TO_SIGMA)
+    try:
+        whitening = np.linalg.inv(np.linalg.cholesky(moments.covariance()))
+    except np.linalg.LinAlgError:  # exact data: nothing to normalise by
+        return _Normaliser(np.eye(moments.total.size), 0.0, 0.0)
+
+    def squared() -> Iterator[NDArray[np.float64]]:
+        for values, _ in used_residuals():
+            yield np.sum((values @ whitening.T) ** 2, axis=1)
+
+    return _Normaliser(whitening, 0.0, median(squared) / _CHI2_3_MEDIAN)
+
+
+def reweight(
+    source: ChunkSource,
+    fit: Callable[[ChunkSource], ResultT],
+    residuals: Callable[[ResultT, Chunk], NDArray[np.float64]],
+    *,
+    loss: str,
+    chunk_rows: int,
+    rows: int | None = None,
+) -> RobustFit[ResultT]:
+    """Fit with a robust ``loss`` by iteratively reweighted passes of ``fit``.
+
+    Parameters
+    ----------
+    source : ChunkSource
+        The rows, with their prior weights (any given), read again for every pass.
+    fit : callable
+        ``fit(weighted_source) -> result``: the estimator, applied to the source with the
+        weights of a pass in its chunks.
+    residuals : callable
+        ``residuals(result, chunk)``: each row's residual under a result, ``(m, k)`` for a
+        vector residual or ``(m,)`` for a scalar one.
+    loss : {"huber", "tukey"}
+        The robust loss.
+    chunk_rows : int
+        Rows per chunk of every pass.
+    rows : int, optional
+        The number of rows of an in-memory source: the final weights and outlier flags are
+        then returned as arrays (``None``: counts only, as for a file).
+
+    Returns
+    -------
+    RobustFit
+        The fit at the final weights, with its ``loss`` and ``n_outliers`` recorded.
+
+    Raises
+    ------
+    ValueError
+        For an unknown loss.
+    FitError
+        If every sample ends with zero weight.
+    """
+    as_choice(loss, "loss", ROBUST_LOSSES)
+    current = _Weighting(None, None, loss, residuals)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)  # the passes before the last
+        result = fit(source)
+        iterations, converged = 0, False
+        for stage in ("huber", loss) if loss == "tukey" else ("huber",):
+            converged = False
+            for _ in range(_MAX_ITERATIONS):
+                normaliser = _normaliser(source, result, residuals, current, chunk_rows)
+                new = _Weighting(result, normaliser, stage, residuals)
+                change = reduce(
+                    lambda chunk, old=current, new=new: _change(chunk, old, new),
+                    source,
+                    chunk_rows=chunk_rows,
+                )
+                if change is None or not change.total > 0.0:
+                    raise FitError(
+                        "The robust fit gave every sample zero weight; the data do not follow "
+                        "the model at all."
+                    )
+                iterations += 1
+                current = new
+                result = fit(DerivedSource(source, weights=current))
+                if change.moved < _WEIGHT_TOLERANCE:
+                    converged = True
+                    break
+    result = fit(DerivedSource(source, weights=current))  # once more, its warnings shown
+    final = _normaliser(source, result, residuals, current, chunk_rows)
+    weights, outliers, n_outliers = _outcome(
+        source, result, residuals, current, final, chunk_rows, rows
+    )
+    notes = list(result.warnings)
+    if not converged:
+        message = f"The robust {loss} fit did not settle in {_MAX_ITERATIONS} passes."
+        warnings.warn(message, CalibrationWarning, stacklevel=3)
+        notes.append(message)
+    recorded = dataclasses.replace(result, loss=loss, n_outliers=n_outliers, warnings=tuple(notes))
+    return RobustFit(recorded, weights, outliers, loss, iterations, converged, n_outliers)
+
+
+def _change(chunk: Chunk, old: _Weighting, new: _Weighting) -> _Change:
+    before, after = old(chunk), new(chunk)
+    moved = float(np.max(np.abs(after - before))) if chunk.rows else 0.0
+    return _Change(moved, float(after.sum()))
+
+
+def _outcome(
+    source: ChunkSource,
+    result: Alignment | Intrinsic,
+    residuals: Callable[..., NDArray[np.float64]],
+    weighting: _Weighting,
+    normaliser: _Normaliser,
+    chunk_rows: int,
+    rows: int | None,
+) -> tuple[NDArray[np.float64] | None, NDArray[np.bool_] | None, int]:
+    """The final weights and outliers (arrays where ``rows`` is known) and the outliers' count."""
+    weights = None if rows is None else np.empty(rows)
+    outliers = None if rows is None else np.zeros(rows, dtype=bool)
+    count = 0
+    for chunk in source.chunks(chunk_rows):
+        prior = np.ones(chunk.rows) if chunk.weights is None else chunk.weights
+        flagged = (normaliser.distances(residuals(result, chunk)) > OUTLIER_DISTANCE) & (
+            prior > 0.0
+        )
+        count += int(np.count_nonzero(flagged))
+        if weights is not None and outliers is not None:
+            weights[chunk.start : chunk.stop] = weighting(chunk)
+            outliers[chunk.start : chunk.stop] = flagged
+    return weights, outliers, count

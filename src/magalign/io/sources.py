@@ -1,0 +1,146 @@
+"""A CSV or Parquet file as a source of chunks: the rows of the columns asked for, every pass.
+
+:class:`FileSource` is the file side of :class:`magalign.reductions.sources.ChunkSource`: each
+call of :meth:`~FileSource.chunks` streams the file once more, batch by batch, reading only the
+columns asked for, as named float64 arrays (``(m, 3)`` for a sensor, ``(m,)`` for a single
+column such as a time). A row with a missing or non-finite value in any of them is skipped and
+counted, never silently: :attr:`~FileSource.rows_skipped`. Values stay in the file's unit;
+whoever fits them records it.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from magalign.io.tables import TableReader, numeric_columns, open_table
+from magalign.reductions.sources import Chunk
+
+__all__ = ["FileSource"]
+
+Progress = Callable[[int], None]
+"""Called with the number of rows read so far in the current pass."""
+
+
+class FileSource:
+    """The rows of a file's columns, in chunks, skipping rows with a missing value.
+
+    Use it as a context manager (the file stays open between passes), or call :meth:`close`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A ``.csv``, ``.parquet`` or ``.pq`` file.
+    arrays : mapping of str to sequence of str
+        The name of each array of the chunks and the columns it is made of: three for a
+        sensor (x, y, z), one for a single column.
+    skip_rows : int, optional
+        CSV only: lines before the column names.
+    progress : callable, optional
+        Called with the rows read so far in each pass.
+    refuse_missing : str, optional
+        Why no row may be left out (``"the delay fit needs evenly sampled rows"``): a pass
+        that meets a row with a missing value then ends with a :class:`ValueError` that says
+        so and how many; by default such rows are skipped and counted.
+
+    Attributes
+    ----------
+    names : tuple of str
+        The arrays' names.
+    passes : int
+        Passes completed.
+    rows_read, rows_used : int
+        Rows of the file, and those with every value finite, in the last complete pass.
+
+    Raises
+    ------
+    ValueError
+        For a file that cannot be opened, or a column that is not there (names checked at
+        once; values as they are read), and at the end of a pass that found no usable row.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        *,
+        arrays: Mapping[str, Sequence[str]],
+        skip_rows: int = 0,
+        progress: Progress | None = None,
+        refuse_missing: str | None = None,
+    ) -> None:
+        self.path = path
+        self.refuse_missing = refuse_missing
+        self.arrays = {name: list(columns) for name, columns in arrays.items()}
+        self.names = tuple(self.arrays)
+        self.progress = progress
+        self.passes = 0
+        self.rows_read = 0
+        self.rows_used = 0
+        self._columns = [column for columns in self.arrays.values() for column in columns]
+        self._table: TableReader | None = open_table(path, skip_rows=skip_rows)
+        try:
+            self._table.batches(columns=self._columns)  # checks the names, reads nothing
+        except ValueError:
+            self.close()
+            raise
+
+    def __enter__(self) -> FileSource:
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Release the file."""
+        if self._table is not None:
+            self._table.close()
+            self._table = None
+
+    @property
+    def rows_skipped(self) -> int:
+        """Rows with a missing, NaN or infinite value, left out (last complete pass)."""
+        return self.rows_read - self.rows_used
+
+    def chunks(self, chunk_rows: int) -> Iterator[Chunk]:
+        """One pass over the file: a chunk per batch of rows (at most ``chunk_rows``)."""
+        if self._table is None:
+            raise ValueError(f"{os.fspath(self.path)!r} is closed.")
+        read = used = 0
+        for batch in self._table.batches(columns=self._columns, float_columns=self._columns):
+            values = numeric_columns(batch, self._columns)
+            valid = np.isfinite(values).all(axis=1)
+            read += len(values)
+            if not valid.all():
+                values = values[valid]
+            if self.progress is not None:
+                self.progress(read)
+            for start in range(0, len(values), chunk_rows):
+                part = values[start : start + chunk_rows]
+                yield Chunk(self._split(part), None, used)
+                used += len(part)
+        self.passes += 1
+        self.rows_read, self.rows_used = read, used
+        if self.refuse_missing is not None and used < read:
+            raise ValueError(
+                f"{self.refuse_missing}; {read - used} have missing or non-finite values: fill "
+                "or cut them first."
+            )
+        if used == 0:
+            raise ValueError(
+                f"No usable rows in {os.fspath(self.path)!r}: {read} read, {read} with a "
+                "missing or non-finite value in the columns used."
+            )
+
+    def _split(self, values: Any) -> dict[str, Any]:
+        """The columns of a block of rows as the named arrays (contiguous copies)."""
+        arrays = {}
+        index = 0
+        for name, columns in self.arrays.items():
+            width = len(columns)
+            block = values[:, index : index + width]
+            arrays[name] = np.ascontiguousarray(block if width > 1 else block[:, 0])
+            index += width
+        return arrays

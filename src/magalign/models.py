@@ -1,0 +1,152 @@
+"""The models magalign fits, their parameters, and the order in which they are reported.
+
+Every estimate, covariance and calibration file lists its parameters in the order given here;
+the functions below convert between that order and the layouts the solvers work in.
+
+Alignment, ``reference ≈ H @ sensor (+ offset)`` (the paper's Eq. 2):
+
+- ``"linear"``: ``h11 … h33``, the matrix row by row;
+- ``"affine"``: the same, then the offset ``o1 o2 o3``;
+- ``"rotation"``: the Euler angles ``alpha, beta, gamma`` of Eq. 1.
+
+Intrinsic calibration, ``calibrated = M @ (raw - offset)``: the offset ``o1 o2 o3``, then the
+independent entries of :math:`M`: the upper triangle row by row (``"ellipsoid"``), the diagonal
+(``"diagonal"``), or the one gain (``"sphere"``).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "ALIGNMENT_MODELS",
+    "DEFAULT_ALIGNMENT_MODEL",
+    "DEFAULT_INTRINSIC_MODEL",
+    "INTRINSIC_MODELS",
+    "INTRINSIC_PARAMETER_NAMES",
+    "MATRIX_NAMES",
+    "METHODS",
+    "PARAMETER_NAMES",
+    "ROBUST_LOSSES",
+    "by_row_order",
+    "intrinsic_matrix",
+    "intrinsic_parameters",
+]
+
+MATRIX_NAMES = tuple(f"h{row}{column}" for row in (1, 2, 3) for column in (1, 2, 3))
+PARAMETER_NAMES: dict[str, tuple[str, ...]] = {
+    "linear": MATRIX_NAMES,
+    "affine": (*MATRIX_NAMES, "o1", "o2", "o3"),
+    "rotation": ("alpha", "beta", "gamma"),
+}
+"""Order of the estimated parameters (and of ``covariance``) for each alignment model."""
+
+ALIGNMENT_MODELS = tuple(PARAMETER_NAMES)
+"""Alignment models: a general matrix (9 parameters), plus an offset (12), a rotation (3)."""
+
+DEFAULT_ALIGNMENT_MODEL = "linear"
+"""The alignment model every estimator assumes unless told: the paper's (Table 1's ``H`` is
+not a rotation). An array calibration aligns *calibrated* sensors and defaults to
+``"rotation"`` instead (:func:`magalign.fit_array`)."""
+
+METHODS = ("lstsq", "quadratic", "tls")
+"""Estimation methods: direct least squares, the paper's squared-row estimator, and total
+least squares (errors in variables, :mod:`magalign.estimators.tls`)."""
+
+ROBUST_LOSSES = ("huber", "tukey")
+"""Robust losses of the reweighted fits (:mod:`magalign.estimators.robust`)."""
+
+_OFFSET_NAMES = ("o1", "o2", "o3")
+INTRINSIC_PARAMETER_NAMES: dict[str, tuple[str, ...]] = {
+    "ellipsoid": (*_OFFSET_NAMES, "m11", "m12", "m13", "m22", "m23", "m33"),
+    "diagonal": (*_OFFSET_NAMES, "g1", "g2", "g3"),
+    "sphere": (*_OFFSET_NAMES, "g"),
+}
+"""Order of the parameters (and of ``covariance``) of each intrinsic model: the offset, then the
+matrix's independent entries (upper triangle row by row; the diagonal; the one gain)."""
+
+INTRINSIC_MODELS = tuple(INTRINSIC_PARAMETER_NAMES)
+"""Intrinsic models: symmetric matrix (9 parameters), diagonal (6), multiple of identity (4)."""
+
+DEFAULT_INTRINSIC_MODEL = "ellipsoid"
+
+# Upper-triangular entries (row, column) of the ellipsoid's matrix, in parameter order.
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+
+
+def by_row_order(model: str) -> list[int]:
+    """Indices that put coefficients held row by row, ``[H | o]``, into parameter order.
+
+    Solvers hold the affine model's coefficients as ``C = [H, o]`` (3 × 4), flattened row by
+    row: ``h11 h12 h13 o1 h21 …``. :data:`PARAMETER_NAMES` lists the matrix first, then the
+    offset. For the linear model the two agree.
+
+    Parameters
+    ----------
+    model : {"linear", "affine"}
+        The model whose coefficients are reordered.
+
+    Returns
+    -------
+    list of int
+        ``order`` such that ``flat[order]`` (or ``covariance[np.ix_(order, order)]``) is in
+        the order of ``PARAMETER_NAMES[model]``.
+    """
+    if model != "affine":
+        return list(range(9))
+    order = [row * 4 + column for row in range(3) for column in range(3)]
+    return order + [row * 4 + 3 for row in range(3)]
+
+
+def intrinsic_matrix(model: str, gains: ArrayLike) -> NDArray[np.float64]:
+    """The ``(3, 3)`` matrix of an intrinsic model from its matrix parameters.
+
+    Parameters
+    ----------
+    model : {"ellipsoid", "diagonal", "sphere"}
+        The intrinsic model.
+    gains : array_like
+        The parameters after the offset's three: 6, 3 or 1 of them.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``M``, shape ``(3, 3)``.
+    """
+    values = np.asarray(gains, dtype=np.float64)
+    if model == "sphere":
+        return values[0] * np.eye(3)
+    if model == "diagonal":
+        return np.diag(values)
+    matrix = np.empty((3, 3))
+    for value, (row, column) in zip(values, _UPPER, strict=True):
+        matrix[row, column] = matrix[column, row] = value
+    return matrix
+
+
+def intrinsic_parameters(model: str, offset: ArrayLike, matrix: ArrayLike) -> NDArray[np.float64]:
+    """The parameter vector of an intrinsic calibration, in ``INTRINSIC_PARAMETER_NAMES`` order.
+
+    Parameters
+    ----------
+    model : {"ellipsoid", "diagonal", "sphere"}
+        The intrinsic model.
+    offset : array_like
+        Shape ``(3,)``, unit of the data.
+    matrix : array_like
+        ``M``, shape ``(3, 3)``, of the model's structure.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(p,)``: the offset, then the matrix's independent entries.
+    """
+    m = np.asarray(matrix, dtype=np.float64)
+    if model == "sphere":
+        gains = m[:1, 0]
+    elif model == "diagonal":
+        gains = np.diag(m)
+    else:
+        gains = np.array([m[row, column] for row, column in _UPPER])
+    return np.concatenate([np.asarray(offset, dtype=np.float64), gains])
