@@ -1,6 +1,6 @@
 # magalign: the first two commands of the README.
 #   make demo    create .venv if missing, install magalign into it, run the paper's experiment
-#   make test    same set-up, then the linter and the test suite
+#   make test    same set-up, then the linter, the type check and the test suite
 #   make bench   same set-up, then the benchmarks (by hand; CI runs tests, not benchmarks)
 
 PYTHON ?= python3
@@ -22,6 +22,7 @@ demo: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/ruff format --check src tests benchmarks
+	$(BIN)/mypy
 
 test: lint
 	$(BIN)/python -m pytest
@@ -30,4 +31,4 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_fit.py
 
 clean:
-	rm -rf $(VENV) magalign-demo .pytest_cache .ruff_cache
+	rm -rf $(VENV) magalign-demo .pytest_cache .ruff_cache .mypy_cache

@@ -53,7 +53,9 @@ def require_finite(array: NDArray[np.float64], name: str) -> None:
         )
 
 
-def require_same_rows(first: NDArray, second: NDArray, names: tuple[str, str]) -> None:
+def require_same_rows(
+    first: NDArray[np.float64], second: NDArray[np.float64], names: tuple[str, str]
+) -> None:
     """Refuse arrays of different lengths."""
     if first.shape[0] != second.shape[0]:
         raise ValueError(

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import TextIO
 
 import numpy as np
+from numpy.typing import NDArray
 
 from magalign._atomic import write_text_atomically
 from magalign.calibration.alignment import Alignment
@@ -71,6 +72,12 @@ class DemoResult:
         return float(np.abs(self.paper.matrix - self.simulation.truth.matrix).max())
 
     @property
+    def lstsq_stderr(self) -> NDArray[np.float64]:
+        """The least-squares standard errors, ``(9,)``; NaN where none could be given."""
+        stderr = self.lstsq.stderr
+        return np.full(9, np.nan) if stderr is None else stderr
+
+    @property
     def lstsq_error(self) -> float:
         """Largest absolute error of the least-squares estimate over the nine elements."""
         return float(np.abs(self.lstsq.matrix - self.simulation.truth.matrix).max())
@@ -85,7 +92,7 @@ def _table_rows(result: DemoResult) -> list[tuple[str, list[float]]]:
         ("  |error|", list(np.abs(paper - truth))),
         ("Least squares", list(lstsq)),
         ("  |error|", list(np.abs(lstsq - truth))),
-        ("  reported std. error", list(result.lstsq.stderr)),
+        ("  reported std. error", list(result.lstsq_stderr)),
     ]
 
 
@@ -145,7 +152,7 @@ def _csv(result: DemoResult) -> str:
                 repr(float(abs(paper[index] - truth[index]))),
                 repr(float(lstsq[index])),
                 repr(float(abs(lstsq[index] - truth[index]))),
-                repr(float(result.lstsq.stderr[index])),
+                repr(float(result.lstsq_stderr[index])),
             ]
         )
     return buffer.getvalue()

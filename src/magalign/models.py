@@ -116,7 +116,7 @@ def intrinsic_matrix(model: str, gains: ArrayLike) -> NDArray[np.float64]:
     """
     values = np.asarray(gains, dtype=np.float64)
     if model == "sphere":
-        return values[0] * np.eye(3)
+        return np.asarray(values[0] * np.eye(3), dtype=np.float64)
     if model == "diagonal":
         return np.diag(values)
     matrix = np.empty((3, 3))

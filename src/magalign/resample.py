@@ -146,7 +146,7 @@ def resample(
             f"index {first} (t={float(targets[first])!r}); trim `onto`, or pass outside='nan' "
             "to get NaN there."
         )
-    result = spline(sample_times, readings)(targets)
+    result = np.asarray(spline(sample_times, readings)(targets), dtype=np.float64)
     result[beyond] = np.nan  # the spline returns NaN there already; this makes it explicit
     return result
 
@@ -172,7 +172,7 @@ class ResampledSource:
 
     def __init__(self, source: ChunkSource) -> None:
         self.source = source
-        self.names = ("reference", "sensor")
+        self.names: tuple[str, ...] = ("reference", "sensor")
         self.rows_outside = 0
 
     def chunks(self, chunk_rows: int) -> Iterator[Chunk]:

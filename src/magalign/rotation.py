@@ -118,7 +118,7 @@ def nearest_rotation(matrix: ArrayLike) -> NDArray[np.float64]:
     sign = np.where(sign == 0.0, 1.0, sign)
     u = u.copy()
     u[..., :, 2] *= sign[..., None]
-    return u @ vt
+    return np.asarray(u @ vt, dtype=np.float64)
 
 
 def matrix_to_euler(matrix: ArrayLike, *, degrees: bool = False) -> NDArray[np.float64]:
@@ -243,8 +243,10 @@ def turn_information(
         :math:`J`, shape ``(3, 3)``.
     """
     if weight is None:
-        return np.einsum("kl,kai,laj->ij", second_moment, GENERATORS, GENERATORS)
-    return np.einsum("kl,kai,ab,lbj->ij", second_moment, GENERATORS, weight, GENERATORS)
+        information = np.einsum("kl,kai,laj->ij", second_moment, GENERATORS, GENERATORS)
+    else:
+        information = np.einsum("kl,kai,ab,lbj->ij", second_moment, GENERATORS, weight, GENERATORS)
+    return np.asarray(information, dtype=np.float64)
 
 
 def turn_to_euler(angles: ArrayLike) -> NDArray[np.float64] | None:
@@ -267,4 +269,4 @@ def turn_to_euler(angles: ArrayLike) -> NDArray[np.float64] | None:
     values = np.asarray(angles, dtype=np.float64)
     if abs(np.cos(values[1])) < EULER_COVARIANCE_COS_BETA:
         return None
-    return np.linalg.inv(euler_rate_matrix(values))
+    return np.asarray(np.linalg.inv(euler_rate_matrix(values)), dtype=np.float64)

@@ -416,7 +416,7 @@ class ArraySimulation:
 
 def _symmetric_inverse_root(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
     values, vectors = np.linalg.eigh(matrix)
-    return (vectors / np.sqrt(values)) @ vectors.T
+    return np.asarray((vectors / np.sqrt(values)) @ vectors.T, dtype=np.float64)
 
 
 def _axes_with_nonorthogonality(angles: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -145,5 +145,3 @@ class ArrayCalibration(CalibrationDocument):
             and self.positions.keys() == other.positions.keys()
             and all(np.array_equal(self.positions[k], other.positions[k]) for k in self.positions)
         )
-
-    __hash__ = None  # type: ignore[assignment]  # holds arrays

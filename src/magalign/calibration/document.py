@@ -96,7 +96,8 @@ class Fields:
             return None
         # bool is a subclass of int in Python, but true is no count in JSON.
         if isinstance(value, bool) or not isinstance(value, kind):
-            expected = {int: "an integer", str: "a string"}.get(kind, "a number")  # type: ignore[call-overload]
+            names: dict[type | tuple[type, ...], str] = {int: "an integer", str: "a string"}
+            expected = names.get(kind, "a number")
             raise ValueError(f"Calibration field {name!r} must be {expected}, got {value!r}.")
         return value
 

@@ -436,7 +436,7 @@ def _array_field(arguments: argparse.Namespace, unit: str) -> float | None:
         field = field_magnitude(latitude, longitude, altitude, arguments.date)
         print(f"IGRF field magnitude at {arguments.location} on {arguments.date}: {field:.1f} nT")
     if field is None or unit == "counts":
-        return field
+        return None if field is None else float(field)
     return float(field) * scale_between("nT", unit)
 
 

@@ -610,7 +610,7 @@ def _regression_covariance(
     """``Σ ⊗ G⁻¹`` of the coefficients, reordered as ``PARAMETER_NAMES[model]``."""
     by_row = np.kron(noise, inverse_scaled(gram))  # index: row * k + regressor
     order = by_row_order(model)
-    return by_row[np.ix_(order, order)]
+    return np.asarray(by_row[np.ix_(order, order)], dtype=np.float64)
 
 
 def _rotation_covariance(
@@ -630,7 +630,8 @@ def _rotation_covariance(
         )
         return None
     rotated = rotation @ gram[:3, :3] @ rotation.T  # Σ w u uᵀ with u = R s
-    turn_covariance = np.linalg.inv(turn_information(rotated, np.linalg.inv(noise)))
+    weight = np.asarray(np.linalg.inv(noise), dtype=np.float64)  # Σ⁻¹
+    turn_covariance = np.linalg.inv(turn_information(rotated, weight))
     to_angles = turn_to_euler(matrix_to_euler(rotation))
     if to_angles is None:
         notes.append("beta is at ±90° (gimbal lock): the Euler angles' covariance is None.")

@@ -91,6 +91,7 @@ import functools
 import math
 import warnings
 from collections.abc import Callable, Iterator
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -288,11 +289,9 @@ def fit_delay_source(
     rate = as_positive(rate_hz, "rate_hz", "a sampling rate > 0 in Hz")
     limit = as_positive(max_delay_samples, "max_delay_samples", "a number of samples > 0")
     block = min(as_count(chunk_rows, "chunk_rows"), DELAY_BLOCK_ROWS)
-    names = {
-        "unit": as_unit(unit),
-        "reference_name": as_name(reference_name, "reference_name"),
-        "sensor_name": as_name(sensor_name, "sensor_name"),
-    }
+    unit = as_unit(unit)
+    reference_name = as_name(reference_name, "reference_name")
+    sensor_name = as_name(sensor_name, "sensor_name")
     noise_sums = reduce(
         lambda window: DifferenceSums.from_rows(
             window["sensor"], window.stop - window.start, _NOISE_DIFFERENCE_ORDER
@@ -316,9 +315,7 @@ def fit_delay_source(
         # Warnings of the intermediate fits would repeat the final fit's; it emits them.
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", CalibrationWarning)
-            return fit_alignment_source(
-                recording.at_delay(delay), model=model, chunk_rows=block, **names
-            )
+            return fit_alignment_source(recording.at_delay(delay), model=model, chunk_rows=block)
 
     # Start: the whole-sample lag with the smallest residual (no interpolation needed there).
     whole = int(np.floor(limit))
@@ -344,7 +341,12 @@ def fit_delay_source(
             break
 
     alignment = fit_alignment_source(
-        recording.at_delay(delay), model=model, chunk_rows=block, **names
+        recording.at_delay(delay),
+        model=model,
+        unit=unit,
+        reference_name=reference_name,
+        sensor_name=sensor_name,
+        chunk_rows=block,
     )
     _, covariance, noise_share = _gauss_newton(
         model, alignment, recording.sums(alignment, delay), delay, sensor_noise
@@ -406,15 +408,11 @@ class _Recording:
             if high > low:
                 yield window, low, high
 
-    def _shifted(
-        self, window: Window, rows: NDArray[np.float64], delay: float, derivative: bool = False
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-        """The spline through the window's sensor rows at ``rows - delay`` (and its slope)."""
+    def _curve(self, window: Window) -> CubicSpline:
+        """The spline through the window's sensor rows, over their row indices."""
         first = window.start - window.core.start
         samples = np.arange(first, first + len(window["sensor"]), dtype=np.float64)
-        curve = spline(samples, window["sensor"])
-        points = rows - delay
-        return curve(points), (curve(points, 1) if derivative else None)
+        return spline(samples, window["sensor"])
 
     def _target(self, window: Window, low: int, high: int) -> NDArray[np.float64]:
         first = window.start - window.core.start
@@ -423,10 +421,10 @@ class _Recording:
     def at_delay(self, delay: float) -> _Chunks:
         """The reference's kept rows and the sensor interpolated at ``delay``, as a source."""
 
-        def chunks(_: int) -> Iterator[Chunk]:
+        def chunks(chunk_rows: int) -> Iterator[Chunk]:
             start = 0
             for window, low, high in self._windows():
-                shifted, _ = self._shifted(window, np.arange(low, high, dtype=np.float64), delay)
+                shifted = self._curve(window)(np.arange(low, high, dtype=np.float64) - delay)
                 yield Chunk(
                     {"reference": self._target(window, low, high), "sensor": shifted}, None, start
                 )
@@ -469,8 +467,9 @@ class _Recording:
         def of_window(item: tuple[Window, int, int]) -> DelaySums:
             window, low, high = item
             end = min(high + _LONG_RUN_LAGS, self.count - self.margin)
-            rows = np.arange(low, end, dtype=np.float64)
-            shifted, slope = self._shifted(window, rows, delay, derivative=True)
+            points = np.arange(low, end, dtype=np.float64) - delay
+            curve = self._curve(window)
+            shifted, slope = curve(points), curve(points, 1)
             target = self._target(window, low, end)
             residual = target - shifted @ alignment.matrix.T - alignment.offset
             return DelaySums.from_rows(
@@ -522,7 +521,7 @@ def _long_run_covariance(sums: DelaySums, dof: int) -> NDArray[np.float64]:
     omega = sums.lagged[0].copy()
     for lag in range(1, _LONG_RUN_LAGS + 1):
         omega += sums.lagged[lag] + sums.lagged[lag].T
-    return omega / max(dof, 1)
+    return np.asarray(omega / max(dof, 1), dtype=np.float64)
 
 
 def _gauss_newton(
@@ -541,6 +540,11 @@ def _gauss_newton(
     """
     h = alignment.matrix
     omega = _long_run_covariance(sums, alignment.degrees_of_freedom)
+    a_pp: NDArray[Any]
+    a_pt: NDArray[Any]
+    b_p: NDArray[Any]
+    m_pp: NDArray[Any]
+    m_pt: NDArray[Any]
     if model == "rotation":
         scatter = h @ sums.regressor[:3, :3] @ h.T  # Σ u uᵀ, u = H Y
         cross = h @ sums.slope_regressor[:, :3] @ h.T  # Σ g uᵀ, g = H Y'

@@ -158,7 +158,7 @@ def assess(
         raise DegenerateDataError(
             f"The recording does not excite the {model} model: {seen}, so {lost}; {advice}."
         )
-    warnings = ()
+    warnings: tuple[str, ...] = ()
     if ratio < WEAK_EXCITATION_RATIO:
         warnings = (f"Weak excitation: {seen}; that column is poorly determined; {advice}.",)
     return Excitation(float(strongest / eigenvalues[0]), ratio, warnings)
@@ -183,7 +183,7 @@ def _assess_rotation(
     information = np.trace(second_moment) * np.eye(3) - second_moment
     information_eigenvalues = np.linalg.eigvalsh(information)  # all >= λ2 > 0 here
     condition = float(information_eigenvalues[-1] / information_eigenvalues[0])
-    warnings = ()
+    warnings: tuple[str, ...] = ()
     if ratio < WEAK_EXCITATION_RATIO:
         warnings = (f"Weak excitation: nearly {message}.",)
     return Excitation(condition, ratio, warnings)

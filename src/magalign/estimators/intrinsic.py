@@ -451,7 +451,8 @@ def intrinsic_residuals(intrinsic: Intrinsic, chunk: Chunk) -> NDArray[np.float6
     """``|calibrated| - field`` of each row of a chunk, ``(m,)``: the magnitude's residual."""
     target = 1.0 if intrinsic.field is None else intrinsic.field
     calibrated = (chunk["readings"] - intrinsic.offset) @ intrinsic.matrix.T
-    return np.sqrt(np.einsum("ij,ij->i", calibrated, calibrated)) - target
+    magnitude = np.sqrt(np.einsum("ij,ij->i", calibrated, calibrated))
+    return np.asarray(magnitude - target, dtype=np.float64)
 
 
 def fit_intrinsic_robust(
@@ -552,17 +553,21 @@ def _model_basis(model: str) -> tuple[NDArray[np.float64], int]:
     return basis, 1
 
 
-def _quadric(coefficients: NDArray[np.float64]) -> tuple[NDArray, NDArray, float]:
+def _quadric(
+    coefficients: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
     """``(A, b, d)`` of ``zᵀ A z + 2 bᵀ z + d`` from the ten coefficients."""
     a, b, c, f, g, h, p, q, r, d = coefficients
     return np.array([[a, h, g], [h, b, f], [g, f, c]]), np.array([p, q, r]), float(d)
 
 
-def _ellipsoid_of(coefficients: NDArray[np.float64]) -> tuple[NDArray, NDArray] | None:
+def _ellipsoid_of(
+    coefficients: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
     """Centre and shape ``(z - c)ᵀ E (z - c) = 1`` of a quadric, or None if no real ellipsoid."""
     shape, linear, constant = _quadric(coefficients)
     try:
-        centre = -np.linalg.solve(shape, linear)
+        centre = np.asarray(-np.linalg.solve(shape, linear), dtype=np.float64)
     except np.linalg.LinAlgError:
         return None
     kappa = float(-linear @ centre) - constant  # bᵀ A⁻¹ b - d
@@ -620,7 +625,7 @@ def _algebraic_fit(scatter: QuadricScatter, model: str, target: float) -> NDArra
     return intrinsic_parameters(model, offset, symmetric(matrix))
 
 
-def _refuse_non_ellipsoid(scatter: NDArray, coefficients: NDArray) -> None:
+def _refuse_non_ellipsoid(scatter: NDArray[np.float64], coefficients: NDArray[np.float64]) -> None:
     """FitError where the best quadric is not an ellipsoid and fits far better than the one found.
 
     Both in the full ten coefficients, whatever the model (a sphere fitted to the readings of a
@@ -655,7 +660,7 @@ def _refuse_non_ellipsoid(scatter: NDArray, coefficients: NDArray) -> None:
 # --- Refinement (Levenberg-Marquardt) --------------------------------------------------------
 
 
-def _scales(model: str, parameters: NDArray, target: float) -> NDArray[np.float64]:
+def _scales(model: str, parameters: NDArray[np.float64], target: float) -> NDArray[np.float64]:
     """Natural size of each parameter: the data's radius for the offset, |M| for the matrix."""
     matrix = intrinsic_matrix(model, parameters[3:])
     singular = np.linalg.svd(matrix, compute_uv=False)
@@ -664,7 +669,10 @@ def _scales(model: str, parameters: NDArray, target: float) -> NDArray[np.float6
 
 
 def _step_is_negligible(
-    step: NDArray, sums: RefinementSums, scales: NDArray, n_parameters: int
+    step: NDArray[np.float64],
+    sums: RefinementSums,
+    scales: NDArray[np.float64],
+    n_parameters: int,
 ) -> bool:
     """Whether the Gauss-Newton ``step`` changes nothing the noise or float64 can resolve."""
     if np.all(np.abs(step) <= ROUNDING_STEP * scales):
@@ -734,19 +742,27 @@ def _icosahedron() -> NDArray[np.float64]:
         for b in (-golden, golden):
             corners += [(0.0, a, b), (a, b, 0.0), (b, 0.0, a)]
     vertices = np.array(corners)
-    return vertices / np.linalg.norm(vertices, axis=1, keepdims=True)
+    return np.asarray(vertices / np.linalg.norm(vertices, axis=1, keepdims=True), dtype=np.float64)
 
 
-def _uniform_information(model: str, matrix: NDArray, weight: float, target: float) -> NDArray:
+def _uniform_information(
+    model: str, matrix: NDArray[np.float64], weight: float, target: float
+) -> NDArray[np.float64]:
     """``H₀``: ``JᵀWJ`` of readings of the same weight spread evenly over the sphere."""
     directions = _icosahedron()
-    centred = target * np.linalg.solve(matrix, directions.T).T  # d = F M⁻¹ u
+    centred = np.asarray(target * np.linalg.solve(matrix, directions.T).T)  # d = F M⁻¹ u
     derivatives = jacobian(model, directions, centred, matrix)
-    return weight / directions.shape[0] * (derivatives.T @ derivatives)
+    return np.asarray(
+        weight / directions.shape[0] * (derivatives.T @ derivatives), dtype=np.float64
+    )
 
 
 def _excitation(
-    model: str, parameters: NDArray, sums: RefinementSums, target: float, coverage: float
+    model: str,
+    parameters: NDArray[np.float64],
+    sums: RefinementSums,
+    target: float,
+    coverage: float,
 ) -> tuple[float, float]:
     """Condition number and weakest ratio of the information; refuse what is not determined."""
     matrix = intrinsic_matrix(model, parameters[3:])
@@ -782,7 +798,7 @@ def _excitation(
 
 def _result(
     model: str,
-    parameters: NDArray,
+    parameters: NDArray[np.float64],
     sums: RefinementSums,
     target: float,
     field: float | None,

@@ -106,7 +106,7 @@ class _Normaliser:
         if self.whitening is None:
             return np.abs(residuals - self.centre) / self.scale
         whitened = residuals @ self.whitening.T
-        return np.sqrt(np.sum(whitened**2, axis=1) / self.scale)
+        return np.asarray(np.sqrt(np.sum(whitened**2, axis=1) / self.scale), dtype=np.float64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -227,11 +227,7 @@ def reweight(
             for _ in range(_MAX_ITERATIONS):
                 normaliser = _normaliser(source, result, residuals, current, chunk_rows)
                 new = _Weighting(result, normaliser, stage, residuals)
-                change = reduce(
-                    lambda chunk, old=current, new=new: _change(chunk, old, new),
-                    source,
-                    chunk_rows=chunk_rows,
-                )
+                change = _weights_moved(source, current, new, chunk_rows)
                 if change is None or not change.total > 0.0:
                     raise FitError(
                         "The robust fit gave every sample zero weight; the data do not follow "
@@ -257,10 +253,17 @@ def reweight(
     return RobustFit(recorded, weights, outliers, loss, iterations, converged, n_outliers)
 
 
-def _change(chunk: Chunk, old: _Weighting, new: _Weighting) -> _Change:
-    before, after = old(chunk), new(chunk)
-    moved = float(np.max(np.abs(after - before))) if chunk.rows else 0.0
-    return _Change(moved, float(after.sum()))
+def _weights_moved(
+    source: ChunkSource, old: _Weighting, new: _Weighting, chunk_rows: int
+) -> _Change | None:
+    """How far the weights move from ``old`` to ``new``, and the new ones' sum: one pass."""
+
+    def change(chunk: Chunk) -> _Change:
+        before, after = old(chunk), new(chunk)
+        moved = float(np.max(np.abs(after - before))) if chunk.rows else 0.0
+        return _Change(moved, float(after.sum()))
+
+    return reduce(change, source, chunk_rows=chunk_rows)
 
 
 def _outcome(

@@ -223,4 +223,4 @@ def _time_values(column: Any) -> NDArray[Any]:
     kind = column.type
     if pa.types.is_integer(kind) or pa.types.is_floating(kind) or pa.types.is_decimal(kind):
         return numeric_columns(pa.table({"time": column}), ["time"])[:, 0]
-    return column.to_numpy()
+    return np.asarray(column.to_numpy())

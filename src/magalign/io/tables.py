@@ -428,7 +428,7 @@ class TableReader:
                 for batch in reader:
                     if rows + batch.num_rows > start:
                         hits = pc.equal(batch.column(0), value)
-                        index = pc.index(hits, True).as_py()
+                        index = int(pc.index(hits, True).as_py())
                         if index >= 0 and rows + index >= start:
                             return rows + index
                     rows += batch.num_rows

@@ -59,7 +59,9 @@ class AlignmentMoments:
         """Statistic of both chunks together."""
         if (self.quadratic is None) != (other.quadratic is None):
             raise ValueError("Cannot merge moments gathered for different methods.")
-        quadratic = None if self.quadratic is None else self.quadratic.merge(other.quadratic)
+        quadratic = None
+        if self.quadratic is not None and other.quadratic is not None:
+            quadratic = self.quadratic.merge(other.quadratic)
         return AlignmentMoments(self.linear.merge(other.linear), quadratic)
 
     __add__ = merge

@@ -53,7 +53,7 @@ StatisticT = TypeVar("StatisticT", bound=Statistic)
 
 def reduce(
     from_chunk: Callable[..., StatisticT],
-    source: ChunkSource | Iterable[Chunk],
+    source: ChunkSource | Iterable[Any],
     *,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
 ) -> StatisticT | None:
@@ -64,8 +64,9 @@ def reduce(
     from_chunk : callable
         ``from_chunk(chunk, **hints)``: the statistic of one :class:`Chunk`; the hints are
         those of the total so far (:meth:`Statistic.hints`), none for the first chunk.
-    source : ChunkSource or iterable of Chunk
-        The rows. A source is asked for a new pass; an iterable of chunks is consumed.
+    source : ChunkSource or iterable
+        The rows. A source is asked for a new pass; an iterable (of chunks, or of windows or
+        anything ``from_chunk`` takes) is consumed.
     chunk_rows : int, optional
         Rows per chunk asked of a source.
 

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -80,6 +80,8 @@ class _LinearBlock(Columns):
 
     def weigh(self, weights: NDArray[np.float64]) -> None:
         """Fill the weighted columns ``w z`` from the columns as they are now."""
+        if self.weighted is None:
+            raise ValueError("These columns were laid out without weights.")
         np.multiply(self.rows, weights, out=self.weighted.rows)
 
 
@@ -203,7 +205,7 @@ def _linear_sums(
             )
             delta = solve_scaled(total_gram, total_regressor).T
             _rebase_sums(sums, first, weight, delta)
-            anchor = anchor + delta
+            anchor = cast(NDArray[np.float64], anchor) + delta  # set with the coefficients
             coefficients = _residual_map(anchor, first)
             gemm(-1.0, block.regressors, _residual_map(delta, first), 1.0, block.residuals)
             _block_products(block, block_weights, block_sums)

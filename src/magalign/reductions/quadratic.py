@@ -61,9 +61,9 @@ class QuadraticMoments(NoHints):
         normal = np.zeros((6, 9), order="F")  # [Σ w b bᵀ, Σ w b yᵀ]
         third = np.zeros((6, 6, 6))
         count = 0 if weighted else m
-        columns = sensor_columns = weighted_columns = None
+        columns = sensor_columns = weighted_columns = Columns(buffer, 9, 0)
         for start, stop in row_blocks(m):
-            if columns is None or columns.n != stop - start:
+            if columns.n != stop - start:  # the first block, and a short last one
                 columns = Columns(buffer, 9, stop - start)
                 sensor_columns = Columns(sensor_buffer, 3, stop - start)
                 weighted_columns = Columns(weighted_buffer, 6, stop - start)
@@ -75,7 +75,7 @@ class QuadraticMoments(NoHints):
             block_reference = reference[start:stop].T
             np.multiply(block_reference, block_reference, out=b[6:])
             left = columns.matrix[:, :6]
-            if weighted:
+            if weights is not None:
                 block_weights = weights[start:stop]
                 count += int(np.count_nonzero(block_weights > 0.0))
                 np.multiply(b[:6], block_weights, out=weighted_columns.rows)

@@ -188,7 +188,7 @@ def _descend(target: dict[str, Any], histogram: NDArray[np.int64]) -> None:
 def _matching(keys: NDArray[np.uint64], target: dict[str, Any]) -> NDArray[np.uint64]:
     """The keys that share the target's prefix."""
     shift = np.uint64(64 - target["bits"])
-    return keys[(keys >> shift) == np.uint64(target["prefix"])]
+    return np.asarray(keys[(keys >> shift) == np.uint64(target["prefix"])], dtype=np.uint64)
 
 
 def median(values: Callable[[], Iterable[NDArray[np.float64]]]) -> float:
