@@ -16,6 +16,9 @@ _INTERVAL_S = 0.25
 class ProgressLine:
     """Callable that reports rows processed, rewriting one line of a terminal.
 
+    A fit that reads its data several times (robust, delay, array fits) reports each pass: a
+    count that starts again from the beginning is the next pass.
+
     Parameters
     ----------
     label : str
@@ -33,9 +36,16 @@ class ProgressLine:
         self.start = time.monotonic()
         self.last = 0.0
         self.shown = False
+        self.passes = 1
+        self.rows_before = 0  # rows of the passes before this one
+        self.rows = 0
 
     def __call__(self, rows: int) -> None:
-        """Report ``rows`` processed so far."""
+        """Report ``rows`` processed so far in the current pass."""
+        if rows < self.rows:  # counting from the start again: the next pass
+            self.passes += 1
+            self.rows_before += self.rows
+        self.rows = rows
         if not self.enabled:
             return
         now = time.monotonic()
@@ -43,8 +53,9 @@ class ProgressLine:
         if elapsed < _DELAY_S or now - self.last < _INTERVAL_S:
             return
         self.last = now
-        rate = rows / elapsed / 1e6
-        self.stream.write(f"\r{self.label}: {rows / 1e6:.2f} M rows, {rate:.2f} M rows/s ")
+        rate = (self.rows_before + rows) / elapsed / 1e6
+        which = f"pass {self.passes}, " if self.passes > 1 else ""
+        self.stream.write(f"\r{self.label}: {which}{rows / 1e6:.2f} M rows, {rate:.2f} M rows/s ")
         self.stream.flush()
         self.shown = True
 

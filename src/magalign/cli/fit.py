@@ -226,7 +226,8 @@ def add_parser(commands: Any) -> None:
         "--output",
         choices=("text", "json"),
         default="text",
-        help="summary on standard output as text or JSON (default: text)",
+        help="what standard output gets: text, a summary; json, the calibration and the rows "
+        "read (default: text)",
     )
     add_data_options(command)
     command.set_defaults(handler=run)

@@ -23,7 +23,7 @@ from magalign.errors import option
 from magalign.estimators.alignment import difference_rms, reduce_alignment, solve_alignment
 from magalign.io.columns import convention_columns, list_columns, sensor_columns
 from magalign.io.sources import FileSource
-from magalign.io.tables import numeric_columns, open_table, open_writer
+from magalign.io.tables import DEFAULT_BATCH_ROWS, numeric_columns, open_table, open_writer
 from magalign.models import DEFAULT_ALIGNMENT_MODEL
 from magalign.units import scale_between
 
@@ -151,6 +151,7 @@ def sensor_source(
     single: Mapping[str, str] | None = None,
     skip_rows: int = 0,
     progress: Progress | None = None,
+    batch_rows: int = DEFAULT_BATCH_ROWS,
     refuse_missing: str | None = None,
 ) -> FileSource:
     """A file's sensors, by role, as a source of chunks (the naming convention or ``columns``).
@@ -170,6 +171,8 @@ def sensor_source(
         Lines before the header row.
     progress : callable, optional
         Called with the number of rows read so far in each pass.
+    batch_rows : int, optional
+        Rows per batch read from the file.
     refuse_missing : str, optional
         Refuse rows with a missing value, for this reason (:class:`FileSource`).
 
@@ -206,6 +209,7 @@ def sensor_source(
         arrays=arrays,
         skip_rows=skip_rows,
         progress=progress,
+        batch_rows=batch_rows,
         refuse_missing=refuse_missing,
     )
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from magalign.io.tables import TableReader, numeric_columns, open_table
+from magalign.io.tables import DEFAULT_BATCH_ROWS, TableReader, numeric_columns, open_table
 from magalign.reductions.sources import Chunk
 
 __all__ = ["FileSource"]
@@ -41,6 +41,8 @@ class FileSource:
         CSV only: lines before the column names.
     progress : callable, optional
         Called with the rows read so far in each pass.
+    batch_rows : int, optional
+        Rows per batch read from the file (:func:`magalign.io.tables.open_table`).
     refuse_missing : str, optional
         Why no row may be left out (``"the delay fit needs evenly sampled rows"``): a pass
         that meets a row with a missing value then ends with a :class:`ValueError` that says
@@ -69,6 +71,7 @@ class FileSource:
         arrays: Mapping[str, Sequence[str]],
         skip_rows: int = 0,
         progress: Progress | None = None,
+        batch_rows: int = DEFAULT_BATCH_ROWS,
         refuse_missing: str | None = None,
     ) -> None:
         self.path = path
@@ -80,7 +83,9 @@ class FileSource:
         self.rows_read = 0
         self.rows_used = 0
         self._columns = [column for columns in self.arrays.values() for column in columns]
-        self._table: TableReader | None = open_table(path, skip_rows=skip_rows)
+        self._table: TableReader | None = open_table(
+            path, skip_rows=skip_rows, batch_rows=batch_rows
+        )
         try:
             self._table.batches(columns=self._columns)  # checks the names, reads nothing
         except ValueError:
