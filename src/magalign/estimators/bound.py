@@ -150,7 +150,7 @@ def crlb(
     sensor : array_like
         The sensor's readings, shape ``(N, 3)``, nT: the noise-free ones where known (a
         simulation), else the measured ones, which understate the bound by about
-        ``3 noise² / F²`` relatively (see :mod:`magalign.bound`).
+        ``3 noise² / F²`` relatively (see :mod:`magalign.estimators.bound`).
     noise : float
         Standard deviation of the sensor's noise on each component, ``σ_s``, nT.
     model : {"linear", "affine", "rotation"}, optional

@@ -90,10 +90,10 @@ the same weight whose directions were spread evenly over the sphere would give,
 spherical 5-design [4]_, which is exact for the degree-4 polynomials :math:`J^T J` of the
 direction). The eigenvalues :math:`\lambda` of :math:`J^T W J\, v = \lambda H_0 v` are each 1
 for such a recording; their ratio :math:`\lambda_{max} / \lambda_{min}` is the reported
-condition number. Below :data:`~magalign.excitation.DEGENERATE_EXCITATION_RATIO` for
+condition number. Below :data:`~magalign.estimators.excitation.DEGENERATE_EXCITATION_RATIO` for
 :math:`\sqrt{\lambda_{min} / \lambda_{max}}` the fit is refused with the combination of
 parameters that is not determined (two turns about two axes, for example, leave one); below
-:data:`~magalign.excitation.WEAK_EXCITATION_RATIO` it is made with a warning.
+:data:`~magalign.estimators.excitation.WEAK_EXCITATION_RATIO` it is made with a warning.
 
 References
 ----------

@@ -1,7 +1,9 @@
 """Fit from and apply to files of any size, streaming: constant memory, no row lost.
 
-:func:`fit_file` reads only the two sensors' columns, batch by batch, through the reduction of
-:mod:`magalign.moments`; rows with a missing or non-finite value are skipped and counted.
+:func:`fit_file` reads only the two sensors' columns, batch by batch, through the one pass of
+:func:`magalign.estimators.alignment.reduce_alignment`; rows with a missing or non-finite
+value are skipped and counted. :func:`sensor_source` gives any estimator a file's sensors as a
+:class:`~magalign.io.sources.FileSource`, read again for every pass.
 :func:`apply_file` corrects every batch and writes it at once, all other columns written
 through unchanged, the row count and order kept; the output appears under its name only when
 complete (:func:`magalign.io.tables.open_writer`).
