@@ -34,10 +34,9 @@ from magalign.cli.common import (
     progress_line,
     refuse_existing,
 )
-from magalign.estimators.alignment import alignment_residuals, fit_alignment_source
+from magalign.estimators.alignment import fit_alignment_robust_source, fit_alignment_source
 from magalign.estimators.array import DEFAULT_ARRAY_ALIGNMENT_MODEL, fit_array_source
 from magalign.estimators.delay import fit_delay_source
-from magalign.estimators.robust import reweight
 from magalign.io.columns import find_sensors, list_columns
 from magalign.io.files import fit_file, sensor_source
 from magalign.io.sources import FileSource
@@ -51,7 +50,7 @@ from magalign.models import (
     ROBUST_LOSSES,
 )
 from magalign.progress import ProgressLine
-from magalign.reductions.sources import DEFAULT_CHUNK_ROWS, ChunkSource
+from magalign.reductions.sources import ChunkSource
 from magalign.report import alignment_summary, array_summary
 from magalign.resample import ResampledSource
 from magalign.units import scale_between
@@ -334,15 +333,15 @@ def _pair_source(
 
 def _fit_streamed(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
     """``--robust`` and ``--sensor-time``: an alignment from several passes or resampled rows."""
-    options = {
+    options: dict[str, Any] = {
         "model": arguments.model or DEFAULT_ALIGNMENT_MODEL,
         "method": arguments.method or "lstsq",
         "unit": unit,
         "reference_name": arguments.reference,
         "sensor_name": arguments.sensor,
-        "chunk_rows": DEFAULT_CHUNK_ROWS,
     }
-    notes, extra = [], {}
+    notes: list[str] = []
+    extra: dict[str, Any] = {}
     with _pair_source(arguments, progress) as file:
         source: ChunkSource = file
         resampled = None
@@ -353,13 +352,7 @@ def _fit_streamed(arguments: argparse.Namespace, unit: str, progress: ProgressLi
                 f"  {arguments.sensor!r} resampled onto the instants of {arguments.reference!r}"
             )
         if arguments.robust:
-            robust = reweight(
-                source,
-                lambda weighted: fit_alignment_source(weighted, **options),
-                alignment_residuals,
-                loss=arguments.robust,
-                chunk_rows=DEFAULT_CHUNK_ROWS,
-            )
+            robust = fit_alignment_robust_source(source, loss=arguments.robust, **options)
             alignment: Alignment = robust.result
             extra = {"outliers": robust.n_outliers, "robust_iterations": robust.iterations}
             notes.append(

@@ -17,6 +17,7 @@ Every ``fit_*`` takes in-memory arrays; every ``fit_*_source`` the rows of any
 from magalign.estimators.alignment import (
     fit_alignment,
     fit_alignment_robust,
+    fit_alignment_robust_source,
     fit_alignment_source,
     solve_alignment,
 )
@@ -26,6 +27,7 @@ from magalign.estimators.delay import fit_delay, fit_delay_source
 from magalign.estimators.intrinsic import (
     fit_intrinsic,
     fit_intrinsic_robust,
+    fit_intrinsic_robust_source,
     fit_intrinsic_source,
 )
 
@@ -34,6 +36,7 @@ __all__ = [
     "crlb",
     "fit_alignment",
     "fit_alignment_robust",
+    "fit_alignment_robust_source",
     "fit_alignment_source",
     "fit_array",
     "fit_array_source",
@@ -41,6 +44,7 @@ __all__ = [
     "fit_delay_source",
     "fit_intrinsic",
     "fit_intrinsic_robust",
+    "fit_intrinsic_robust_source",
     "fit_intrinsic_source",
     "solve_alignment",
 ]

@@ -101,6 +101,7 @@ __all__ = [
     "difference_rms",
     "fit_alignment",
     "fit_alignment_robust",
+    "fit_alignment_robust_source",
     "fit_alignment_source",
     "reduce_alignment",
     "solve_alignment",
@@ -385,19 +386,20 @@ def fit_alignment_source(
     model: str = DEFAULT_ALIGNMENT_MODEL,
     method: str = "lstsq",
     noise_ratio: float | None = None,
+    loss: str | None = None,
     unit: str = "nT",
     reference_name: str | None = None,
     sensor_name: str | None = None,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
 ) -> Alignment:
-    """:func:`fit_alignment` of the rows of any source of chunks, in one pass.
+    """:func:`fit_alignment` of the rows of any source of chunks: one pass, or reweighted ones.
 
     Parameters
     ----------
     source : ChunkSource
         Chunks holding ``"reference"`` and ``"sensor"`` arrays ``(m, 3)``, finite, in ``unit``,
         with optional weights.
-    model, method, noise_ratio, unit, reference_name, sensor_name, chunk_rows
+    model, method, noise_ratio, loss, unit, reference_name, sensor_name, chunk_rows
         As for :func:`fit_alignment`.
 
     Returns
@@ -409,6 +411,18 @@ def fit_alignment_source(
     ValueError
         For no rows, too few, or readings too large to be summed in float64.
     """
+    if loss is not None:
+        return fit_alignment_robust_source(
+            source,
+            model=model,
+            method=method,
+            noise_ratio=noise_ratio,
+            loss=loss,
+            unit=unit,
+            reference_name=reference_name,
+            sensor_name=sensor_name,
+            chunk_rows=chunk_rows,
+        ).result
     _check_options(model, method, noise_ratio)
     moments = reduce_alignment(source, model=model, method=method, chunk_rows=chunk_rows)
     return solve_alignment(
@@ -489,13 +503,61 @@ def fit_alignment_robust(
         chunk_rows,
         check_finite=True,
     )
+    return fit_alignment_robust_source(
+        source, loss=loss, chunk_rows=chunk_rows, rows=source.rows, **options
+    )
+
+
+def fit_alignment_robust_source(
+    source: ChunkSource,
+    *,
+    model: str = DEFAULT_ALIGNMENT_MODEL,
+    method: str = "lstsq",
+    noise_ratio: float | None = None,
+    loss: str = "huber",
+    unit: str = "nT",
+    reference_name: str | None = None,
+    sensor_name: str | None = None,
+    chunk_rows: int = DEFAULT_CHUNK_ROWS,
+    rows: int | None = None,
+) -> RobustFit[Alignment]:
+    """:func:`fit_alignment_robust` of the rows of any source of chunks.
+
+    Parameters
+    ----------
+    source : ChunkSource
+        As for :func:`fit_alignment_source`.
+    model, method, noise_ratio, loss, unit, reference_name, sensor_name, chunk_rows
+        As for :func:`fit_alignment_robust`.
+    rows : int, optional
+        The source's number of rows where it is held in memory: the weights and outlier flags
+        are then returned as arrays (None: only counted, as for a file).
+
+    Returns
+    -------
+    RobustFit
+    """
+    _check_options(model, method, noise_ratio, loss)
+
+    def fit_weighted(weighted: ChunkSource) -> Alignment:
+        return fit_alignment_source(
+            weighted,
+            model=model,
+            method=method,
+            noise_ratio=noise_ratio,
+            unit=unit,
+            reference_name=reference_name,
+            sensor_name=sensor_name,
+            chunk_rows=chunk_rows,
+        )
+
     return reweight(
         source,
-        lambda weighted: fit_alignment_source(weighted, chunk_rows=chunk_rows, **options),
+        fit_weighted,
         alignment_residuals,
         loss=loss,
         chunk_rows=chunk_rows,
-        rows=source.rows,
+        rows=rows,
     )
 
 

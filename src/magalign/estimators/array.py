@@ -17,22 +17,16 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Mapping, Sequence
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from magalign._validation import as_choice, as_count, as_unit, as_vectors
-from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
 from magalign.calibration.intrinsic import Intrinsic
 from magalign.errors import CalibrationWarning, option
-from magalign.estimators.alignment import (
-    alignment_residuals,
-    fit_alignment_source,
-)
-from magalign.estimators.intrinsic import fit_intrinsic_source, intrinsic_residuals
-from magalign.estimators.robust import reweight
+from magalign.estimators.alignment import fit_alignment_source
+from magalign.estimators.intrinsic import fit_intrinsic_source
 from magalign.models import (
     ALIGNMENT_MODELS,
     DEFAULT_INTRINSIC_MODEL,
@@ -165,9 +159,9 @@ def fit_array_source(
     for name in names:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always", CalibrationWarning)
-            intrinsics[name] = _intrinsic(
+            intrinsics[name] = fit_intrinsic_source(
                 _sensor_view(source, name),
-                loss,
+                loss=loss,
                 field=field,
                 model=intrinsic_model,
                 unit=unit,
@@ -177,9 +171,9 @@ def fit_array_source(
         for warning in caught:
             warnings.warn(f"{name}: {warning.message}", CalibrationWarning, stacklevel=2)
     alignments = {
-        name: _alignment(
+        name: fit_alignment_source(
             _calibrated_pair(source, reference, name, intrinsics),
-            loss,
+            loss=loss,
             model=alignment_model,
             unit=unit,
             reference_name=reference,
@@ -214,27 +208,3 @@ def _calibrated_pair(
         }
 
     return DerivedSource(source, arrays=arrays, names=("reference", "sensor"))
-
-
-def _intrinsic(view: ChunkSource, loss: str | None, **options: Any) -> Intrinsic:
-    if loss is None:
-        return fit_intrinsic_source(view, **options)
-    return reweight(
-        view,
-        lambda weighted: fit_intrinsic_source(weighted, **options),
-        intrinsic_residuals,
-        loss=loss,
-        chunk_rows=options["chunk_rows"],
-    ).result
-
-
-def _alignment(pair: ChunkSource, loss: str | None, **options: Any) -> Alignment:
-    if loss is None:
-        return fit_alignment_source(pair, **options)
-    return reweight(
-        pair,
-        lambda weighted: fit_alignment_source(weighted, **options),
-        alignment_residuals,
-        loss=loss,
-        chunk_rows=options["chunk_rows"],
-    ).result

@@ -158,6 +158,7 @@ __all__ = [
     "POOR_COVERAGE",
     "fit_intrinsic",
     "fit_intrinsic_robust",
+    "fit_intrinsic_robust_source",
     "fit_intrinsic_source",
     "intrinsic_residuals",
 ]
@@ -365,6 +366,7 @@ def fit_intrinsic_source(
     *,
     field: float | None = None,
     model: str = DEFAULT_INTRINSIC_MODEL,
+    loss: str | None = None,
     unit: str = "nT",
     sensor_name: str | None = None,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
@@ -376,7 +378,7 @@ def fit_intrinsic_source(
     source : ChunkSource
         Chunks holding a ``"readings"`` array ``(m, 3)``, finite, in ``unit``, with optional
         weights.
-    field, model, unit, sensor_name, chunk_rows
+    field, model, loss, unit, sensor_name, chunk_rows
         As for :func:`fit_intrinsic`.
 
     Returns
@@ -384,6 +386,10 @@ def fit_intrinsic_source(
     Intrinsic
     """
     options = _options(field, model, unit, sensor_name, chunk_rows)
+    if loss is not None:
+        return fit_intrinsic_robust_source(
+            source, loss=loss, chunk_rows=chunk_rows, **options
+        ).result
 
     def refuse_non_finite() -> None:
         raise ValueError(
@@ -491,13 +497,47 @@ def fit_intrinsic_robust(
     source, options = _array_source(
         readings, weights, field, model, unit, sensor_name, chunk_rows, check_finite=True
     )
+    return fit_intrinsic_robust_source(
+        source, loss=loss, chunk_rows=chunk_rows, rows=source.rows, **options
+    )
+
+
+def fit_intrinsic_robust_source(
+    source: ChunkSource,
+    *,
+    field: float | None = None,
+    model: str = DEFAULT_INTRINSIC_MODEL,
+    loss: str = "huber",
+    unit: str = "nT",
+    sensor_name: str | None = None,
+    chunk_rows: int = DEFAULT_CHUNK_ROWS,
+    rows: int | None = None,
+) -> RobustFit[Intrinsic]:
+    """:func:`fit_intrinsic_robust` of the rows of any source of chunks.
+
+    Parameters
+    ----------
+    source : ChunkSource
+        As for :func:`fit_intrinsic_source`.
+    field, model, loss, unit, sensor_name, chunk_rows
+        As for :func:`fit_intrinsic_robust`.
+    rows : int, optional
+        The source's number of rows where it is held in memory: the weights and outlier flags
+        are then returned as arrays (None: only counted, as for a file).
+
+    Returns
+    -------
+    RobustFit
+    """
+    as_choice(loss, "loss", ROBUST_LOSSES)
+    options = _options(field, model, unit, sensor_name, chunk_rows)
     return reweight(
         source,
         lambda weighted: fit_intrinsic_source(weighted, chunk_rows=chunk_rows, **options),
         intrinsic_residuals,
         loss=loss,
         chunk_rows=chunk_rows,
-        rows=source.rows,
+        rows=rows,
     )
 
 

@@ -33,7 +33,8 @@ class QuadraticMoments(NoHints):
         ``G₁y = Σ w b yᵀ`` with ``y`` the squared reference components, shape ``(6, 3)``, nT⁴.
     third : numpy.ndarray
         ``Σ w b_j b_l b_m``, shape ``(6, 6, 6)``, nT⁶: the third moments of the products, which
-        give the first-order covariance of the estimate (:func:`magalign.estimators.paper.covariance`).
+        give the first-order covariance of the estimate
+        (:func:`magalign.estimators.paper.covariance`).
     """
 
     count: int
