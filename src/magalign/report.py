@@ -111,6 +111,11 @@ def alignment_summary(
     lines.append(
         f"  excitation condition number: {alignment.condition_number:.3g} (1 is ideal){coverage}"
     )
+    if alignment.loss is not None:
+        lines.append(
+            f"  robust {alignment.loss} fit: {alignment.n_outliers} samples judged outliers "
+            "and set aside"
+        )
     for warning in alignment.warnings:
         lines.append(f"  warning: {warning}")
     return "\n".join(lines)
@@ -186,6 +191,18 @@ def array_summary(
         for name, alignment in calibration.alignments.items()
         for text in alignment.warnings
     ]
+    loss = calibration.intrinsics[calibration.reference].loss
+    if loss is not None:
+        counts = []
+        for name in calibration.sensors:
+            count = f"{name} {calibration.intrinsics[name].n_outliers}"
+            if name in calibration.alignments:
+                count += f"/{calibration.alignments[name].n_outliers}"
+            counts.append(count)
+        lines.append(
+            f"  robust {loss} fit: samples judged outliers (intrinsic/alignment): "
+            + ", ".join(counts)
+        )
     lines.append(
         f"  offsets in {calibration.unit}; gains are the singular values of M"
         + (

@@ -30,7 +30,6 @@ __all__ = [
     "euler_triplet",
     "location",
     "noise",
-    "positive_float",
     "positive_int",
     "progress_line",
     "refuse_existing",
@@ -84,17 +83,6 @@ def positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a number of at least 1, got {value}")
-    return value
-
-
-def positive_float(text: str) -> float:
-    """An option's finite number above zero."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (value > 0.0 and value != float("inf")):
-        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
     return value
 
 

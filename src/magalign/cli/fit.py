@@ -355,10 +355,7 @@ def _fit_streamed(arguments: argparse.Namespace, unit: str, progress: ProgressLi
             robust = fit_alignment_robust_source(source, loss=arguments.robust, **options)
             alignment: Alignment = robust.result
             extra = {"outliers": robust.n_outliers, "robust_iterations": robust.iterations}
-            notes.append(
-                f"  robust {arguments.robust} fit: {robust.n_outliers} samples judged "
-                f"outliers, {robust.iterations} reweighted passes"
-            )
+            notes.append(f"  {robust.iterations} reweighted passes")
         else:
             alignment = fit_alignment_source(source, **options)
     outside = 0 if resampled is None else resampled.rows_outside

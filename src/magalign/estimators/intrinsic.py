@@ -50,10 +50,11 @@ of which the one eigenvector with :math:`v_1^T C_1 v_1 > 0` is taken (:math:`C_1
 constraint's matrix). Then :math:`o = -A^{-1} b` and :math:`M = F (A / \kappa)^{1/2}` with
 :math:`\kappa = b^T A^{-1} b - d`. The diagonal and sphere models restrict :math:`v` to
 :math:`f = g = h = 0` and to :math:`a = b = c` (the latter is Kåsa's sphere fit [2]_).
-:math:`S` is a sufficient statistic: each chunk of readings gives its own, in the box of its
-readings; two merge by moving both into the box of their union (an affine change of
-coordinates, :math:`z' = \alpha z + \beta`, under which the design vector transforms linearly,
-:math:`D(z') = T D(z)`, so :math:`S' = T S T^T`) and adding. The same scatter gives the mean
+:math:`S` is a sufficient statistic (:class:`magalign.reductions.quadric.QuadricScatter`):
+each chunk of readings gives its own, in the box of its readings; two merge by moving both into
+the box of their union (an affine change of coordinates, :math:`z' = \alpha z + \beta`, under
+which the design vector transforms linearly, :math:`D(z') = T D(z)`, so :math:`S' = T S T^T`)
+and adding. The same scatter gives the mean
 and covariance of the readings, from which a recording that never left one plane (a turn about
 one axis only: the field then sweeps a circle or a cone) is refused before any fit.
 
@@ -74,7 +75,8 @@ and isotropic in the calibrated frame, i.e. by least squares on
     r_i(\theta) = \lVert M (x_i - o) \rVert - F, \qquad \min_\theta \sum_i w_i r_i^2,
 
 by Levenberg-Marquardt [3]_ with Marquardt's diagonal scaling. Each iteration is one pass over
-the data in chunks, accumulating :math:`J^T W J`, :math:`J^T W r` and :math:`\sum w r^2` (with
+the source of chunks (:class:`magalign.reductions.refinement.RefinementSums`), accumulating
+:math:`J^T W J`, :math:`J^T W r` and :math:`\sum w r^2` (with
 :math:`u = M (x - o) / \lVert M (x - o) \rVert`, :math:`\partial r / \partial o = -u^T M` and
 :math:`\partial r / \partial M_{jk} = u_j (x - o)_k`). It stops when the Gauss-Newton step would
 move the parameters by less than :data:`STEP_TOLERANCE` of their standard errors (or by less
