@@ -9,16 +9,40 @@ For each number of samples N, every model and method is timed against, on the sa
 Times are the best of several repeats; ratios are what to read (fit ÷ floor, lstsq ÷ fit).
 Peak memory is the largest allocation ``tracemalloc`` sees during one fit, beyond the inputs.
 
-Run: ``make bench`` or ``python benchmarks/bench_fit.py [--max-exponent 7] [--repeats 3]``.
+With ``--against REV``, the code of the git revision ``REV`` is timed against the code of the
+working tree instead, on the same arrays: that revision's ``src`` is extracted into a temporary
+folder, and child processes (``fit_child.py``) each import one of the two packages and map the
+arrays from the same ``.npy`` files. For each N there are ``--repeats`` rounds (default 9); each
+round starts a new pair of children, old and new, on the same processor, and times one fit of
+every case in each, the two alternating (old first in one round, new first in the next), after
+a warm-up on a few rows; a child is idle while the other fits. The table gives the best time of
+each over the rounds, new ÷ old of the bests, and the median and range of new ÷ old within a
+round (how much the machine's noise moves one comparison); the verdict is whether every new ÷
+old of the bests at the largest N is within 1.05 (no slower than before, ±5 %). The largest
+difference between the two fitted matrices shows that both did the same work. ``--against
+HEAD`` on a working tree without changes to ``src`` times the same code on both sides: its
+ratios show what the machine's noise alone gives.
+
+Run: ``make bench`` or ``python benchmarks/bench_fit.py [--max-exponent 7] [--repeats 3]``;
+``python benchmarks/bench_fit.py --against 8fcd21f`` to compare with the code before the
+restructuring into layers.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
+import sys
+import tarfile
+import tempfile
 import time
 import tracemalloc
 import warnings
 from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
 
 import numpy as np
 
@@ -27,6 +51,8 @@ import magalign as ma
 CASES = (("linear", "lstsq"), ("affine", "lstsq"), ("rotation", "lstsq"), ("linear", "quadratic"))
 TARGET_FLOOR_RATIO = 3.0  # linear, affine, rotation at N = 1e7
 TARGET_LSTSQ_SPEEDUP = 3.0
+TARGET_AGAINST_RATIO = 1.05  # new ÷ old at the largest N, with --against
+REPOSITORY = Path(__file__).resolve().parents[1]
 
 
 def best_time(function: Callable[[], object], repeats: int) -> float:
@@ -99,11 +125,170 @@ def measure(
     return results
 
 
+class Child:
+    """A ``fit_child.py`` process importing magalign from ``source``: requests and replies.
+
+    Started at once; :meth:`ready` waits for it to have imported the package.
+    """
+
+    def __init__(self, source: Path, cpu: int) -> None:
+        child = Path(__file__).with_name("fit_child.py")
+        self.process = subprocess.Popen(
+            [sys.executable, str(child), str(source)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        os.sched_setaffinity(self.process.pid, {cpu})
+
+    def ready(self) -> str:
+        """Its magalign's version, once imported."""
+        version: str = self.reply()["version"]
+        return version
+
+    def ask(self, request: dict[str, Any]) -> dict[str, Any]:
+        stdin: IO[str] = self.process.stdin  # type: ignore[assignment]
+        stdin.write(json.dumps(request) + "\n")
+        stdin.flush()
+        return self.reply()
+
+    def reply(self) -> dict[str, Any]:
+        stdout: IO[str] = self.process.stdout  # type: ignore[assignment]
+        line = stdout.readline()
+        if not line:  # its error is on our standard error, which it shares
+            sys.exit(f"a child process ended (exit {self.process.wait()})")
+        answer: dict[str, Any] = json.loads(line)
+        return answer
+
+    def close(self) -> None:
+        if self.process.stdin is not None:
+            self.process.stdin.close()
+        self.process.wait()
+
+
+def git(*arguments: str) -> str:
+    return subprocess.run(
+        ["git", "-C", str(REPOSITORY), *arguments], check=True, capture_output=True, text=True
+    ).stdout.strip()
+
+
+def extract_source(revision: str, into: Path) -> Path:
+    """``src`` of ``revision`` written under ``into`` (from ``git archive``); its path."""
+    archive = subprocess.Popen(
+        ["git", "-C", str(REPOSITORY), "archive", "--format=tar", revision, "src"],
+        stdout=subprocess.PIPE,
+    )
+    with tarfile.open(fileobj=archive.stdout, mode="r|") as tar:
+        tar.extractall(into, filter="data")
+    if archive.wait() != 0:
+        sys.exit(f"git archive {revision} src failed")
+    return into / "src"
+
+
+def against(revision: str, max_exponent: int, repeats: int) -> None:
+    """Time ``fit_alignment`` of ``revision`` and of the working tree, interleaved."""
+    old_commit = git("rev-parse", "--short", f"{revision}^{{commit}}")
+    new_commit = git("rev-parse", "--short", "HEAD")
+    edited = " with uncommitted changes to src" if git("status", "--porcelain", "src") else ""
+    rng = np.random.default_rng(20261214)  # the arrays of the default run
+    # Every child on the one processor this process may use first: the two versions never run
+    # at once, and neither gets a faster or a quieter processor than the other.
+    cpu = min(os.sched_getaffinity(0))
+    with tempfile.TemporaryDirectory(prefix="magalign-bench-fit-") as folder:
+        work = Path(folder)
+        sources = {"old": extract_source(old_commit, work), "new": REPOSITORY / "src"}
+        paths = [str(work / "reference.npy"), str(work / "sensor.npy")]
+        versions: dict[str, str] = {}
+        ratios: list[tuple[str, float]] = []
+        for exponent in range(4, max_exponent + 1):
+            reference, sensor = recording(10**exponent, rng)
+            np.save(paths[0], reference)
+            np.save(paths[1], sensor)
+            del reference, sensor
+            best = {case: {"old": float("inf"), "new": float("inf")} for case in CASES}
+            pairs: dict[tuple[str, str], list[float]] = {case: [] for case in CASES}
+            matrices: dict[tuple[str, str], dict[str, Any]] = {}
+            for repeat in range(repeats):
+                # A new pair of processes every round: how fast one process fits (where its
+                # buffers lie, how its memory is mapped) differs by up to 15 % from one process
+                # to the next for the same code, and stays so while it lives.
+                children = {name: Child(source, cpu) for name, source in sources.items()}
+                try:
+                    for name, child in children.items():
+                        versions[name] = child.ready()
+                        child.ask({"load": paths, "warm": CASES})
+                    # Old first, then new first: neither always follows the other's fit.
+                    order = ("old", "new") if repeat % 2 == 0 else ("new", "old")
+                    for case in CASES:
+                        answers = {name: children[name].ask({"fit": case}) for name in order}
+                        for name, answer in answers.items():
+                            best[case][name] = min(best[case][name], answer["seconds"])
+                        pairs[case].append(answers["new"]["seconds"] / answers["old"]["seconds"])
+                        matrices[case] = {
+                            name: answer["matrix"] for name, answer in answers.items()
+                        }
+                finally:
+                    for child in children.values():
+                        child.close()
+            if exponent == 4:
+                print(
+                    f"old: magalign {versions['old']} at {old_commit}; new: magalign "
+                    f"{versions['new']}, the working tree at {new_commit}{edited}; best of "
+                    f"{repeats} rounds, each a new pair of processes; median and range: of "
+                    "new/old within each round"
+                )
+                header = (
+                    f"{'N':>10} {'model/method':<19} {'old ms':>9} {'new ms':>9} "
+                    f"{'new/old':>9} {'median':>7} {'range':>11} {'max|dH|':>9}"
+                )
+                print(header)
+                print("-" * len(header))
+            ratios = []
+            for case in CASES:
+                model, method = case
+                ratio = best[case]["new"] / best[case]["old"]
+                ratios.append((f"{model}/{method}", ratio))
+                difference = np.abs(np.subtract(matrices[case]["new"], matrices[case]["old"]))
+                print(
+                    f"{10**exponent:>10} {model + '/' + method:<19} "
+                    f"{best[case]['old'] * 1e3:9.1f} {best[case]['new'] * 1e3:9.1f} "
+                    f"{ratio:9.3f} {float(np.median(pairs[case])):7.3f} "
+                    f"{min(pairs[case]):5.2f}-{max(pairs[case]):<5.2f} "
+                    f"{difference.max():9.1e}",
+                    flush=True,
+                )
+    print()
+    met = all(ratio <= TARGET_AGAINST_RATIO for _, ratio in ratios)
+    each = ", ".join(
+        f"{case} {ratio:.3f}" + ("" if ratio <= TARGET_AGAINST_RATIO else " (over)")
+        for case, ratio in ratios
+    )
+    print(
+        f"N=1e{max_exponent}: new ÷ old within {TARGET_AGAINST_RATIO} for every case: "
+        f"{'met' if met else 'NOT met'} ({each})"
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--max-exponent", type=int, default=7, help="largest N is 10**this")
-    parser.add_argument("--repeats", type=int, default=3, help="timing repeats (best is kept)")
+    parser.add_argument(
+        "--repeats",
+        type=int,
+        help="timing repeats (best is kept; default 3, or 9 with --against)",
+    )
+    parser.add_argument(
+        "--against",
+        metavar="REV",
+        help="time the code of this git revision against the working tree's instead",
+    )
     arguments = parser.parse_args()
+    if arguments.against is not None:
+        if arguments.max_exponent < 4:
+            parser.error("--max-exponent must be at least 4")
+        against(arguments.against, arguments.max_exponent, arguments.repeats or 9)
+        return
+    arguments.repeats = arguments.repeats or 3
     rng = np.random.default_rng(20261214)
     warnings.simplefilter("ignore", ma.CalibrationWarning)
 

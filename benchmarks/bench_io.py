@@ -13,18 +13,38 @@
    the floor of the same input format.
 4. ``magalign fit`` and ``magalign apply`` as command-line processes (``python -m magalign``):
    wall time, start-up included.
+5. Every path of ``magalign fit`` on one Parquet recording of ``--rows`` rows (default
+   5,000,000), side by side: plain; ``--robust tukey`` (reweighted passes); ``--fit-delay
+   --rate 100``; ``--time t --sensor-time t_s`` (the sensor's own clock); ``--array --field
+   50000`` (every sensor calibrated from raw readings). The recording is made so that every
+   path has something to do: the array turns smoothly at 100 Hz (the field's elevation in the
+   array frame turns at 30°/s and its azimuth at 7.3°/s, so that its direction sweeps the
+   whole sphere and the turning axis keeps changing in the sensors' frame, which tells a delay
+   from a misalignment); ``s1`` reads the field; ``s2`` is a raw sensor read 3 ms (0.3 samples)
+   later, ``t_s = t + 0.003``, with offsets of a few hundred nT, gains of a few percent and the
+   misalignment above; 1 nT of noise on every component. Each path runs in a child of its own
+   that calls the command line's ``main`` with the passes over the file counted (a wrapper
+   around ``FileSource.chunks``, which costs no memory); the plain fit also runs as ``python -m
+   magalign`` without it, and its peak is the one every path is held to. Target: every path's
+   peak within 100 MB of it. The table also gives the largest error of the sensor's fitted
+   matrix (for ``--array``, of its intrinsic calibration and alignment together, carried into
+   the reference's raw frame) against the truth, to show that each path did its work: the
+   paths that ignore the 3 ms lag (plain, robust, array) keep an error of a few 1e-4 from it,
+   which the delay and clock paths remove; the pair paths' default linear model, which has no
+   offset, keeps about 1e-4 from the offset of ``s2``. Each path runs once unless
+   ``--repeats``.
 
 Every case runs in a process of its own, so that its peak resident memory (``ru_maxrss`` of that
 child, from ``os.wait4``) is its own; the in-process cases time only the work inside the child.
 Targets: peak memory under 300 MB for ``fit`` and ``apply``; Parquet→Parquet ``apply_file`` within
-1.5x of the floor.
+1.5x of the floor; every fit path's peak within 100 MB of the plain fit's.
 
-Each case runs ``--repeats`` times (default 3 below 1 GB, where a run takes a second, else 1);
-the table shows the best time and the largest peak.
+Each case of 2-4 runs ``--repeats`` times (default 3 below 1 GB, where a run takes a second,
+else 1); the table shows the best time and the largest peak.
 
-Run: ``python benchmarks/bench_io.py [--gigabytes 2.0] [--dir DIR] [--keep] [--repeats N]``;
-``--gigabytes 0.2`` for a quick run. The generated files are removed at the end unless
-``--keep``.
+Run: ``python benchmarks/bench_io.py [--gigabytes 2.0] [--rows 5000000] [--dir DIR] [--keep]
+[--repeats N] [--fit-paths-only]``; ``--gigabytes 0.2 --rows 200000`` for a quick run. The
+generated files are removed at the end unless ``--keep``.
 """
 
 from __future__ import annotations
@@ -33,13 +53,19 @@ import argparse
 import json
 import math
 import os
+import re
 import shutil
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the parent never imports numpy (see `run`)
+    import numpy as np
 
 TARGET_PEAK_BYTES = 300e6
 TARGET_PARQUET_RATIO = 1.5
@@ -51,6 +77,24 @@ RATE_HZ = 100.0
 COLUMNS = ("t", "s1_x", "s1_y", "s1_z", "s2_x", "s2_y", "s2_z")
 ROW_GROUP_ROWS = 1 << 20
 MIB = 2**20
+
+# The recording of the fit paths (see the module's docstring, item 5).
+PATHS_ROWS = 5_000_000
+PATHS_COLUMNS = ("t", "t_s", "s1_x", "s1_y", "s1_z", "s2_x", "s2_y", "s2_z")
+ELEVATION_DEG_S = 30.0
+AZIMUTH_DEG_S = 7.3  # 73/300 of the elevation's rate: the sweep repeats only every hour
+SENSOR_LAG_S = 0.003  # s2 is read this long after s1: 0.3 samples at 100 Hz
+S2_OFFSET_NT = (300.0, -200.0, 150.0)
+S2_GAINS = (1.03, 0.98, 1.02)
+TARGET_PATH_EXCESS_BYTES = 100e6
+PAIR = ("--reference", "s1", "--sensor", "s2")
+FIT_PATHS = (
+    ("plain", [*PAIR]),
+    ("robust", [*PAIR, "--robust", "tukey"]),
+    ("delay", [*PAIR, "--fit-delay", "--rate", f"{RATE_HZ:g}"]),
+    ("clocks", [*PAIR, "--time", "t", "--sensor-time", "t_s"]),
+    ("array", ["--array", "--field", f"{FIELD_NT:g}"]),
+)
 
 
 # --- the work of one child process ----------------------------------------------------------
@@ -126,9 +170,113 @@ def fit_error(calibration: str) -> dict[str, float]:
     return {"error": float(np.abs(fitted.matrix - truth).max()), "rows": fitted.n_samples}
 
 
+def s2_truth() -> np.ndarray:
+    """``H`` of ``s1 = H @ s2 + offset`` in the fit paths' recording.
+
+    ``s2`` reads ``G Mᵀ b + o`` of the field ``b`` that ``s1`` reads (``G`` its gains, ``M``
+    its misalignment, ``o`` its offset), so that ``b = M G⁻¹ s2 - M G⁻¹ o``.
+    """
+    import numpy as np
+
+    import magalign as ma
+
+    turn = ma.euler_to_matrix(*MISALIGNMENT_DEGREES, degrees=True)
+    return turn / np.array(S2_GAINS)  # M @ diag(1 / gains)
+
+
+def field_seen(times: np.ndarray) -> np.ndarray:
+    """The field in the array's frame at ``times`` (s): ``|f| Rz(azimuth) Rx(elevation) e_y``."""
+    import numpy as np
+
+    elevation = np.deg2rad(ELEVATION_DEG_S) * times
+    azimuth = np.deg2rad(AZIMUTH_DEG_S) * times
+    level = np.cos(elevation)
+    return FIELD_NT * np.column_stack(
+        [-np.sin(azimuth) * level, np.cos(azimuth) * level, np.sin(elevation)]
+    )
+
+
+def generate_paths(path: str, rows: int, seed: int) -> int:
+    """Write the fit paths' recording as Parquet, ``CHUNK_ROWS`` rows at a time; rows written."""
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    import magalign as ma
+
+    rng = np.random.default_rng(seed)
+    turn = ma.euler_to_matrix(*MISALIGNMENT_DEGREES, degrees=True)
+    gains, offset = np.array(S2_GAINS), np.array(S2_OFFSET_NT)
+    schema = pa.schema([(name, pa.float64()) for name in PATHS_COLUMNS])
+    with pq.ParquetWriter(path, schema) as writer:
+        for start in range(0, rows, CHUNK_ROWS):
+            count = min(CHUNK_ROWS, rows - start)
+            times = (start + np.arange(count)) / RATE_HZ
+            sensor_times = times + SENSOR_LAG_S
+            reference = field_seen(times) + rng.normal(0.0, NOISE_NT, (count, 3))
+            # Rows of G Mᵀ b + o, each row of b times M being Mᵀ b.
+            sensor = (field_seen(sensor_times) @ turn) * gains + offset
+            sensor += rng.normal(0.0, NOISE_NT, (count, 3))
+            arrays = [times, sensor_times]
+            arrays += [np.ascontiguousarray(column) for column in reference.T]
+            arrays += [np.ascontiguousarray(column) for column in sensor.T]
+            table = pa.Table.from_arrays(arrays, schema=schema)
+            writer.write_table(table, row_group_size=ROW_GROUP_ROWS)
+    return rows
+
+
+def cli_counting_passes(argv: list[str]) -> int:
+    """Run the command line's ``main`` on ``argv``, counting the passes over the file.
+
+    Every path reads the file through ``FileSource.chunks``, one call a pass; the wrapper adds a
+    counter and nothing else. What the command printed comes first on standard output, then a
+    JSON line with the passes started and completed. Returns the command's exit code.
+    """
+    from magalign.cli.main import main as command_line
+    from magalign.io.sources import FileSource
+
+    counts = {"started": 0, "completed": 0}
+    chunks = FileSource.chunks
+
+    def counted(self: FileSource, chunk_rows: int) -> Iterator[Any]:
+        counts["started"] += 1
+        yield from chunks(self, chunk_rows)
+        counts["completed"] += 1
+
+    FileSource.chunks = counted
+    code = command_line(argv)
+    sys.stdout.flush()
+    print(json.dumps(counts))
+    return code
+
+
+def check_path_fit(calibration: str) -> dict[str, float]:
+    """Largest error of the fitted map of ``s2`` into ``s1``'s raw frame, and the rows used.
+
+    For an array calibration, ``s1 = M1⁻¹ A2 M2 (s2 - o2) + o1`` (each sensor's intrinsic
+    matrix ``M``, offset ``o``, the alignment ``A2``): ``M1⁻¹ A2 M2`` is compared.
+    """
+    import numpy as np
+
+    import magalign as ma
+
+    fitted = ma.load(calibration)
+    truth = s2_truth()
+    if isinstance(fitted, ma.ArrayCalibration):
+        own, other = fitted.intrinsics["s1"], fitted.intrinsics["s2"]
+        matrix = np.linalg.solve(own.matrix, fitted.alignments["s2"].matrix @ other.matrix)
+        rows = other.n_samples
+    else:
+        matrix, rows = fitted.matrix, fitted.n_samples
+    return {"error": float(np.abs(matrix - truth).max()), "rows": rows}
+
+
 def worker(arguments: list[str]) -> None:
     """Child mode: do one piece of work, print what it found as JSON on the last line."""
     kind, *rest = arguments
+    if kind == "cli":
+        # Nothing imported ahead: the child is the command line, as `python -m magalign` is.
+        sys.exit(cli_counting_passes(rest))
     # Imports before the clock starts: the in-process cases time the work, not the start-up.
     import pyarrow.csv
     import pyarrow.parquet  # noqa: F401
@@ -149,6 +297,10 @@ def worker(arguments: list[str]) -> None:
         report = {"rows": output_rows(*rest)}
     elif kind == "fit-error":
         report = fit_error(*rest)
+    elif kind == "generate-paths":
+        report = {"rows": generate_paths(rest[0], int(rest[1]), int(rest[2]))}
+    elif kind == "check-path":
+        report = check_path_fit(*rest)
     else:
         raise SystemExit(f"unknown worker {kind!r}")
     report["seconds"] = time.perf_counter() - start
@@ -246,6 +398,17 @@ class Row:
         return self.rows / self.seconds / 1e6
 
 
+def print_rows(header: tuple[str, ...], lines: Sequence[tuple[str, ...]]) -> None:
+    """A table: the first column left-aligned, the others right-aligned."""
+    widths = [max(len(line[i]) for line in [header, *lines]) for i in range(len(header))]
+    print(" | ".join(text.ljust(width) for text, width in zip(header, widths, strict=True)))
+    print("-+-".join("-" * width for width in widths))
+    for line in lines:
+        cells = [line[0].ljust(widths[0])]
+        cells += [text.rjust(width) for text, width in zip(line[1:], widths[1:], strict=True)]
+        print(" | ".join(cells))
+
+
 def print_table(results: dict[str, Row]) -> None:
     header = ("case", "rows", "seconds", "M rows/s", "÷ floor", "peak MiB")
     lines = []
@@ -261,13 +424,7 @@ def print_table(results: dict[str, Row]) -> None:
                 f"{row.peak_bytes / MIB:.0f}",
             )
         )
-    widths = [max(len(line[i]) for line in [header, *lines]) for i in range(len(header))]
-    print(" | ".join(text.ljust(width) for text, width in zip(header, widths, strict=True)))
-    print("-+-".join("-" * width for width in widths))
-    for line in lines:
-        cells = [line[0].ljust(widths[0])]
-        cells += [text.rjust(width) for text, width in zip(line[1:], widths[1:], strict=True)]
-        print(" | ".join(cells))
+    print_rows(header, lines)
 
 
 def ratio_of(results: dict[str, Row], row: Row) -> float:
@@ -275,30 +432,46 @@ def ratio_of(results: dict[str, Row], row: Row) -> float:
 
 
 def main() -> None:
+    # A worker's arguments are its own (the command line's options among them), not ours.
+    if sys.argv[1:2] == ["--worker"]:
+        worker(sys.argv[2:])
+        return
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--gigabytes", type=float, default=2.0, help="size of the CSV file")
+    parser.add_argument(
+        "--rows",
+        type=int,
+        default=PATHS_ROWS,
+        help="rows of the fit paths' Parquet recording (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--fit-paths-only",
+        action="store_true",
+        help="run only the comparison of the fit paths (item 5)",
+    )
     parser.add_argument("--dir", help="folder for the generated files (default: system temp)")
     parser.add_argument("--keep", action="store_true", help="keep the generated files")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument(
         "--repeats",
         type=int,
-        help="runs of each case, best time kept (default: 3 below 1 GB, else 1)",
+        help="runs of each case, best time kept (default: 3 below 1 GB, else 1; the fit paths 1)",
     )
-    parser.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
     arguments = parser.parse_args()
-    if arguments.worker:
-        worker(arguments.worker)
-        return
     if not arguments.gigabytes > 0:
         parser.error("--gigabytes must be positive")
+    if arguments.rows < 10_000:
+        parser.error("--rows must be at least 10000")
     if arguments.repeats is not None and arguments.repeats < 1:
         parser.error("--repeats must be at least 1")
     repeats = arguments.repeats or (3 if arguments.gigabytes < 1 else 1)
 
     work = Path(tempfile.mkdtemp(prefix="magalign-bench-io-", dir=arguments.dir))
     try:
-        run(work, arguments.gigabytes, arguments.seed, repeats)
+        if not arguments.fit_paths_only:
+            run(work, arguments.gigabytes, arguments.seed, repeats)
+            print()
+        run_fit_paths(work, arguments.rows, arguments.seed, arguments.repeats or 1)
     finally:
         if arguments.keep:
             print(f"kept {work}")
@@ -421,6 +594,144 @@ def run(work: Path, gigabytes: float, seed: int, repeats: int) -> None:
         f"target Parquet→Parquet apply within {TARGET_PARQUET_RATIO}x of the floor: "
         f"{'met' if ratio <= TARGET_PARQUET_RATIO else 'NOT met'} "
         f"(apply_file {ratio:.2f}x; the command line, start-up included, {cli_ratio:.2f}x)"
+    )
+
+
+@dataclass
+class PathResult:
+    path: str
+    command: str
+    seconds: float = float("inf")
+    peak_bytes: int = 0
+    passes: str = "?"
+    rows: int | None = None
+    error: float | None = None
+    stdout: str = ""
+    stderr: str = ""  # the warnings of a run that succeeded
+    failure: str | None = None  # the exit code and standard error of a run that failed
+
+
+def run_fit_paths(work: Path, rows: int, seed: int, repeats: int) -> None:
+    """Every path of ``magalign fit`` on one recording, each in a child; the table and verdict."""
+    # As in `run`, this process stays small, so that each child's peak is its own.
+    recording = work / "turning.parquet"
+    me = [sys.executable, os.path.abspath(__file__), "--worker"]
+    child = checked(
+        run_child([*me, "generate-paths", str(recording), str(rows), str(seed)]), "generate-paths"
+    )
+    print(
+        f"fit paths: one Parquet recording of {rows:,} rows ({recording.stat().st_size / 1e6:.0f} "
+        f"MB, row groups of {ROW_GROUP_ROWS:,} rows), generated in {child.wall:.1f} s; s2 read "
+        f"{SENSOR_LAG_S * 1e3:g} ms ({SENSOR_LAG_S * RATE_HZ:g} samples) after s1",
+        flush=True,
+    )
+
+    def measure(path: str, program: list[str], options: list[str]) -> PathResult:
+        """Run a path ``repeats`` times: best time, largest peak; then check what it wrote."""
+        command = " ".join(["magalign fit DATA", *options])
+        result = PathResult(path, command)
+        calibration = work / f"cal-{len(results)}.json"
+        argv = [*program, "fit", str(recording), *options, "-o", str(calibration)]
+        argv += ["--force", "--quiet"]
+        for _ in range(repeats):
+            os.sync()
+            child = run_child(argv)
+            if child.code != 0:
+                result.failure = f"exit {child.code}: {child.stderr.strip()}"
+                print(f"{path}: `{command}` failed, {result.failure}", file=sys.stderr)
+                return result
+            result.seconds = min(result.seconds, child.wall)
+            result.peak_bytes = max(result.peak_bytes, child.peak_bytes)
+            result.stdout, result.stderr = child.stdout, child.stderr
+        if program[: len(me)] == me:  # the worker that counts passes
+            counts = report_of(child)
+            started, completed = int(counts["started"]), int(counts["completed"])
+            partial = f" (+{started - completed} partial)" if started > completed else ""
+            result.passes = f"{completed}{partial}"
+        check = run_child([*me, "check-path", str(calibration)])
+        if check.code == 0:
+            fitted = report_of(check)
+            result.rows, result.error = int(fitted["rows"]), fitted["error"]
+        else:
+            print(f"check of {path} failed (exit {check.code}):\n{check.stderr}", file=sys.stderr)
+        print(f"  {path}: done in {result.seconds:.1f} s", flush=True)
+        return result
+
+    results: list[PathResult] = []
+    # The peak every path is held to: the plain fit as the command line itself, nothing added.
+    results.append(
+        measure("plain (python -m magalign)", [sys.executable, "-m", "magalign"], [*PAIR])
+    )
+    for path, options in FIT_PATHS:
+        results.append(measure(path, [*me, "cli"], options))
+    print()
+    print_paths(results)
+
+
+def print_paths(results: list[PathResult]) -> None:
+    """The table of the fit paths, what the delay path found, and the verdict."""
+    baseline = results[0]
+    header = ("path", "rows used", "seconds", "passes", "peak MiB", "- plain MiB", "max|H-H_true|")
+    lines = []
+    for result in results:
+        if result.failure is not None:
+            lines.append((result.path, "-", "-", "-", "-", "-", "FAILED"))
+            continue
+        excess = "-"
+        if baseline.failure is None:
+            excess = f"{(result.peak_bytes - baseline.peak_bytes) / MIB:+.1f}"
+        lines.append(
+            (
+                result.path,
+                "?" if result.rows is None else f"{result.rows:,}",
+                f"{result.seconds:.1f}",
+                result.passes,
+                f"{result.peak_bytes / MIB:.1f}",
+                excess,
+                "?" if result.error is None else f"{result.error:.1e}",
+            )
+        )
+    print_rows(header, lines)
+    print()
+    for result in results:
+        print(f"{result.path:<27} `{result.command}`")
+    for result in results:
+        # What the command said of its work beyond the table: the delay, the reweighting, and
+        # any warning.
+        found = re.search(r"delay of the sensor: (\S+) ± (\S+) samples", result.stdout)
+        if found:
+            print(
+                f"{result.path}: {found[1]} ± {found[2]} samples found, "
+                f"{SENSOR_LAG_S * RATE_HZ:+g} simulated"
+            )
+        found = re.search(r"robust \w+ fit: (.*)", result.stdout)
+        if found:
+            print(f"{result.path}: {found[1]}")
+        for line in result.stderr.splitlines():
+            if line.startswith("magalign: warning:"):
+                print(f"{result.path}: {line}")
+    for result in results:
+        if result.failure is not None:
+            print(f"{result.path} FAILED: `{result.command}` {result.failure}")
+    print()
+    limit = f"{TARGET_PATH_EXCESS_BYTES / 1e6:.0f} MB ({TARGET_PATH_EXCESS_BYTES / MIB:.0f} MiB)"
+    if baseline.failure is not None:
+        print(f"target every fit path's peak within {limit} of the plain fit's: NOT measured")
+        return
+    each = []
+    met = True
+    for result in results[1:]:
+        if result.failure is not None:
+            each.append(f"{result.path} failed")
+            met = False
+            continue
+        extra = result.peak_bytes - baseline.peak_bytes
+        over = extra > TARGET_PATH_EXCESS_BYTES
+        met = met and not over
+        each.append(f"{result.path} {extra / MIB:+.0f} MiB" + (" (over)" if over else ""))
+    print(
+        f"target every fit path's peak within {limit} of the plain fit's "
+        f"({baseline.peak_bytes / MIB:.0f} MiB): {'met' if met else 'NOT met'}: {', '.join(each)}"
     )
 
 
