@@ -106,9 +106,10 @@ def test_real_fits_round_trip(fits, key):
 
 
 def test_fit_without_covariance_round_trips():
-    sim = ma.simulate(3, noise=1.0, rng=5)  # 3 samples, 3 unknowns per row: no dof left
-    with pytest.warns(ma.CalibrationWarning, match="No degree of freedom"):
-        fit = ma.fit_alignment(sim.reference, sim.sensor)
+    # Euler angles at gimbal lock have no covariance.
+    sim = ma.simulate(200, misalignment=[0.3, np.pi / 2, 0.0], noise=1.0, rng=47)
+    with pytest.warns(ma.CalibrationWarning, match="gimbal lock"):
+        fit = ma.fit_alignment(sim.reference, sim.sensor, model="rotation")
     assert fit.covariance is None
     assert_identical(ma.Alignment.from_json(fit.to_json()), fit)
 

@@ -350,17 +350,17 @@ def test_fewer_readings_than_parameters_are_refused(model, minimum):
         ma.fit_intrinsic(readings, model=model)
 
 
-def test_exactly_as_many_readings_as_parameters_give_no_covariance():
+def test_exactly_as_many_readings_as_parameters_are_refused():
+    # Issue 9: no degree of freedom left is no calibration (it used to warn).
     readings = FIELD_NT * directions(np.random.default_rng(18), 4) + [10.0, 20.0, 30.0]
+    with pytest.raises(ma.DegenerateDataError, match=r"needs at least 5 readings to estimate"):
+        ma.fit_intrinsic(readings, field=FIELD_NT, model="sphere")
+    readings = FIELD_NT * directions(np.random.default_rng(18), 5) + [10.0, 20.0, 30.0]
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         fit = ma.fit_intrinsic(readings, field=FIELD_NT, model="sphere")
-    messages = [str(warning.message) for warning in caught]
-    assert any(message.startswith("No degree of freedom") for message in messages)
-    assert any(message.startswith("Poor coverage") for message in messages)  # 4 readings
-    assert fit.covariance is None
-    assert fit.stderr is None
-    assert fit.degrees_of_freedom == 0
+    assert any(str(warning.message).startswith("Poor coverage") for warning in caught)
+    assert fit.degrees_of_freedom == 1
     np.testing.assert_allclose(fit.offset, [10.0, 20.0, 30.0], atol=1e-6)
 
 

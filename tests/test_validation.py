@@ -327,13 +327,15 @@ def test_adequate_excitation_does_not_warn(table1, field_nt):
     assert fit.warnings == ()
 
 
-def test_no_degree_of_freedom_warns_and_has_no_covariance():
+def test_no_degree_of_freedom_is_refused():
+    # Issue 9: a fit that cannot estimate its noise is no calibration (it used to warn).
     sim = ma.simulate(3, rng=46)
-    with pytest.warns(ma.CalibrationWarning, match=r"No degree of freedom .*covariance is None"):
-        fit = ma.fit_alignment(sim.reference, sim.sensor)
-    assert fit.covariance is None
-    assert fit.stderr is None
-    assert fit.degrees_of_freedom == 0
+    with pytest.raises(
+        ma.DegenerateDataError, match=r"needs at least 4 samples to estimate its noise .*got 3"
+    ):
+        ma.fit_alignment(sim.reference, sim.sensor)
+    four = ma.simulate(4, rng=46)
+    assert ma.fit_alignment(four.reference, four.sensor).degrees_of_freedom == 1
 
 
 def test_gimbal_lock_rotation_has_no_euler_covariance():

@@ -61,8 +61,8 @@ class Alignment(ParameterEstimate, CalibrationDocument):
         or the Euler angles ``alpha, beta, gamma`` (radians) for the rotation model. The noise
         model: residuals independent from sample to sample, zero mean, with one 3×3 covariance
         estimated from the residuals; noise on the sensor enters to first order, which holds
-        while it is small against the field. ``None`` where it cannot be estimated: no degree
-        of freedom left, or Euler angles at gimbal lock (:attr:`warnings` says which). For the
+        while it is small against the field. ``None`` where it cannot be given: Euler angles at
+        gimbal lock (:attr:`warnings` says so). A fit with no degree of freedom left is refused. For the
         paper's method it is the first-order (delta-method) covariance of
         :func:`magalign.estimators.paper.covariance`.
     condition_number : float

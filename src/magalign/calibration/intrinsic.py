@@ -85,7 +85,8 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
         entries, ``m11 m12 m13 m22 m23 m33`` (ellipsoid, upper triangle row by row),
         ``g1 g2 g3`` (diagonal) or ``g`` (sphere). The Gauss-Newton normal matrix's inverse
         times the residual variance: residuals independent, zero mean, of one variance, to
-        first order in the noise over the field. ``None`` where no degree of freedom is left.
+        first order in the noise over the field. ``None`` only in files written when a fit with
+        no degree of freedom was still made; such a fit is refused now.
     degrees_of_freedom : int
         Readings minus parameters, used to estimate the residual variance.
     condition_number : float

@@ -1,7 +1,8 @@
 """The ``magalign`` command line: the parser of every command, and the one error policy.
 
 Results go to standard output, errors to standard error as one line. Exit codes: 0 success,
-2 bad input or usage, 1 a fit that failed on valid input. User errors never print a traceback.
+2 bad input or usage, 1 data that do not determine a calibration (degenerate, too few rows) or
+a fit that failed on valid input. User errors never print a traceback.
 """
 
 from __future__ import annotations
@@ -14,7 +15,12 @@ from collections.abc import Sequence
 from magalign._version import __version__
 from magalign.cli import apply, demo, fit, info, simulate
 from magalign.cli.common import EXIT_BAD_INPUT, EXIT_FIT_FAILED, FLAGS, Parser
-from magalign.errors import CalibrationWarning, FitError, command_line_vocabulary
+from magalign.errors import (
+    CalibrationWarning,
+    DegenerateDataError,
+    FitError,
+    command_line_vocabulary,
+)
 
 __all__ = ["build_parser", "main"]
 
@@ -48,7 +54,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     Returns
     -------
     int
-        0 success, 1 a fit that failed, 2 bad input or usage.
+        0 success, 1 data that determine no calibration or a fit that failed, 2 bad input or
+        usage.
     """
     parser = build_parser()
     arguments = parser.parse_args(argv)
@@ -63,7 +70,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         for message in dict.fromkeys(str(warning.message) for warning in caught):
             print(f"magalign: warning: {message}", file=sys.stderr)
         return code
-    except FitError as error:
+    except (FitError, DegenerateDataError) as error:
+        # The data do not determine a calibration (DESIGN §9): exit 1, not a usage error.
         print(f"magalign: fit failed: {error}", file=sys.stderr)
         return EXIT_FIT_FAILED
     except ValueError as error:

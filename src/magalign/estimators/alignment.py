@@ -76,7 +76,7 @@ from magalign._validation import (
 )
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.robust import RobustFit
-from magalign.errors import CalibrationWarning, option
+from magalign.errors import CalibrationWarning, DegenerateDataError, option
 from magalign.estimators.excitation import assess
 from magalign.estimators.paper import covariance as paper_covariance
 from magalign.estimators.paper import solve_squared_rows
@@ -564,7 +564,7 @@ def fit_alignment_robust_source(
 def _require_samples(count: int, model: str, method: str) -> None:
     minimum = _MINIMUM_SAMPLES[(model, method)]
     if count < minimum:
-        raise ValueError(
+        raise DegenerateDataError(
             f"The {model} model by method={method!r} needs at least {minimum} samples "
             f"({len(PARAMETER_NAMES[model])} parameters), got {count}."
         )
@@ -607,24 +607,29 @@ def solve_alignment(
     ):
         raise ValueError(f"These moments were not gathered for model={model!r}, method={method!r}.")
     _require_samples(linear.count, model, method)
+    dof = linear.count - _UNKNOWNS_PER_ROW[(model, method)]
+    if dof <= 0:
+        raise DegenerateDataError(
+            f"The {model} model by method={method!r} needs at least "
+            f"{linear.count - dof + 1} samples to estimate its noise "
+            f"({len(PARAMETER_NAMES[model])} parameters), got {linear.count}: with no degree "
+            "of freedom left its uncertainty is unknown; record more samples."
+        )
     mean = linear.gram[:3, 3] / linear.weight if linear.intercept else np.zeros(3)
     excitation = assess(linear.gram[:3, :3] / linear.weight, mean, model, unit=unit)
     notes = list(excitation.warnings)
-    dof = linear.count - _UNKNOWNS_PER_ROW[(model, method)]
 
     offset = np.zeros(3)
     covariance: NDArray[np.float64] | None = None
     if moments.quadratic is not None:
         matrix = solve_squared_rows(moments.quadratic, linear.cross[:, :3])
         residual = linear.residual_at(matrix)
-        if dof > 0:
-            covariance = paper_covariance(moments.quadratic, matrix, residual / dof)
+        covariance = paper_covariance(moments.quadratic, matrix, residual / dof)
     elif model == "rotation":
         # Wahba's solution is also the maximum likelihood of method="tls" (estimators.tls).
         matrix = _wahba(linear.cross)
         residual = linear.residual_at(matrix)
-        if dof > 0:
-            covariance = _rotation_covariance(matrix, linear.gram, residual / dof, notes)
+        covariance = _rotation_covariance(matrix, linear.gram, residual / dof, notes)
     else:
         if method == "tls":
             coefficients = solve_total_least_squares(linear, noise_ratio=ratio)
@@ -634,10 +639,7 @@ def solve_alignment(
         if model == "affine":
             offset = coefficients[:, 3].copy()
         residual = linear.residual_at(coefficients)
-        if dof > 0:
-            covariance = _regression_covariance(linear.gram, residual / dof, model)
-    if dof <= 0:
-        notes.append("No degree of freedom is left to estimate the noise: covariance is None.")
+        covariance = _regression_covariance(linear.gram, residual / dof, model)
     for note in notes:
         warnings.warn(note, CalibrationWarning, stacklevel=3)
     residual_rms = np.sqrt(np.clip(np.diag(residual), 0.0, None) / linear.weight)
@@ -651,7 +653,7 @@ def solve_alignment(
         covariance=covariance,
         condition_number=excitation.condition_number,
         excitation_ratio=excitation.ratio,
-        degrees_of_freedom=max(dof, 0),
+        degrees_of_freedom=dof,
         unit=unit,
         reference_name=reference_name,
         sensor_name=sensor_name,

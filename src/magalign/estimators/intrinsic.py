@@ -354,12 +354,19 @@ def _options(
 
 
 def _require_count(count: int, model: str) -> None:
+    """Refuse fewer readings than parameters plus one: no degree of freedom for the noise."""
     n_parameters = _MODEL_PARAMETERS[model]
     if count < n_parameters:
         raise DegenerateDataError(
             f"The {model} model has {n_parameters} parameters and needs at least as many "
             f"readings (with a positive weight), got {count}; record the sensor while turning "
             "it through many orientations."
+        )
+    if count == n_parameters:
+        raise DegenerateDataError(
+            f"The {model} model has {n_parameters} parameters and needs at least "
+            f"{n_parameters + 1} readings to estimate its noise, got {count}: with no degree "
+            "of freedom left its uncertainty is unknown; record more readings."
         )
 
 
@@ -886,12 +893,8 @@ def _result(
             f"The refinement did not converge in {iterations} iterations: the readings may not "
             "follow the model (a field that changed, iron that moved with the sensor)."
         )
-    dof = sums.count - n_parameters
-    covariance = None
-    if dof > 0:
-        covariance = sums.cost / dof * inverse_scaled(sums.normal)
-    else:
-        notes.append("No degree of freedom is left to estimate the noise: covariance is None.")
+    dof = sums.count - n_parameters  # >= 1: _require_count
+    covariance = sums.cost / dof * inverse_scaled(sums.normal)
     for note in notes:
         warnings.warn(note, CalibrationWarning, stacklevel=3)
     mean_residual = sums.residual_sum / sums.weight
@@ -905,7 +908,7 @@ def _result(
         n_samples=sums.count,
         residual_rms=float(np.sqrt(sums.cost / sums.weight)),
         covariance=covariance,
-        degrees_of_freedom=max(dof, 0),
+        degrees_of_freedom=dof,
         condition_number=condition,
         magnitude_spread=float(np.sqrt(variance_magnitude) / mean_magnitude),
         coverage=coverage,
