@@ -96,3 +96,37 @@ def test_robust_keyword_of_the_fits_gives_the_robust_result():
     np.testing.assert_array_equal(
         keyword.offset, fit_intrinsic_robust(raw, field=50_000.0).result.offset
     )
+
+
+def test_the_robust_affine_fit_does_not_collapse_onto_a_rest():
+    # Issue 9: a rest of 3000 samples, then 6000 turning ones with a smooth field error of
+    # 1.5 µT along the path (a lab's field is never quite uniform). With its scale taken from
+    # the samples it still weighted, Tukey's fit used to keep only the rest (30 % of the data,
+    # 0.1 % of the turning samples) and report a matrix fitted to one pose.
+    rng = np.random.default_rng(11)
+    n_move, n_rest = 6000, 3000
+    sim = ma.simulate_turning(n_move, rate_hz=100.0, noise=0.15, rng=12)
+    t = np.arange(n_move) / 100.0
+    error = 1500.0 * np.column_stack([np.sin(0.3 * t), np.cos(0.17 * t), np.sin(0.11 * t + 1)])
+    reference = np.vstack(
+        [sim.reference[0] + rng.normal(0, 0.15, (n_rest, 3)), sim.reference + error]
+    )
+    sensor = np.vstack([sim.sensor[0] + rng.normal(0, 0.15, (n_rest, 3)), sim.sensor])
+    robust = fit_alignment_robust(reference, sensor, model="affine", loss="tukey")
+    turning = robust.weights[n_rest:]
+    assert np.mean(turning > 0.5) > 0.5  # most of the turning samples keep their weight
+    plain = ma.fit_alignment(reference, sensor, model="affine")
+    departure = np.linalg.norm(robust.result.matrix - plain.matrix) / np.linalg.norm(plain.matrix)
+    assert departure < 0.05
+
+
+def test_a_robust_fit_that_sets_most_data_aside_says_so():
+    # Nearly half the samples disagree wildly (another sensor's readings): the fit still finds
+    # the rotation of the rest, and warns that it set aside not spikes but much of the data.
+    rng = np.random.default_rng(13)
+    sim = ma.simulate(2000, misalignment=[0.01, 0.0, 0.0], noise=1.0, rng=14)
+    reference = sim.reference.copy()
+    reference[:960] = rng.normal(0.0, 30_000.0, (960, 3))
+    with pytest.warns(ma.CalibrationWarning, match=r"only 4\d% of their weight"):
+        robust = fit_alignment_robust(reference, sim.sensor, model="rotation", loss="tukey")
+    assert np.all(np.abs(robust.result.euler - [0.01, 0.0, 0.0]) < 5 * robust.result.stderr)

@@ -62,8 +62,8 @@ class Alignment(ParameterEstimate, CalibrationDocument):
         model: residuals independent from sample to sample, zero mean, with one 3×3 covariance
         estimated from the residuals; noise on the sensor enters to first order, which holds
         while it is small against the field. ``None`` where it cannot be given: Euler angles at
-        gimbal lock (:attr:`warnings` says so). A fit with no degree of freedom left is refused. For the
-        paper's method it is the first-order (delta-method) covariance of
+        gimbal lock (:attr:`warnings` says so); a fit with no degree of freedom left is refused.
+        For the paper's method it is the first-order (delta-method) covariance of
         :func:`magalign.estimators.paper.covariance`.
     condition_number : float
         Condition number of the excitation (see :mod:`magalign.estimators.excitation`): 1 for

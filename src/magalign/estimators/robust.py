@@ -51,7 +51,7 @@ from magalign._validation import as_choice
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.intrinsic import Intrinsic
 from magalign.calibration.robust import RobustFit
-from magalign.errors import CalibrationWarning, FitError
+from magalign.errors import CalibrationWarning, DegenerateDataError, FitError
 from magalign.models import ROBUST_LOSSES
 from magalign.reductions.engine import NoHints, reduce
 from magalign.reductions.residuals import ResidualMoments, median
@@ -75,6 +75,14 @@ _MAX_ITERATIONS = 50
 # Samples whose normalised residual at the end exceeds this are reported as outliers: a clean
 # Gaussian 3-vector residual does so about once in 10,000 samples (chi-square(3) at 22.1).
 OUTLIER_DISTANCE = 4.70
+# A robust fit that keeps less than this share of the data's weight has set aside not spikes
+# but the data: warned. Interference rarely touches more than a few percent of a recording.
+MIN_KEPT_FRACTION = 0.5
+# A robust fit whose matrix differs from the plain fit's by more than this fraction of its size
+# (Frobenius norm) has found another solution, not the plain one cleaned of spikes (5 % of
+# spikes of 1000 nT move a plain fit by about 1e-3 of its matrix): warned. For an intrinsic
+# calibration the offset's change counts too, in units of the field it calibrates to.
+MAX_DEPARTURE = 0.05
 
 ResultT = TypeVar("ResultT", Alignment, Intrinsic)
 Residuals = Callable[[ResultT, Chunk], NDArray[np.float64]]
@@ -144,13 +152,24 @@ def _normaliser(
     weighting: _Weighting,
     chunk_rows: int,
 ) -> _Normaliser:
-    """The scale of the clean majority of ``result``'s residuals (module notes): 3-7 passes."""
+    """The scale of the clean majority of ``result``'s residuals (module notes): 3-7 passes.
+
+    The shape of a vector residual's covariance comes from the samples the current weights
+    keep; every scale (the medians) from all the samples the prior weights admit, so that a
+    fit cannot shrink its own scale by setting samples aside (which let it collapse onto the
+    few samples of one resting pose).
+    """
 
     def used_residuals() -> Iterator[tuple[NDArray[np.float64], NDArray[np.float64]]]:
         for chunk in source.chunks(chunk_rows):
             weights = weighting(chunk)
             used = weights > 0.0
             yield residuals(result, chunk)[used], weights[used]
+
+    def all_residuals() -> Iterator[NDArray[np.float64]]:
+        for chunk in source.chunks(chunk_rows):
+            values = residuals(result, chunk)
+            yield values if chunk.weights is None else values[chunk.weights > 0.0]
 
     moments = reduce(
         lambda part: ResidualMoments.from_residuals(*part), used_residuals(), chunk_rows=chunk_rows
@@ -160,8 +179,8 @@ def _normaliser(
             "The robust fit gave every sample zero weight; the data do not follow the model at all."
         )
     if moments.total.shape == (1,):  # a scalar residual: median and MAD
-        centre = median(lambda: (values for values, _ in used_residuals()))
-        spread = median(lambda: (np.abs(values - centre) for values, _ in used_residuals()))
+        centre = median(all_residuals)
+        spread = median(lambda: (np.abs(values - centre) for values in all_residuals()))
         return _Normaliser(None, centre, spread * _MAD_TO_SIGMA)
     try:
         whitening = np.linalg.inv(np.linalg.cholesky(moments.covariance()))
@@ -169,7 +188,7 @@ def _normaliser(
         return _Normaliser(np.eye(moments.total.size), 0.0, 0.0)
 
     def squared() -> Iterator[NDArray[np.float64]]:
-        for values, _ in used_residuals():
+        for values in all_residuals():
             yield np.sum((values @ whitening.T) ** 2, axis=1)
 
     return _Normaliser(whitening, 0.0, median(squared) / _CHI2_3_MEDIAN)
@@ -220,7 +239,7 @@ def reweight(
     current = _Weighting(None, None, loss, residuals)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CalibrationWarning)  # the passes before the last
-        result = fit(source)
+        plain = result = fit(source)
         iterations, converged = 0, False
         for stage in ("huber", loss) if loss == "tukey" else ("huber",):
             converged = False
@@ -235,22 +254,65 @@ def reweight(
                     )
                 iterations += 1
                 current = new
-                result = fit(DerivedSource(source, weights=current))
+                result = _refit(fit, source, current, loss)
                 if change.moved < _WEIGHT_TOLERANCE:
                     converged = True
                     break
-    result = fit(DerivedSource(source, weights=current))  # once more, its warnings shown
+    result = _refit(fit, source, current, loss)  # once more, its warnings shown
     final = _normaliser(source, result, residuals, current, chunk_rows)
-    weights, outliers, n_outliers = _outcome(
+    weights, outliers, outcome = _outcome(
         source, result, residuals, current, final, chunk_rows, rows
     )
-    notes = list(result.warnings)
+    n_outliers = outcome.outliers
+    messages = []
     if not converged:
-        message = f"The robust {loss} fit did not settle in {_MAX_ITERATIONS} passes."
+        messages.append(f"The robust {loss} fit did not settle in {_MAX_ITERATIONS} passes.")
+    kept = outcome.weight / outcome.prior_weight if outcome.prior_weight > 0.0 else 0.0
+    if kept < MIN_KEPT_FRACTION:
+        messages.append(
+            f"The robust {loss} fit gives the samples only {kept:.0%} of their weight (below "
+            f"{MIN_KEPT_FRACTION:.0%}): it has set aside much of the data, not a few spikes; the "
+            "model may not describe the recording (compare with the plain fit)."
+        )
+    departure = _departure(plain, result)
+    if departure > MAX_DEPARTURE:
+        messages.append(
+            f"The robust {loss} fit lands far from the plain fit (its matrix differs by "
+            f"{departure:.0%} of its size): it may have settled on a part of the recording "
+            "(one resting pose) rather than cleaned the whole of spikes."
+        )
+    notes = list(result.warnings)
+    for message in messages:
         warnings.warn(message, CalibrationWarning, stacklevel=3)
         notes.append(message)
     recorded = dataclasses.replace(result, loss=loss, n_outliers=n_outliers, warnings=tuple(notes))
     return RobustFit(recorded, weights, outliers, loss, iterations, converged, n_outliers)
+
+
+def _refit(
+    fit: Callable[[ChunkSource], ResultT], source: ChunkSource, weighting: _Weighting, loss: str
+) -> ResultT:
+    """The fit at the weights of ``weighting``; refused where they leave the model undetermined."""
+    try:
+        return fit(DerivedSource(source, weights=weighting))
+    except DegenerateDataError as error:
+        raise DegenerateDataError(
+            f"The robust {loss} fit set aside so many samples that those left do not determine "
+            f"the model: {error}"
+        ) from None
+
+
+def _departure(plain: Alignment | Intrinsic, robust: Alignment | Intrinsic) -> float:
+    """How far the robust fit lies from the plain one, relative to the size of its parameters."""
+    size = float(np.linalg.norm(plain.matrix))
+    if not size > 0.0:
+        return 0.0
+    moved = float(np.linalg.norm(robust.matrix - plain.matrix)) / size
+    if isinstance(plain, Intrinsic):
+        target = 1.0 if plain.field is None else plain.field
+        shift = float(np.linalg.norm(plain.matrix @ (robust.offset - plain.offset)))
+        moved = max(moved, shift / target)
+    return moved
 
 
 def _weights_moved(
@@ -266,6 +328,15 @@ def _weights_moved(
     return reduce(change, source, chunk_rows=chunk_rows)
 
 
+@dataclass(frozen=True)
+class _Outcome:
+    """What the final weights made of the samples: outliers, and the weight kept."""
+
+    outliers: int
+    weight: float  # Σ of the final weights
+    prior_weight: float  # Σ of the prior weights
+
+
 def _outcome(
     source: ChunkSource,
     result: Alignment | Intrinsic,
@@ -274,18 +345,21 @@ def _outcome(
     normaliser: _Normaliser,
     chunk_rows: int,
     rows: int | None,
-) -> tuple[NDArray[np.float64] | None, NDArray[np.bool_] | None, int]:
-    """The final weights and outliers (arrays where ``rows`` is known) and the outliers' count."""
+) -> tuple[NDArray[np.float64] | None, NDArray[np.bool_] | None, _Outcome]:
+    """The final weights and outliers (arrays where ``rows`` is known), and their sums."""
     weights = None if rows is None else np.empty(rows)
     outliers = None if rows is None else np.zeros(rows, dtype=bool)
-    count = 0
+    count, kept, admitted = 0, 0.0, 0.0
     for chunk in source.chunks(chunk_rows):
         prior = np.ones(chunk.rows) if chunk.weights is None else chunk.weights
         flagged = (normaliser.distances(residuals(result, chunk)) > OUTLIER_DISTANCE) & (
             prior > 0.0
         )
+        final = weighting(chunk)
         count += int(np.count_nonzero(flagged))
+        kept += float(final.sum())
+        admitted += float(prior.sum())
         if weights is not None and outliers is not None:
-            weights[chunk.start : chunk.stop] = weighting(chunk)
+            weights[chunk.start : chunk.stop] = final
             outliers[chunk.start : chunk.stop] = flagged
-    return weights, outliers, count
+    return weights, outliers, _Outcome(count, kept, admitted)
