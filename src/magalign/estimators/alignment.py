@@ -119,6 +119,9 @@ _UNKNOWNS_PER_ROW = {
 }
 # Solving needs at least this many samples even where the unknowns per row are fewer.
 _MINIMUM_SAMPLES = {key: max(unknowns, 2) for key, unknowns in _UNKNOWNS_PER_ROW.items()}
+# A residual covariance whose smallest eigenvalue is below this fraction of its largest is
+# singular: float64 rounding of exact residuals leaves about 1e-16 of the largest.
+SINGULAR_NOISE_RATIO = 1e-12
 
 
 def _check_options(
@@ -684,9 +687,9 @@ def _rotation_covariance(
     notes: list[str],
 ) -> NDArray[np.float64] | None:
     """Covariance of the Euler angles ``(alpha, beta, gamma)`` of a Wahba fit, rad²."""
-    try:
-        np.linalg.cholesky(noise)
-    except np.linalg.LinAlgError:
+    spread = np.linalg.eigvalsh(noise)
+    # Relative test, not a Cholesky: rounding leaves a singular covariance tiny but positive.
+    if not spread[0] > spread[-1] * SINGULAR_NOISE_RATIO:
         # Exact data, or residuals confined to a plane or a line: no noise model to speak of.
         notes.append(
             "The residual covariance is singular (exact data, or a rotation that does not fit): "
