@@ -267,7 +267,10 @@ def test_a_delay_looks_like_misalignment_and_the_joint_fit_removes_it():
     bound = stats.chi2.isf(FALSE_FAILURE, 3)
     plain_error = plain.euler - MISALIGNMENT_RAD
     joint_error = joint.alignment.euler - MISALIGNMENT_RAD
-    assert plain_error @ np.linalg.solve(plain.covariance, plain_error) > 100.0 * bound
+    # The plain fit is off by far more than the joint fit's uncertainty (its own covariance may
+    # widen to take the delay's correlated residual for noise).
+    joint_angles = joint.covariance[:3, :3]
+    assert plain_error @ np.linalg.solve(joint_angles, plain_error) > 100.0 * bound
     assert joint_error @ np.linalg.solve(joint.covariance[:3, :3], joint_error) < bound
 
     # Resampling the sensor at the fitted delay and applying the alignment reaches the floor.

@@ -5,6 +5,7 @@ Made by :func:`magalign.fit_delay`; the theory is in :mod:`magalign.estimators.d
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,20 +34,25 @@ class DelayFit(ParameterEstimate):
     delay_seconds : float
         The same, seconds (``delay_samples / rate_hz``).
     stderr_samples : float
-        Standard error of ``delay_samples``, in sampling intervals: from the Jacobian of the
-        joint fit and the residuals' long-run covariance (module notes), to first order in the
-        noise over the change of the field per sample (a warning says when that is not
-        small). It includes the loss from fitting the alignment at the same time.
+        Standard error of ``delay_samples``, in sampling intervals, of the kind
+        :attr:`stderr_kind` says: the sandwich (from the Jacobian of the joint fit and the
+        residuals' long-run covariance over a few lags, to first order in the noise over the
+        change of the field per sample; it includes the loss from fitting the alignment at the
+        same time), or the jackknife over contiguous segments of the rows where those disagree
+        by more than the sandwich allows (module notes).
     alignment : Alignment
         :func:`magalign.fit_alignment` on the reference's rows and the sensor resampled at the
         estimated delay (the first and last ``ceil(max_delay_samples) + 1`` rows left out).
         Its ``covariance`` is :func:`~magalign.fit_alignment`'s, conditional on the delay and
         for independent residuals; :attr:`covariance` here has the joint one.
     iterations : int
-        Gauss-Newton steps taken after the whole-sample start.
+        Newton steps taken after the search on the fine grid (0 for an upsampled stream, whose
+        delay is the vertex of the grid's averaged profile).
     converged : bool
-        Whether the last step fell below a thousandth of the standard error, with the delay
-        inside ``±max_delay_samples``. When not, a :class:`CalibrationWarning` says why.
+        Whether the least residual was found inside the fine grid and, for a stream that is
+        not upsampled, the last Newton step fell below a thousandth of the standard error,
+        with the delay inside ``±max_delay_samples``. When not, a :class:`CalibrationWarning`
+        says why.
     rate_hz : float
         Sampling rate the seconds were computed with, Hz.
     covariance : numpy.ndarray
@@ -62,6 +68,24 @@ class DelayFit(ParameterEstimate):
     warnings : tuple of str
         What the delay fit found questionable (the alignment's own are in
         ``alignment.warnings``); also emitted as :class:`CalibrationWarning`.
+    stderr_kind : str
+        Which error :attr:`stderr_samples` is: ``"sandwich"``, or ``"jackknife over K
+        segments"`` (delete-one-segment jackknife over ``K`` contiguous segments).
+    sandwich_stderr_samples : float
+        The sandwich standard error of the delay, samples, whichever is reported.
+    jackknife_stderr_samples : float
+        The jackknife standard error over :attr:`segments` segments, samples; NaN where the
+        recording was too short to split (fewer than 8 segments of 200 rows).
+    segments : int
+        Contiguous segments of the jackknife (0: none).
+    repeated_fraction : float
+        Fraction of the sensor's rows equal to the row before them, in ``[0, 1]``.
+    interpolated_fraction : float
+        Fraction of the sensor's rows (not repeated) that are the midpoint of their neighbours
+        to rounding, in ``[0, 1]``.
+    native_rate_hz : float or None
+        The sensor's apparent native sampling rate, Hz: ``rate_hz`` times the fraction of rows
+        that are new. None for a fit made before it was recorded.
     """
 
     delay_samples: float
@@ -74,6 +98,32 @@ class DelayFit(ParameterEstimate):
     covariance: NDArray[np.float64]
     noise_share: float
     warnings: tuple[str, ...] = ()
+    stderr_kind: str = "sandwich"
+    sandwich_stderr_samples: float = math.nan
+    jackknife_stderr_samples: float = math.nan
+    segments: int = 0
+    repeated_fraction: float = 0.0
+    interpolated_fraction: float = 0.0
+    native_rate_hz: float | None = None
+
+    @property
+    def upsampled(self) -> bool:
+        """Whether under 90% of the sensor's rows are new: its stream repeats or interpolates."""
+        return self.repeated_fraction + self.interpolated_fraction > 0.1
+
+    def summary(self) -> str:
+        """One line: the delay with its error and the kind of error, and the sensor's stream."""
+        stream = (
+            f"stream: {self.repeated_fraction:.0%} repeated, "
+            f"{self.interpolated_fraction:.0%} interpolated rows"
+        )
+        if self.native_rate_hz is not None:
+            stream += f", native rate about {self.native_rate_hz:.4g} Hz"
+        return (
+            f"delay of the sensor: {self.delay_samples:+.4g} ± {self.stderr_samples:.2g} samples "
+            f"({1e3 * self.delay_seconds:+.4g} ± {1e3 * self.stderr_seconds:.2g} ms at "
+            f"{self.rate_hz:.6g} Hz; {self.stderr_kind}); {stream}"
+        )
 
     @property
     def stderr_seconds(self) -> float:

@@ -91,6 +91,7 @@ import functools
 import math
 import warnings
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -113,7 +114,7 @@ from magalign.errors import CalibrationWarning, DegenerateDataError, option
 from magalign.estimators.alignment import fit_alignment_source, solve_alignment
 from magalign.models import ALIGNMENT_MODELS, DEFAULT_ALIGNMENT_MODEL, by_row_order
 from magalign.reductions.alignment import AlignmentMoments
-from magalign.reductions.delay import DelaySums, DifferenceSums
+from magalign.reductions.delay import DelaySums, DifferenceSums, ProfileSums, StreamSums
 from magalign.reductions.engine import Joint, reduce
 from magalign.reductions.sources import (
     DEFAULT_CHUNK_ROWS,
@@ -157,7 +158,30 @@ _NOISE_DOMINATED_SHARE = 0.5
 # digits are noise), or below the absolute floor (noise-free data, a zero standard error).
 _STEP_TOLERANCE_STDERR = 1e-3
 _STEP_TOLERANCE_SAMPLES = 1e-9
-_MAXIMUM_ITERATIONS = 20
+_MAXIMUM_ITERATIONS = 40
+
+# The fine grid: 20 delays a sample (0.05 samples apart, so that 20 consecutive ones span one
+# sampling interval), 1.5 samples either side of the best whole-sample lag.
+_FINE_STEPS_PER_SAMPLE = 20
+_FINE_HALF_STEPS = 30
+
+# A stream is upsampled when fewer than this fraction of its rows are new (neither a repeat of
+# the row before nor the midpoint of their neighbours): white noise makes a repeat or a
+# midpoint improbable (MIDPOINT_RELATIVE_TOLERANCE), and a sensor read a tenth more often than
+# it samples makes 9% repeats.
+_UPSAMPLED_NEW_FRACTION = 0.9
+
+# The jackknife over segments: between 8 and 16 contiguous segments of at least 200 rows. Each
+# left-out estimate uses (K - 1)/K of the rows, so short segments cost little precision; but
+# residuals correlated over longer than a segment go unseen.
+_SEGMENTS_MAX = 16
+_SEGMENTS_MIN = 8
+_SEGMENT_ROWS_MIN = 200
+
+# Where the sandwich holds, the jackknife's variance is about sandwich² χ²(K - 1)/(K - 1): the
+# jackknife is reported when it exceeds the upper 1% point of that, so that white noise
+# switches to it on 1% of recordings.
+_JACKKNIFE_FALSE_SWITCH = 0.01
 
 # Order of the differences from which the sensor's own noise is estimated: the k-th difference
 # of white noise has variance C(2k, k) σ², while that of a field B turning at ω is about
@@ -292,23 +316,26 @@ def fit_delay_source(
     unit = as_unit(unit)
     reference_name = as_name(reference_name, "reference_name")
     sensor_name = as_name(sensor_name, "sensor_name")
-    noise_sums = reduce(
-        lambda window: DifferenceSums.from_rows(
-            window["sensor"], window.stop - window.start, _NOISE_DIFFERENCE_ORDER
-        ),
-        windows(source, block, before=_NOISE_DIFFERENCE_ORDER, after=0),
+    first_pass = reduce(
+        _noise_and_stream, windows(source, block, before=_NOISE_DIFFERENCE_ORDER, after=1)
     )
-    count = 0 if noise_sums is None else noise_sums.rows
+    count = 0 if first_pass is None else first_pass.parts[0].rows
     margin = int(np.ceil(limit)) + 1
-    if noise_sums is None or count - 2 * margin < _MINIMUM_DELAY_ROWS:
+    if first_pass is None or count - 2 * margin < _MINIMUM_DELAY_ROWS:
         raise ValueError(
             f"fit_delay needs at least {_MINIMUM_DELAY_ROWS} rows besides the {margin} left out "
             f"at each end for {option('max_delay_samples', f'{limit:g}')}, i.e. "
             f"{_MINIMUM_DELAY_ROWS + 2 * margin} samples; got {count}."
         )
+    noise_sums: DifferenceSums = first_pass.parts[0]
+    stream: StreamSums = first_pass.parts[1]
     sensor_noise = noise_sums.outer / (
         noise_sums.differences * math.comb(2 * _NOISE_DIFFERENCE_ORDER, _NOISE_DIFFERENCE_ORDER)
     )
+    repeated = stream.repeated / stream.rows
+    interpolated = stream.interpolated / stream.rows
+    new_fraction = 1.0 - repeated - interpolated
+    upsampled = new_fraction < _UPSAMPLED_NEW_FRACTION
     recording = _Recording(source, block, count, margin)
 
     def quiet_fit(delay: float) -> Alignment:
@@ -317,28 +344,70 @@ def fit_delay_source(
             warnings.simplefilter("ignore", CalibrationWarning)
             return fit_alignment_source(recording.at_delay(delay), model=model, chunk_rows=block)
 
-    # Start: the whole-sample lag with the smallest residual (no interpolation needed there).
+    # 1. The whole-sample lag with the smallest residual (no interpolation needed there).
     whole = int(np.floor(limit))
     lags = np.arange(-whole, whole + 1)
     residuals = recording.lag_residuals(lags, model)
-    delay = float(lags[int(np.argmin(residuals))])
+    start = float(lags[int(np.argmin(residuals))])
+    # Refuse a recording whose delay is not determined before searching for it (raises).
+    at_start = quiet_fit(start)
+    _delay_system(model, at_start, recording.sums(at_start, start), start, sensor_noise)
 
-    converged = False
+    # 2. The profile on a fine grid around it, for all rows and for each segment (one pass).
+    kept = count - 2 * margin
+    segments = min(_SEGMENTS_MAX, kept // _SEGMENT_ROWS_MIN)
+    if segments < _SEGMENTS_MIN:
+        segments = 1
+    edges = margin + (kept * np.arange(segments + 1)) // segments
+    steps = np.arange(-_FINE_HALF_STEPS, _FINE_HALF_STEPS + 1) / _FINE_STEPS_PER_SAMPLE
+    grid = start + steps
+    grid = grid[np.abs(grid) <= limit + 1e-12]
+    profile_sums = recording.profile(grid, edges)
+    # For white noise on the sensor's samples, the resampled noise's variance v(φ) is known and
+    # taken off (module notes); in an upsampled stream it is not white, and the profile is
+    # averaged over one sampling interval instead, which removes any part periodic in τ.
+    noise_trace = None if upsampled else sensor_noise
+    box = _FINE_STEPS_PER_SAMPLE if upsampled else 1
+    everything = np.ones(segments, dtype=bool)
+    profile = _profile(model, profile_sums, everything, grid, noise_trace)
+    delay, index, interior = _vertex(grid, profile, box)
+    at_limit = abs(delay) >= limit - 1e-12 or (
+        not interior and abs(grid[0 if index == 0 else -1]) >= limit - 1e-12
+    )
+    if at_limit:
+        delay = float(np.clip(np.sign(delay) * limit if not interior else delay, -limit, limit))
+
+    # 3. Refinement. The profile's exact derivative and curvature come from the residuals
+    # (module notes): Newton steps, kept inside the grid's bracket by bisection, converge
+    # whatever the size of the residual.
+    converged = interior and not at_limit
     iterations = 0
-    while iterations < _MAXIMUM_ITERATIONS:
-        iterations += 1
-        alignment = quiet_fit(delay)
-        step, covariance, _ = _gauss_newton(
-            model, alignment, recording.sums(alignment, delay), delay, sensor_noise
-        )
-        moved = float(np.clip(delay + step, -limit, limit)) - delay
-        delay += moved
-        tolerance = max(
-            _STEP_TOLERANCE_STDERR * np.sqrt(covariance[-1, -1]), _STEP_TOLERANCE_SAMPLES
-        )
-        if abs(moved) <= tolerance:
-            converged = True
-            break
+    if not upsampled and interior and not at_limit:
+        low = float(grid[max(index - 1, 0)])
+        high = float(grid[min(index + 1, len(grid) - 1)])
+        converged = False
+        while iterations < _MAXIMUM_ITERATIONS:
+            iterations += 1
+            alignment = quiet_fit(delay)
+            system = _delay_system(
+                model, alignment, recording.sums(alignment, delay), delay, sensor_noise
+            )
+            if system.profile_gradient > 0.0:
+                low = delay  # the profile falls towards larger delays
+            else:
+                high = delay
+            proposal = delay + system.step
+            if not low < proposal < high:
+                proposal = 0.5 * (low + high)
+            moved = proposal - delay
+            delay = proposal
+            tolerance = max(
+                _STEP_TOLERANCE_STDERR * np.sqrt(max(system.covariance[-1, -1], 0.0)),
+                _STEP_TOLERANCE_SAMPLES,
+            )
+            if abs(moved) <= tolerance or high - low <= tolerance:
+                converged = True
+                break
 
     alignment = fit_alignment_source(
         recording.at_delay(delay),
@@ -348,42 +417,201 @@ def fit_delay_source(
         sensor_name=sensor_name,
         chunk_rows=block,
     )
-    _, covariance, noise_share = _gauss_newton(
-        model, alignment, recording.sums(alignment, delay), delay, sensor_noise
-    )
-    notes = []
-    if noise_share > _NOISE_SHARE_WARNING:
-        notes.append(
-            f"The sensor noise makes up {noise_share:.0%} of the energy of its readings' change "
-            "from sample to sample: the delay's standard error is understated (by about 10% at "
-            "25%, a third at 55%); turn the array faster."
+    system = _delay_system(model, alignment, recording.sums(alignment, delay), delay, sensor_noise)
+    covariance = system.covariance
+    sandwich = float(np.sqrt(max(covariance[-1, -1], 0.0)))
+
+    # 4. The delay's error: the jackknife over segments where the segments disagree by more
+    # than the sandwich allows (or the stream's noise model does not hold), else the sandwich.
+    jackknife = math.nan
+    kind = "sandwich"
+    if segments > 1:
+        left_out = np.array(
+            [
+                _vertex(
+                    grid,
+                    _profile(model, profile_sums, np.arange(segments) != k, grid, noise_trace),
+                    box,
+                )[0]
+                for k in range(segments)
+            ]
         )
-    if abs(delay) >= limit:
+        jackknife = float(
+            np.sqrt((segments - 1) / segments * np.sum((left_out - left_out.mean()) ** 2))
+        )
+        if upsampled or jackknife**2 > _jackknife_threshold(segments) * sandwich**2:
+            kind = f"jackknife over {segments} segments"
+            if sandwich > 0.0:
+                covariance = _rescale_last(covariance, jackknife / sandwich)
+            else:
+                covariance = covariance.copy()
+                covariance[-1, -1] = jackknife**2
+    stderr = float(np.sqrt(max(covariance[-1, -1], 0.0)))
+
+    notes = []
+    if upsampled:
+        error = (
+            f"its standard error is the spread between {segments} segments (jackknife)"
+            if segments > 1
+            else "too few rows for a jackknife over segments: its standard error assumes white "
+            "noise and is likely understated"
+        )
+        notes.append(
+            f"The sensor's stream is upsampled: {repeated:.0%} of its rows repeat the row before "
+            f"and {interpolated:.0%} are midpoints of their neighbours, a native rate of about "
+            f"{rate * new_fraction:.4g} Hz in the {rate:.4g} Hz stream. Its noise is not white at "
+            f"the stream's rate, so the delay is the minimum of the fit's residual averaged over "
+            f"a sampling interval and {error}; a delay finer than the native interval (about "
+            f"{1.0 / max(new_fraction, 1e-9):.2g} samples) rests on the interpolation: record "
+            "the sensor at its native rate to resolve it."
+        )
+    elif system.noise_share > _NOISE_SHARE_WARNING:
+        notes.append(
+            f"The sensor noise makes up {system.noise_share:.0%} of the energy of its readings' "
+            "change from sample to sample: the delay's standard error is understated (by about "
+            "10% at 25%, a third at 55%); turn the array faster."
+        )
+    if at_limit:
         converged = False
         notes.append(
             f"The delay reached the end of the search range, "
             f"{option('max_delay_samples', f'{limit:g}')}: the best fit may lie beyond it; "
             f"raise {option('max_delay_samples')}."
         )
+    elif not interior:
+        notes.append(
+            "The fit's residual has its least value at the edge of the fine grid searched around "
+            f"the best whole-sample lag ({start:+g} samples): the residual has more than one "
+            "minimum in the delay; check the recording, or give a smaller "
+            f"{option('max_delay_samples')}."
+        )
     elif not converged:
         notes.append(
-            f"The delay did not converge in {_MAXIMUM_ITERATIONS} Gauss-Newton steps; the "
-            "estimate may be off by more than its standard error."
+            f"The delay did not converge in {_MAXIMUM_ITERATIONS} Newton steps; the estimate may "
+            "be off by more than its standard error."
         )
     for note in notes:
         warnings.warn(note, CalibrationWarning, stacklevel=2)
     return DelayFit(
         delay_samples=delay,
         delay_seconds=delay / rate,
-        stderr_samples=float(np.sqrt(covariance[-1, -1])),
+        stderr_samples=stderr,
         alignment=alignment,
         iterations=iterations,
         converged=converged,
         rate_hz=rate,
         covariance=covariance,
-        noise_share=noise_share,
+        noise_share=system.noise_share,
         warnings=tuple(notes),
+        stderr_kind=kind,
+        sandwich_stderr_samples=sandwich,
+        jackknife_stderr_samples=jackknife,
+        segments=segments if segments > 1 else 0,
+        repeated_fraction=repeated,
+        interpolated_fraction=interpolated,
+        native_rate_hz=rate * new_fraction,
     )
+
+
+def _noise_and_stream(window: Window) -> Joint:
+    """The sensor's difference sums and its stream counts over one window's own rows."""
+    values = window["sensor"]
+    lead = window.core.start
+    own = window.stop - window.start
+    differences = DifferenceSums.from_rows(values[: window.core.stop], own, _NOISE_DIFFERENCE_ORDER)
+    first = min(lead, 1)
+    stream = StreamSums.from_rows(values[lead - first :], first, own)
+    return Joint((differences, stream))
+
+
+@functools.cache
+def _jackknife_threshold(segments: int) -> float:
+    """Upper ``1 - _JACKKNIFE_FALSE_SWITCH`` quantile of ``χ²(K - 1) / (K - 1)``."""
+    from scipy.stats import chi2
+
+    return float(chi2.isf(_JACKKNIFE_FALSE_SWITCH, segments - 1) / (segments - 1))
+
+
+def _rescale_last(covariance: NDArray[np.float64], factor: float) -> NDArray[np.float64]:
+    """``covariance`` with the last parameter's standard error multiplied by ``factor``."""
+    scale = np.ones(covariance.shape[0])
+    scale[-1] = factor
+    return np.asarray(covariance * scale[:, None] * scale[None, :], dtype=np.float64)
+
+
+def _profile(
+    model: str,
+    sums: ProfileSums,
+    chosen: NDArray[np.bool_],
+    grid: NDArray[np.float64],
+    sensor_noise: NDArray[np.float64] | None,
+) -> NDArray[np.float64]:
+    """The residual sum of the best alignment at each delay of ``grid``, over chosen segments.
+
+    ``S(τ) - n v(φ) tr(H Σ_s Hᵀ)`` where ``sensor_noise`` (``Σ_s``) is given, else ``S(τ)``.
+    """
+    gram = sums.gram[:, chosen].sum(axis=1)
+    cross = sums.cross[:, chosen].sum(axis=1)
+    reference_square = float(sums.reference_square[chosen].sum())
+    rows = int(sums.count[chosen].sum())
+    if model == "rotation":
+        b = cross[:, :, :3]
+        u, singular, vt = np.linalg.svd(b)
+        sign = np.sign(np.linalg.det(u) * np.linalg.det(vt))
+        sign[sign == 0] = 1.0
+        explained = singular[:, 0] + singular[:, 1] + sign * singular[:, 2]
+        residual = reference_square + np.trace(gram[:, :3, :3], axis1=1, axis2=2) - 2 * explained
+        matrix = u * np.stack([np.ones_like(sign), np.ones_like(sign), sign], axis=1)[:, None, :]
+        matrix = matrix @ vt
+    else:
+        k = 3 if model == "linear" else 4
+        g, b = gram[:, :k, :k], cross[:, :, :k]
+        scale = 1.0 / np.sqrt(np.einsum("gii->gi", g))
+        scaled = g * scale[:, :, None] * scale[:, None, :]
+        coefficients = np.linalg.solve(scaled, (b * scale[:, None, :]).transpose(0, 2, 1))
+        coefficients = coefficients.transpose(0, 2, 1) * scale[:, None, :]  # C = B G⁻¹
+        residual = reference_square - np.einsum("gij,gij->g", coefficients, b)
+        matrix = coefficients[:, :, :3]
+    if sensor_noise is None:
+        return np.asarray(residual, dtype=np.float64)
+    mapped = np.einsum("gij,jk,gik->g", matrix, sensor_noise, matrix)
+    variance = np.array([_resampled_noise_variance(float(np.mod(-t, 1.0))) for t in grid])
+    return np.asarray(residual - rows * variance * mapped, dtype=np.float64)
+
+
+def _vertex(
+    grid: NDArray[np.float64], profile: NDArray[np.float64], box: int
+) -> tuple[float, int, bool]:
+    """The least point of a profile on a uniform grid: the vertex of a parabola through it.
+
+    With ``box > 1`` the profile is first averaged over ``box`` consecutive points (one sampling
+    interval). Returns the point, the index of the least grid value, and whether that index is
+    inside the grid (not at an end).
+    """
+    centres = grid
+    values = profile
+    if box > 1 and len(profile) >= box + 4:
+        values = np.convolve(profile, np.ones(box) / box, mode="valid")
+        centres = grid[: len(values)] + 0.5 * (grid[box - 1] - grid[0])
+    index = int(np.argmin(values))
+    last = len(values) - 1
+    if index == 0 or index == last:
+        return (
+            float(centres[index]),
+            index if box == 1 else (0 if index == 0 else len(grid) - 1),
+            False,
+        )
+    half = 2 if 2 <= index <= last - 2 else 1
+    around = slice(index - half, index + half + 1)
+    spacing = centres[1] - centres[0]
+    offsets = (centres[around] - centres[index]) / spacing
+    curvature, slope, _ = np.polyfit(offsets, values[around], 2)
+    vertex = float(centres[index])
+    if curvature > 0.0:
+        vertex += float(np.clip(-slope / (2.0 * curvature), -1.0, 1.0)) * spacing
+    if box > 1:
+        index = int(np.argmin(np.abs(grid - vertex)))
+    return vertex, index, True
 
 
 class _Recording:
@@ -461,6 +689,36 @@ class _Recording:
                 residuals.append(float(np.sum(fit.residual_rms**2)))
         return residuals
 
+    def profile(self, grid: NDArray[np.float64], edges: NDArray[np.int64]) -> ProfileSums:
+        """The moments of the alignment at every delay of ``grid``, per segment: one pass.
+
+        Segment ``k`` holds the kept rows ``[edges[k], edges[k + 1])``.
+        """
+        segments = len(edges) - 1
+
+        def of_window(item: tuple[Window, int, int]) -> ProfileSums:
+            window, low, high = item
+            curve = self._curve(window)
+            rows = np.arange(low, high, dtype=np.float64)
+            first = int(np.searchsorted(edges, low, side="right")) - 1
+            last = int(np.searchsorted(edges, high - 1, side="right")) - 1
+            pieces = [
+                (k, max(int(edges[k]), low) - low, min(int(edges[k + 1]), high) - low)
+                for k in range(max(first, 0), min(last, segments - 1) + 1)
+            ]
+            return ProfileSums.from_rows(
+                self._target(window, low, high),
+                (curve(rows - delay) for delay in grid),
+                pieces,
+                grid=len(grid),
+                segments=segments,
+            )
+
+        sums = reduce(of_window, self._windows())
+        if sums is None:
+            raise ValueError("No rows to fit the delay on.")
+        return sums
+
     def sums(self, alignment: Alignment, delay: float) -> DelaySums:
         """The sums of one Gauss-Newton step at ``delay`` and ``alignment``: one pass."""
 
@@ -470,10 +728,11 @@ class _Recording:
             points = np.arange(low, end, dtype=np.float64) - delay
             curve = self._curve(window)
             shifted, slope = curve(points), curve(points, 1)
+            curvature = curve(points[: high - low], 2)
             target = self._target(window, low, end)
             residual = target - shifted @ alignment.matrix.T - alignment.offset
             return DelaySums.from_rows(
-                shifted, slope, residual, own_rows=high - low, lags=_LONG_RUN_LAGS
+                shifted, slope, residual, curvature, own_rows=high - low, lags=_LONG_RUN_LAGS
             )
 
         sums = reduce(of_window, self._windows(after=_LONG_RUN_LAGS))
@@ -504,16 +763,28 @@ def _cardinal_spline() -> CubicSpline:
     return CubicSpline(np.arange(size, dtype=np.float64), np.eye(size), axis=0)
 
 
-def _resampled_noise_gains(fraction: float) -> tuple[float, float]:
-    """``v'(φ)`` and ``Σ w_j'(φ)²`` of white noise resampled at ``φ`` of a sample, per sample.
+def _resampled_noise_variance(fraction: float) -> float:
+    """``v(φ) = Σ w_j(φ)²``: the variance of unit white noise resampled at ``φ`` of a sample."""
+    weights = _cardinal_spline()(_CARDINAL_HALF_WIDTH + fraction)
+    return float(np.dot(weights, weights))
+
+
+def _resampled_noise_gains(fraction: float) -> tuple[float, float, float]:
+    """``v'(φ)``, ``Σ w_j'(φ)²`` and ``v''(φ)`` of white noise resampled at ``φ`` of a sample.
 
     ``v(φ) = Σ w_j(φ)²`` is the variance of the resampled noise for unit noise on the samples,
-    ``Σ w_j'(φ)²`` that of its time derivative (samples⁻²).
+    ``Σ w_j'(φ)²`` that of its time derivative (samples⁻²), and
+    ``v''(φ) = 2 Σ (w_j'² + w_j w_j'')``.
     """
     spline = _cardinal_spline()
     where = _CARDINAL_HALF_WIDTH + fraction
-    weights, slopes = spline(where), spline(where, 1)
-    return float(2.0 * np.dot(weights, slopes)), float(np.dot(slopes, slopes))
+    weights, slopes, curvatures = spline(where), spline(where, 1), spline(where, 2)
+    slope_gain = float(np.dot(slopes, slopes))
+    return (
+        float(2.0 * np.dot(weights, slopes)),
+        slope_gain,
+        float(2.0 * (slope_gain + np.dot(weights, curvatures))),
+    )
 
 
 def _long_run_covariance(sums: DelaySums, dof: int) -> NDArray[np.float64]:
@@ -524,19 +795,43 @@ def _long_run_covariance(sums: DelaySums, dof: int) -> NDArray[np.float64]:
     return np.asarray(omega / max(dof, 1), dtype=np.float64)
 
 
-def _gauss_newton(
+@dataclass(frozen=True)
+class _DelaySystem:
+    """The linearised delay fit at one delay and alignment (:func:`_delay_system`).
+
+    Attributes
+    ----------
+    step : float
+        Newton step of the delay, samples.
+    profile_gradient : float
+        ``-½ dP/dτ`` of the profile ``P(τ) = min_p S(τ, p) - n v(φ) T_s``: positive where the
+        profile falls towards larger delays.
+    covariance : numpy.ndarray
+        Sandwich covariance of the alignment's parameters (``alignment.parameter_names``) and
+        the delay.
+    noise_share : float
+        The sensor noise's expected part of ``Σ |g|²``.
+    """
+
+    step: float
+    profile_gradient: float
+    covariance: NDArray[np.float64]
+    noise_share: float
+
+
+def _delay_system(
     model: str,
     alignment: Alignment,
     sums: DelaySums,
     delay: float,
     sensor_noise: NDArray[np.float64],
-) -> tuple[float, NDArray[np.float64], float]:
-    """The Gauss-Newton step of the delay, the joint covariance of ``(p, τ)``, the noise share.
+) -> _DelaySystem:
+    """The Newton step of the delay, the joint covariance of ``(p, τ)``, the noise share.
 
     The step minimises ``S(τ) - n v(φ) tr(H Σ_s Hᵀ)`` (module notes), ``φ`` the fraction of a
-    sample at which the sensor is resampled. The covariance is in the order of
-    ``alignment.parameter_names`` then the delay. The noise share is the sensor noise's
-    expected part of ``Σ |g|²``.
+    sample at which the sensor is resampled, with the exact curvature in the delay (the
+    Gauss-Newton one for the alignment's parameters). The covariance is in the order of
+    ``alignment.parameter_names`` then the delay.
     """
     h = alignment.matrix
     omega = _long_run_covariance(sums, alignment.degrees_of_freedom)
@@ -569,7 +864,7 @@ def _gauss_newton(
     # n Σ w'(φ)² H Σ_s Hᵀ is the signal's alone, for the curvature and the score's variance.
     # And the noise's pull on the delay, ½ n v'(φ) tr(H Σ_s Hᵀ), is taken off the gradient
     # (x = i - τ, so that φ = frac(-τ) and dv/dτ = -v'(φ)).
-    gain_slope, slope_gain = _resampled_noise_gains(float(np.mod(-delay, 1.0)))
+    gain_slope, slope_gain, variance_curvature = _resampled_noise_gains(float(np.mod(-delay, 1.0)))
     mapped_noise = sums.count * h @ sensor_noise @ h.T
     total = h @ sums.slope @ h.T  # Σ g gᵀ
     slopes = total - slope_gain * mapped_noise
@@ -578,6 +873,10 @@ def _gauss_newton(
     size = a_pp.shape[0] + 1
     information = np.empty((size, size))
     information[:-1, :-1], information[:-1, -1], information[-1, :-1] = a_pp, a_pt, a_pt
+    # The exact curvature of S(τ) - n v(φ) T_s in τ: ½ d²/dτ² = Σ |g|² - Σ eᵀ H Y'' - ½ n v'' T_s.
+    # Gauss-Newton keeps only the first term, which is right for small residuals; a large
+    # residual correlated with Y'' (an upsampled stream, a field that is not uniform) makes the
+    # second comparable, and Gauss-Newton steps then crawl. The noise's expected parts cancel.
     information[-1, -1] = np.trace(slopes)
     meat = np.empty((size, size))
     meat[:-1, :-1], meat[:-1, -1], meat[-1, :-1] = m_pp, m_pt, m_pt
@@ -585,12 +884,12 @@ def _gauss_newton(
     # Σ g·e = Σ eᵀ H Y' = tr(H Σ Y' eᵀ).
     gradient = np.append(b_p, -np.trace(h @ sums.slope_residual) - pull)
 
+    # Whether the delay is determined at all is judged on the Gauss-Newton information (the
+    # signal's share of Σ |g|², which does not depend on the residual).
     separation = 0.0
     inverse = np.zeros((size, size))
     if information[-1, -1] > 0.0:
-        scale = unit_diagonal_scale(information)
-        inverse = np.linalg.inv(information * scale[:, None] * scale[None, :])
-        inverse = inverse * scale[:, None] * scale[None, :]
+        inverse = _scaled_inverse(information)
         separation = 1.0 / (inverse[-1, -1] * information[-1, -1])
     if separation < _DELAY_SEPARATION_MIN and noise_share >= _NOISE_DOMINATED_SHARE:
         raise DegenerateDataError(
@@ -606,9 +905,38 @@ def _gauss_newton(
             f"{_DELAY_SEPARATION_MIN:g} of the delay's information is left once the alignment "
             "is fitted); turn the array about an axis that changes direction, e.g. tumble it."
         )
-    step = float((inverse @ gradient)[-1])
-    covariance = symmetric(inverse @ meat @ inverse)
-    return step, _in_parameter_order(model, alignment, covariance), noise_share
+    # The step and the sandwich's bread use the exact curvature of S(τ) - n v(φ) T_s in τ:
+    # ½ d²/dτ² = Σ |g|² - Σ eᵀ H Y'' - ½ n v''(φ) T_s (the noise's expected parts cancel).
+    # Gauss-Newton keeps only the first term, right for small residuals; a large residual
+    # correlated with Y'' (an upsampled stream, a field that is not uniform) makes the second
+    # comparable, and Gauss-Newton steps then crawl (a few percent of the way each).
+    exact = information.copy()
+    exact[-1, -1] = (
+        np.trace(total)
+        - np.trace(h @ sums.curvature_residual)
+        - 0.5 * variance_curvature * np.trace(mapped_noise)
+    )
+    exact_inverse = _scaled_inverse(exact) if exact[-1, -1] > 0.0 else inverse
+    if not exact_inverse[-1, -1] > 0.0:
+        exact_inverse = inverse  # the profile is not convex here: Gauss-Newton's curvature
+    step = float((exact_inverse @ gradient)[-1])
+    covariance = symmetric(exact_inverse @ meat @ exact_inverse)
+    # With the alignment at its best for this delay (its gradient zero), the step is the
+    # profile's gradient over the profile's curvature 1 / inverse[-1, -1].
+    profile_gradient = step / exact_inverse[-1, -1]
+    return _DelaySystem(
+        step,
+        float(profile_gradient),
+        _in_parameter_order(model, alignment, covariance),
+        noise_share,
+    )
+
+
+def _scaled_inverse(matrix: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Inverse of a symmetric matrix, computed with its diagonal scaled to one."""
+    scale = unit_diagonal_scale(matrix)
+    inverse = np.linalg.inv(matrix * scale[:, None] * scale[None, :])
+    return np.asarray(inverse * scale[:, None] * scale[None, :], dtype=np.float64)
 
 
 def _in_parameter_order(
