@@ -220,6 +220,13 @@ def test_a_delay_of_0_3_samples_is_recovered_within_three_standard_errors():
     assert fit.covariance[-1, -1] == pytest.approx(fit.stderr_samples**2)
     # 1 nT against 260 nT per sample, with the spline derivative's noise gain of 2.8.
     assert 0.0 < fit.noise_share < 1e-3
+    # White noise: no row repeats or interpolates its neighbours, the native rate is the rate.
+    assert fit.repeated_fraction == 0.0
+    assert fit.interpolated_fraction == 0.0
+    assert fit.native_rate_hz == RATE_HZ
+    assert not fit.upsampled
+    assert fit.segments == 14  # 2988 rows in segments of at least 200
+    assert fit.stderr_kind in ("sandwich", "jackknife over 14 segments")
 
 
 def test_zero_delay_gives_zero():
@@ -314,6 +321,103 @@ def test_a_noisy_recording_is_not_pulled_towards_the_half_samples():
         fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=RATE_HZ, model="rotation")
         normalised.append((fit.delay_samples - 0.3) / fit.stderr_samples)
     assert abs(np.mean(normalised)) < BIAS_Z / np.sqrt(trials)
+
+
+# Residuals correlated in time: an AR(1) error on the reference, ρ = AR_RHO per sample (a
+# correlation time of about 20 samples), AR_SIGMA_NT marginal. Its long-run variance is
+# (1 + ρ)/(1 - ρ) = 39 times its variance, while the sandwich's four lags hold
+# 1 + 2(ρ + ρ² + ρ³ + ρ⁴) = 8.05 of it: the sandwich's variance is about 4.8 times too small.
+# The jackknife over K = 16 segments of 375 rows makes (error / stderr) about Student's t with
+# K - 1 = 15 degrees of freedom, E z² = 15/13, var z² = 3·15²/(13·11) - (15/13)² = 3.39; the
+# segments' correlation at their ends biases the variance low by about 2ρ/((1 - ρ) 375) = 10%.
+AR_RHO = 0.95
+AR_SIGMA_NT = 30.0
+AR_SAMPLES = 6000
+AR_TRIALS = 40
+T15_MEAN_SQUARE = 15.0 / 13.0
+T15_VARIANCE_OF_SQUARE = 3.0 * 15.0**2 / (13.0 * 11.0) - T15_MEAN_SQUARE**2
+AR_SEGMENT_BIAS = 1.10
+# Mean z² over AR_TRIALS within 4 standard deviations of its mean (about 6e-5 each side for a
+# normal mean; the t's heavy tail makes the upper side a few times likelier).
+AR_MEAN_SQUARE_BOUNDS = (
+    T15_MEAN_SQUARE - 4.0 * np.sqrt(T15_VARIANCE_OF_SQUARE / AR_TRIALS),
+    AR_SEGMENT_BIAS * T15_MEAN_SQUARE + 4.0 * np.sqrt(T15_VARIANCE_OF_SQUARE / AR_TRIALS),
+)
+
+
+def ar1(rows: int, seed: int) -> np.ndarray:
+    """An AR(1) process ``(rows, 3)``, coefficient AR_RHO, marginal deviation AR_SIGMA_NT."""
+    rng = np.random.default_rng(seed)
+    innovation = np.sqrt(1.0 - AR_RHO**2) * AR_SIGMA_NT
+    values = np.empty((rows, 3))
+    values[0] = rng.normal(0.0, AR_SIGMA_NT, 3)
+    steps = rng.normal(0.0, innovation, (rows, 3))
+    for row in range(1, rows):
+        values[row] = AR_RHO * values[row - 1] + steps[row]
+    return values
+
+
+def test_time_correlated_residuals_get_a_calibrated_jackknife_error():
+    z, z_sandwich = [], []
+    for trial in range(AR_TRIALS):
+        sim = ma.simulate_turning(
+            AR_SAMPLES,
+            delay_samples=0.3,
+            rng=SEED + trial,
+            rate_hz=RATE_HZ,
+            turn_rate_deg_s=TURN_DEG_S,
+            misalignment=MISALIGNMENT_RAD,
+            noise=NOISE_NT,
+            field=FIELD_NT,
+        )
+        reference = sim.reference + ar1(AR_SAMPLES, SEED + 500_000 + trial)
+        fit = ma.fit_delay(reference, sim.sensor, rate_hz=RATE_HZ, model="rotation")
+        assert fit.segments == 16
+        z.append((fit.delay_samples - 0.3) / fit.stderr_samples)
+        z_sandwich.append((fit.delay_samples - 0.3) / fit.sandwich_stderr_samples)
+    low, high = AR_MEAN_SQUARE_BOUNDS
+    # The sandwich alone is too small: its z² average is far above what honest errors give.
+    assert np.mean(np.square(z_sandwich)) > high
+    assert low < np.mean(np.square(z)) < high, np.mean(np.square(z))
+
+
+# An upsampled stream: a sensor sampling at 100 Hz, its samples doubled with midpoints (200 Hz)
+# and read by sample-and-hold at 2000/7 = 285.714 Hz, as in the BROAD recordings. Per ten rows,
+# seven half-samples: three repeats, 3.5 midpoints, 3.5 new samples.
+UPSAMPLED_FINE_HZ = 2000.0
+UPSAMPLED_ROWS = 8000
+
+
+def upsampled_stream(seed: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Reference rows, the upsampled sensor stream, the mean lag of the hold in samples."""
+    fine = ma.simulate_turning(
+        7 * UPSAMPLED_ROWS + 40, rate_hz=UPSAMPLED_FINE_HZ, turn_rate_deg_s=90.0, rng=seed
+    )
+    rng = np.random.default_rng(seed)
+    native = fine.sensor[::20] + rng.normal(0.0, 20.0, (len(fine.sensor[::20]), 3))
+    half = np.empty((2 * len(native) - 1, 3))
+    half[0::2], half[1::2] = native, 0.5 * (native[:-1] + native[1:])
+    rows = np.arange(UPSAMPLED_ROWS) * 7  # indices on the 2000 Hz grid
+    sensor = half[rows // 10]
+    reference = fine.reference[rows] + rng.normal(0.0, 5.0, (UPSAMPLED_ROWS, 3))
+    # A row shows the half-sample taken (7 i mod 10) / 2000 s before it: 4.5 / 2000 s on average.
+    return reference, sensor, -4.5 / 7.0
+
+
+def test_an_upsampled_stream_is_detected_and_its_delay_found():
+    reference, sensor, lag = upsampled_stream(3)
+    rate = UPSAMPLED_FINE_HZ / 7.0
+    with pytest.warns(ma.CalibrationWarning, match=r"stream is upsampled: 30% of its rows"):
+        fit = ma.fit_delay(reference, sensor, rate_hz=rate, model="rotation")
+    assert fit.converged
+    assert fit.upsampled
+    assert fit.repeated_fraction == pytest.approx(0.3, abs=1e-3)
+    assert fit.interpolated_fraction == pytest.approx(0.35, abs=1e-3)
+    assert fit.native_rate_hz == pytest.approx(100.0, rel=1e-2)
+    assert fit.stderr_kind == "jackknife over 16 segments"
+    # The hold's lag varies from row to row; its mean is the delay the fit finds.
+    assert abs(fit.delay_samples - lag) < 4.0 * fit.stderr_samples
+    assert fit.stderr_samples < 0.01
 
 
 def test_a_fixed_turning_axis_is_refused():

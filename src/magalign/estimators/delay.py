@@ -317,7 +317,7 @@ def fit_delay_source(
     reference_name = as_name(reference_name, "reference_name")
     sensor_name = as_name(sensor_name, "sensor_name")
     first_pass = reduce(
-        _noise_and_stream, windows(source, block, before=_NOISE_DIFFERENCE_ORDER, after=1)
+        _noise_and_stream, windows(source, block, before=_NOISE_DIFFERENCE_ORDER, after=2)
     )
     count = 0 if first_pass is None else first_pass.parts[0].rows
     margin = int(np.ceil(limit)) + 1

@@ -187,19 +187,20 @@ class StreamSums(NoHints):
         """Counts over the rows ``values[first : first + own_rows]``.
 
         ``values`` holds those rows with up to one row before them (``first`` is 0 or 1: 0 at
-        the start of the stream) and up to one after; a row without a neighbour on one side is
-        not tested against it (the first row is new, the last is no midpoint).
+        the start of the stream) and up to two after. A row's following neighbour is the next
+        row, or the one after it where the next repeats the row (a held midpoint). A row without
+        a neighbour on one side is not tested against it (the first row is new, the last is no
+        midpoint).
         """
-        own = slice(first, first + own_rows)
-        repeated = np.zeros(own_rows, dtype=bool)
-        interpolated = np.zeros(own_rows, dtype=bool)
         rows = np.arange(first, first + own_rows)
-        has_before = rows >= 1
-        has_both = has_before & (rows + 1 < len(values))
+        last = len(values) - 1
+        current = values[rows]
         previous = values[np.maximum(rows - 1, 0)]
-        following = values[np.minimum(rows + 1, len(values) - 1)]
-        current = values[own]
-        repeated[has_before] = np.all(current[has_before] == previous[has_before], axis=1)
+        repeated = (rows >= 1) & np.all(current == previous, axis=1)
+        following = values[np.minimum(rows + 1, last)]
+        held = np.all(following == current, axis=1) & (rows + 2 <= last)
+        following[held] = values[np.minimum(rows + 2, last)][held]
+        has_both = (rows >= 1) & (rows + 1 <= last)
         scale = np.maximum(
             np.abs(current).max(axis=1), np.maximum(np.abs(previous), np.abs(following)).max(axis=1)
         )
@@ -208,7 +209,7 @@ class StreamSums(NoHints):
             <= MIDPOINT_RELATIVE_TOLERANCE * scale[:, None],
             axis=1,
         )
-        interpolated[has_both] = midpoint[has_both] & ~repeated[has_both]
+        interpolated = has_both & midpoint & ~repeated & ~np.all(following == current, axis=1)
         return cls(own_rows, int(repeated.sum()), int(interpolated.sum()))
 
     def merge(self, other: StreamSums) -> StreamSums:
