@@ -102,7 +102,7 @@ def test_exact_data_recovered(model, table1):
 @pytest.mark.parametrize("noise_ratio", [None, 0.0, 3.0])
 def test_rotation_tls_is_wahba(noise_ratio):
     sim = ma.simulate(1000, misalignment=[0.3, -0.1, 0.2], noise=50.0, rng=4)
-    wahba = ma.fit_alignment(sim.reference, sim.sensor, model="rotation")
+    wahba = ma.fit_alignment(sim.reference, sim.sensor, model="rotation", method="lstsq")
     tls = ma.fit_alignment(
         sim.reference, sim.sensor, model="rotation", method="tls", noise_ratio=noise_ratio
     )
@@ -112,7 +112,7 @@ def test_rotation_tls_is_wahba(noise_ratio):
 
 def test_noise_ratio_zero_is_least_squares():
     sim = ma.simulate(1000, noise=MEMS_NOISE_NT, rng=5)
-    lstsq = ma.fit_alignment(sim.reference, sim.sensor)
+    lstsq = ma.fit_alignment(sim.reference, sim.sensor, method="lstsq")
     tls = ma.fit_alignment(sim.reference, sim.sensor, method="tls", noise_ratio=0.0)
     np.testing.assert_array_equal(tls.matrix, lstsq.matrix)
 
@@ -123,7 +123,7 @@ def test_digits_kept_at_high_snr(model):
     # the anchored moments loses nothing to the 1e12 dynamic range of the joint moments.
     offset = OFFSET_NT if model == "affine" else None
     sim = ma.simulate(100_000, noise=FIELD_NT / 1e6, offset=offset, rng=6)
-    lstsq = ma.fit_alignment(sim.reference, sim.sensor, model=model)
+    lstsq = ma.fit_alignment(sim.reference, sim.sensor, model=model, method="lstsq")
     tls = ma.fit_alignment(sim.reference, sim.sensor, model=model, method="tls")
     difference = np.abs(tls.parameters - lstsq.parameters) / lstsq.stderr
     assert difference.max() < HIGH_SNR_STDERR_FRACTION
@@ -135,8 +135,8 @@ def test_tls_is_the_stationary_point_of_the_likelihood(snr):
     # tls - lstsq = S W H G⁻¹ (magalign.eiv): the regression dilution, 3e-4 at 1e2 and 3e-12
     # at 1e6, to be matched to rounding.
     sim = ma.simulate(100_000, misalignment=MATRIX, noise=FIELD_NT / snr, rng=12)
-    lstsq = ma.fit_alignment(sim.reference, sim.sensor)
-    tls = ma.fit_alignment(sim.reference, sim.sensor, method="tls")
+    lstsq = ma.fit_alignment(sim.reference, sim.sensor, method="lstsq")
+    tls = ma.fit_alignment(sim.reference, sim.sensor, method="tls", noise_ratio=1.0)
     h = tls.matrix
     residuals = sim.reference - sim.sensor @ h.T
     predicted = (
@@ -156,14 +156,16 @@ def test_tls_is_the_stationary_point_of_the_likelihood(snr):
 
 def test_chunked_reduction_gives_the_same_fit():
     sim = ma.simulate(10_000, noise=MEMS_NOISE_NT, offset=OFFSET_NT, rng=7)
-    whole = ma.fit_alignment(sim.reference, sim.sensor, model="affine", method="tls")
+    whole = ma.fit_alignment(
+        sim.reference, sim.sensor, model="affine", method="tls", noise_ratio=1.0
+    )
     chunks = [
         (sim.reference[start : start + 1500], sim.sensor[start : start + 1500], None)
         for start in range(0, 10_000, 1500)
     ]
     from_chunk = alignment_moments("affine", "tls")
     moments = reduce(lambda chunk, **hints: from_chunk(*chunk, **hints), chunks)
-    chunked = solve_alignment(moments, model="affine", method="tls")
+    chunked = solve_alignment(moments, model="affine", method="tls", noise_ratio=1.0)
     np.testing.assert_allclose(chunked.matrix, whole.matrix, rtol=0, atol=1e-13)
     np.testing.assert_allclose(chunked.offset, whole.offset, rtol=0, atol=1e-9)
     np.testing.assert_allclose(chunked.covariance, whole.covariance, rtol=1e-9)
@@ -192,10 +194,13 @@ def test_tls_reports_its_residuals_and_covariance():
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        ({"noise_ratio": 2.0}, r"`noise_ratio` is the errors-in-variables assumption"),
+        (
+            {"method": "lstsq", "noise_ratio": 2.0},
+            r"`noise_ratio` is the errors-in-variables assumption of method='tls'",
+        ),
         ({"method": "quadratic", "noise_ratio": 2.0}, r"`noise_ratio` is the errors-in-var"),
-        ({"method": "tls", "noise_ratio": -1.0}, r"`noise_ratio` to be a finite ratio >= 0"),
-        ({"method": "tls", "noise_ratio": float("inf")}, r"`noise_ratio` to be a finite ratio"),
+        ({"method": "tls", "noise_ratio": -1.0}, r"`noise_ratio` to be a ratio >= 0"),
+        ({"method": "tls", "noise_ratio": float("nan")}, r"`noise_ratio` to be a ratio >= 0"),
         ({"method": "tls", "noise_ratio": "one"}, r"`noise_ratio` to be a number"),
         ({"method": "ml"}, r"Unknown `method` 'ml'; expected one of 'lstsq', 'quadratic'.*'tls'"),
     ],

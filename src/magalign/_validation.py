@@ -154,7 +154,10 @@ def as_noise(value: float, name: str) -> float:
 
 
 def as_noise_ratio(value: float) -> float:
-    """``value`` as a finite ratio ``σ_s / σ_r >= 0`` of the sensor's noise to the reference's."""
+    """``value`` as a ratio ``σ_s / σ_r >= 0`` of the sensor's noise to the reference's.
+
+    0 declares the sensor exact, ``inf`` the reference.
+    """
     try:
         ratio = float(value)
     except (TypeError, ValueError):
@@ -162,10 +165,10 @@ def as_noise_ratio(value: float) -> float:
             f"Expected `noise_ratio` to be a number (sensor noise / reference noise), "
             f"got {value!r}."
         ) from None
-    if not (np.isfinite(ratio) and ratio >= 0.0):
+    if not ratio >= 0.0:  # NaN too
         raise ValueError(
-            f"Expected `noise_ratio` to be a finite ratio >= 0 of the sensor's noise to the "
-            f"reference's, got {value!r}."
+            f"Expected `noise_ratio` to be a ratio >= 0 of the sensor's noise to the "
+            f"reference's (0: the sensor is exact, inf: the reference is), got {value!r}."
         )
     return ratio
 

@@ -23,10 +23,12 @@ __all__ = [
     "ALIGNMENT_MODELS",
     "DEFAULT_ALIGNMENT_MODEL",
     "DEFAULT_INTRINSIC_MODEL",
+    "DEFAULT_METHOD",
     "INTRINSIC_MODELS",
     "INTRINSIC_PARAMETER_NAMES",
     "MATRIX_NAMES",
     "METHODS",
+    "NOISE_MODELS",
     "PARAMETER_NAMES",
     "ROBUST_LOSSES",
     "by_row_order",
@@ -53,6 +55,17 @@ not a rotation). An array calibration aligns *calibrated* sensors and defaults t
 METHODS = ("lstsq", "quadratic", "tls")
 """Estimation methods: direct least squares, the paper's squared-row estimator, and total
 least squares (errors in variables, :mod:`magalign.estimators.tls`)."""
+
+DEFAULT_METHOD = "tls"
+"""The method every alignment fit uses unless told: errors in variables, with the noise ratio
+measured from the data where it can be (:mod:`magalign.estimators.tls`). It reaches the
+Cramér-Rao bound where least squares is biased (noisy sensors, many samples), and equals least
+squares where the sensor is exact; for the rotation model it is Wahba's solution either way."""
+
+NOISE_MODELS = ("measured", "equal (not measurable)", "declared", "sensor exact", "reference exact")
+"""What an alignment fit assumed of the two sensors' noise (``Alignment.noise_model``): the
+ratio measured from the sensors' own differences, equal because nothing could be measured, a
+ratio given by the user, or one side exact (given, or least squares' own assumption)."""
 
 ROBUST_LOSSES = ("huber", "tukey")
 """Robust losses of the reweighted fits (:mod:`magalign.estimators.robust`)."""

@@ -86,6 +86,8 @@ References
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
@@ -94,10 +96,11 @@ from magalign._validation import as_noise_ratio
 from magalign.errors import FitError
 from magalign.reductions.linear import LinearMoments
 
-__all__ = ["DEFAULT_NOISE_RATIO", "solve_total_least_squares"]
+__all__ = ["DEFAULT_NOISE_RATIO", "solve_reverse_regression", "solve_total_least_squares"]
 
 DEFAULT_NOISE_RATIO = 1.0
-"""Sensor noise over reference noise assumed by ``method="tls"``: two sensors of one type."""
+"""Sensor noise over reference noise assumed by ``method="tls"`` where it is neither declared
+nor measurable (:mod:`magalign.reductions.noise`): two sensors of one type."""
 
 # The block W_e of the three smallest generalised eigenvectors must be invertible for H to
 # exist. It is close to orthogonal while the noise is small against the field; a condition
@@ -139,8 +142,9 @@ def solve_total_least_squares(
         constant regressor.
     noise_ratio : float, optional
         ``κ = σ_s / σ_r``, the sensor's noise standard deviation over the reference's
-        (dimensionless, >= 0, finite). Default 1: sensors of one type. 0 is ordinary least
-        squares (an exact sensor).
+        (dimensionless, >= 0). Default 1: sensors of one type. 0 is ordinary least squares
+        (an exact sensor); ``inf`` the reverse regression (an exact reference,
+        :func:`solve_reverse_regression`).
 
     Returns
     -------
@@ -156,6 +160,8 @@ def solve_total_least_squares(
     kappa = as_noise_ratio(noise_ratio)
     if kappa == 0.0:
         return linear.solution()  # Q is singular; the criterion is least squares
+    if kappa == math.inf:
+        return solve_reverse_regression(linear)
     gram, cross, residual = _centred(linear)
     anchor = linear.anchor[:, :3]
     k2 = kappa * kappa
@@ -173,6 +179,59 @@ def solve_total_least_squares(
             "check the noise level, or use method='lstsq'."
         )
     delta = -np.linalg.solve(residual_block.T, sensor_block.T)
+    return _with_offset(linear, delta)
+
+
+def solve_reverse_regression(linear: LinearMoments) -> NDArray[np.float64]:
+    r"""Maximum-likelihood coefficients of ``reference ≈ C @ x`` with an exact reference.
+
+    With :math:`\sigma_r = 0` the sensor is the noisy side: :math:`s = H^{-1}(r - o) + n_s`,
+    whose maximum-likelihood estimate is the least squares of the sensor on the reference,
+    :math:`s \approx A r + b`, and then :math:`H = A^{-1}`, :math:`o = -A^{-1} b` (the
+    likelihood does not depend on how it is parametrised). In the statistic's coordinates
+    (:math:`r = C_0 s + e`, moments :math:`G, P, E` about the means for the affine model),
+    :math:`H = (\sum r r^T)(\sum s r^T)^{-1}` becomes, with :math:`\Delta = H - C_0`,
+
+    .. math::
+
+        \Delta = (P^T C_0^T + E)(G C_0^T + P)^{-1},
+
+    whose every term but :math:`G C_0^T` is small: no digit is lost at any signal-to-noise
+    ratio. It is the limit of :func:`solve_total_least_squares` as the noise ratio grows.
+
+    Parameters
+    ----------
+    linear : LinearMoments
+        As for :func:`solve_total_least_squares`.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``C``, shape ``(3, k)``, as for :func:`solve_total_least_squares`.
+
+    Raises
+    ------
+    FitError
+        If ``Σ s rᵀ`` is singular (the readings do not determine the map).
+    """
+    gram, cross, residual = _centred(linear)
+    anchor = linear.anchor[:, :3]
+    mixed = gram @ anchor.T + cross  # Σ s rᵀ (about the means)
+    condition = np.linalg.cond(mixed)
+    if not condition < _MAXIMUM_BLOCK_CONDITION:
+        raise FitError(
+            "The reverse regression (an exact reference) has no well-determined solution "
+            f"(the sensor-reference cross moments have condition {condition:.3g}); check the "
+            "excitation, or declare the noise differently."
+        )
+    delta = np.asarray(
+        np.linalg.solve(mixed.T, (cross.T @ anchor.T + residual).T).T, dtype=np.float64
+    )
+    return _with_offset(linear, delta)
+
+
+def _with_offset(linear: LinearMoments, delta: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``C = C_0 + Δ``, and for the affine model the likelihood's offset at that ``H``."""
     coefficients = linear.anchor.copy()
     coefficients[:, :3] += delta
     if linear.intercept:
