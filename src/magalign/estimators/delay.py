@@ -27,19 +27,44 @@ linearised problem in the alignment's parameters :math:`p` and :math:`\tau` join
 with :math:`J_{p,i} = -[u_i]_\times` (:math:`u_i = H Y(i - \tau)`) for a small turn of a
 rotation and :math:`J_{p,i} = I_3 \otimes x_i^T` (:math:`x = Y` or :math:`[Y, 1]`) for the
 linear and affine models; the delay thus enters linearly to first order, through the sensor's
-time derivative taken from the same spline. It starts from the best whole-sample lag within
-``max_delay_samples`` and converges in three to five steps, as the model is nearly linear in
-:math:`\tau` while the delay is short beside the time the array takes to turn.
+time derivative taken from the same spline.
 
-Passes. Every step reads the recording through windows of rows with their neighbours
+Search. Gauss-Newton alone converges fast only while the residual is small: its curvature
+:math:`\sum \lVert g_i \rVert^2` leaves out :math:`-\sum e_i^T H Y''(i - \tau)`, which a large
+residual correlated with the signal's second derivative (a lab field that is not uniform, an
+upsampled stream) makes comparable, and its steps then cover a few percent of the way each. So
+:func:`fit_delay` is global first: the best whole-sample lag within ``max_delay_samples``, then
+the profile :math:`P(\tau) = \min_H S(\tau, H)` on a grid of 0.05 samples 1.5 samples either
+side of it, every grid point's alignment moments gathered in one pass (for the rotation,
+:math:`P = \sum \lVert r \rVert^2 + \sum \lVert Y \rVert^2 - 2\,(\sigma_1 + \sigma_2 \pm
+\sigma_3)` of :math:`\sum r Y^T`, Wahba's problem [7]_; for the linear models the residual of the
+normal equations). The vertex of a parabola through the least grid point and its neighbours
+starts Newton steps on the profile, with the exact curvature in :math:`\tau` (below) and
+bisection inside the grid's bracket, which converge whatever the residual.
+
+Upsampled streams. A sensor read more often than it samples repeats its samples, or inserts
+interpolated ones: :func:`fit_delay` counts the rows equal to their predecessor and those at the
+midpoint of their neighbours (a held midpoint's neighbour being the next distinct row), and
+reports the apparent native rate, the stream's rate times the fraction of rows that are new.
+Where under 90% are new, the noise on the stream's samples is not white, so neither the
+correction :math:`v(\varphi)` below nor the sandwich holds: the profile is averaged over one
+sampling interval (20 consecutive grid points), which removes every part of it periodic in
+:math:`\tau` (the resampled noise's and the interpolation pattern's) and leaves the smooth bowl,
+whose vertex is the delay; its error is the jackknife below, and a warning says so.
+
+Passes. Every pass reads the recording through windows of rows with their neighbours
 (:func:`magalign.reductions.sources.windows`), so that any source streams: one pass counts the
-rows and sums the sensor's fourth differences, one fits every whole-sample lag at once, and
-each Gauss-Newton step makes two, the alignment at the current delay, then the sums of
-:class:`magalign.reductions.delay.DelaySums` at it. The spline through each window's samples
-agrees with the one through every sample to far below rounding (:mod:`magalign.resample`).
+rows, sums the sensor's fourth differences and its repeated and interpolated rows, one fits
+every whole-sample lag at once, one gathers the fine grid's moments per segment
+(:class:`magalign.reductions.delay.ProfileSums`), and each Newton step makes two, the alignment
+at the current delay, then the sums of :class:`magalign.reductions.delay.DelaySums` at it. The
+spline through each window's samples agrees with the one through every sample to far below
+rounding (:mod:`magalign.resample`).
 
-Uncertainty. With :math:`A = \sum J_i^T J_i` and the residuals' long-run covariance
-:math:`\Omega`, the covariance of :math:`(p, \tau)` is the sandwich
+Uncertainty. With :math:`A = \sum J_i^T J_i` (its delay entry the exact curvature
+:math:`\sum \lVert g_i \rVert^2 - \sum e_i^T H Y''_i - \tfrac12 n\, v''(\varphi)\, T_s`, whose
+noise parts cancel in expectation, :math:`v` and :math:`T_s` as below) and the residuals'
+long-run covariance :math:`\Omega`, the covariance of :math:`(p, \tau)` is the sandwich
 :math:`A^{-1} \left(\sum J_i^T \Omega J_i\right) A^{-1}`. :math:`\Omega` is not the residuals'
 covariance :math:`\Sigma`: resampling at a fraction of a sample mixes neighbouring noise
 samples, and the resampled noise is correlated over a few samples (the spline's weights decay
@@ -70,6 +95,24 @@ the Monte Carlo's few percent while the noise makes up a tenth of the energy of 
 (30 nT against 260 nT per sample), understated by about 10% at a quarter (50 nT), when
 :func:`fit_delay` warns, and by a third at a half (100 nT).
 
+Segments. On real recordings the residual is correlated over far longer than the few lags
+above (a field that is not uniform along the path), and the delay estimated on separate
+stretches of one recording moves by more than the sandwich allows. The kept rows are split into
+:math:`K` contiguous segments (8 to 16, of at least 200 rows); the profile is a sum over rows,
+so the profile without segment :math:`k` comes from the same pass, and its vertex
+:math:`\hat\tau_{(k)}` gives the delete-one-segment jackknife variance [8]_
+
+.. math::
+
+    \hat\sigma^2_J = \frac{K - 1}{K} \sum_k \left(\hat\tau_{(k)} - \bar\tau\right)^2,
+
+which holds for residuals correlated over less than a segment. Where the sandwich holds,
+:math:`\hat\sigma^2_J \approx \sigma^2 \chi^2_{K-1}/(K - 1)`; the jackknife is reported
+(``stderr_kind``) when it exceeds the sandwich's variance by more than the upper 1% point of
+that distribution, or when the stream is upsampled, else the sandwich; the joint covariance's
+delay row and column are scaled to it. White noise thus keeps the sandwich on 99% of
+recordings, and the error over repeated recordings stays calibrated.
+
 A delay is told from a misalignment only through the *changes* of the turning axis in the
 sensor frame: for a turn about a fixed axis at a steady rate,
 :math:`s(t + d) = \exp(-d [\omega]_\times) s(t)` is a constant rotation, which the alignment
@@ -83,6 +126,9 @@ References
    autocorrelation consistent covariance matrix", Econometrica 55(3), 1987.
 .. [6] P. Hall, J. W. Kay, D. M. Titterington, "Asymptotically optimal difference-based
    estimation of variance in nonparametric regression", Biometrika 77(3), 1990.
+.. [7] G. Wahba, "A least squares estimate of satellite attitude", SIAM Review 7(3), 1965.
+.. [8] H. R. Künsch, "The jackknife and the bootstrap for general stationary observations",
+   Annals of Statistics 17(3), 1989.
 """
 
 from __future__ import annotations
@@ -213,8 +259,11 @@ def fit_delay(
 
     Minimises :math:`\sum_i \lVert r_i - H\, Y(i - \tau) \rVert^2` over the delay :math:`\tau`
     and the alignment :math:`H` (of ``model``), with :math:`Y` the spline of :func:`resample`
-    through the sensor's rows: a whole-sample search, then Gauss-Newton steps on :math:`\tau`
-    with the alignment refitted at each (module notes).
+    through the sensor's rows: a whole-sample search, the profile on a grid of 0.05 samples,
+    then Newton steps on :math:`\tau` with the alignment refitted at each (module notes). It
+    reports repeated or interpolated rows of the sensor's stream and its apparent native rate,
+    and a standard error that reflects the spread between segments of the recording where
+    that exceeds the white-noise one.
 
     Parameters
     ----------
@@ -256,9 +305,10 @@ def fit_delay(
     Warns
     -----
     CalibrationWarning
-        If the estimate reaches ``±max_delay_samples``, the steps do not converge, or the noise
-        is too large beside the change of the field per sample for the standard error to hold;
-        and for the alignment's own warnings.
+        If the estimate reaches ``±max_delay_samples``, the steps do not converge, the noise
+        is too large beside the change of the field per sample for the standard error to hold,
+        or the sensor's stream is upsampled (repeated or interpolated rows); and for the
+        alignment's own warnings.
 
     Examples
     --------
@@ -873,11 +923,7 @@ def _delay_system(
     size = a_pp.shape[0] + 1
     information = np.empty((size, size))
     information[:-1, :-1], information[:-1, -1], information[-1, :-1] = a_pp, a_pt, a_pt
-    # The exact curvature of S(τ) - n v(φ) T_s in τ: ½ d²/dτ² = Σ |g|² - Σ eᵀ H Y'' - ½ n v'' T_s.
-    # Gauss-Newton keeps only the first term, which is right for small residuals; a large
-    # residual correlated with Y'' (an upsampled stream, a field that is not uniform) makes the
-    # second comparable, and Gauss-Newton steps then crawl. The noise's expected parts cancel.
-    information[-1, -1] = np.trace(slopes)
+    information[-1, -1] = np.trace(slopes)  # Gauss-Newton's, the signal's share
     meat = np.empty((size, size))
     meat[:-1, :-1], meat[:-1, -1], meat[-1, :-1] = m_pp, m_pt, m_pt
     meat[-1, -1] = np.trace(omega @ slopes)
