@@ -392,7 +392,9 @@ def fit_delay_source(
         # Warnings of the intermediate fits would repeat the final fit's; it emits them.
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", CalibrationWarning)
-            return fit_alignment_source(recording.at_delay(delay), model=model, chunk_rows=block)
+            return fit_alignment_source(
+                recording.at_delay(delay), model=model, method="lstsq", chunk_rows=block
+            )
 
     # 1. The whole-sample lag with the smallest residual (no interpolation needed there).
     whole = int(np.floor(limit))
@@ -462,6 +464,7 @@ def fit_delay_source(
     alignment = fit_alignment_source(
         recording.at_delay(delay),
         model=model,
+        method="lstsq",  # the profile is least squares' (module notes)
         unit=unit,
         reference_name=reference_name,
         sensor_name=sensor_name,
@@ -735,7 +738,7 @@ class _Recording:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", CalibrationWarning)
             for moments in joint.parts:
-                fit = solve_alignment(moments, model=model)
+                fit = solve_alignment(moments, model=model, method="lstsq")
                 residuals.append(float(np.sum(fit.residual_rms**2)))
         return residuals
 
