@@ -187,7 +187,9 @@ def test_rotation_model_never_returns_a_reflection():
     # reflection. The best rotation (max trace(R^T diag(9, 4, -1))) keeps the two strongly
     # excited axes and gives up z: R = I.
     reference, sensor = flipped_z(noise=1.0)
-    fit = ma.fit_alignment(reference, sensor, model="rotation")
+    # No rotation maps an axis onto its opposite: the model does not fit, and says so.
+    with pytest.warns(ma.MisfitWarning, match="rotation model does not fit"):
+        fit = ma.fit_alignment(reference, sensor, model="rotation")
     assert np.linalg.det(fit.matrix) == pytest.approx(1.0, abs=MATRIX_ATOL)
     np.testing.assert_allclose(fit.matrix.T @ fit.matrix, np.eye(3), rtol=0, atol=MATRIX_ATOL)
     np.testing.assert_allclose(fit.matrix, np.eye(3), rtol=0, atol=NOISY_TURN_ATOL)
@@ -210,7 +212,10 @@ def random_flipped_z(rng: int) -> tuple[np.ndarray, np.ndarray]:
 def test_rotation_model_of_exact_flipped_axis_data_returns_a_usable_fit():
     reference, sensor = random_flipped_z(rng=9)
     # Exact data whose best orthogonal map is a reflection: no noise model fits the residuals.
-    with pytest.warns(ma.CalibrationWarning, match="residual covariance is singular"):
+    with (
+        pytest.warns(ma.MisfitWarning, match="rotation model does not fit"),
+        pytest.warns(ma.CalibrationWarning, match="residual covariance is singular"),
+    ):
         fit = ma.fit_alignment(reference, sensor, model="rotation")
     assert np.linalg.det(fit.matrix) == pytest.approx(1.0, abs=MATRIX_ATOL)
     expected, _ = Rotation.align_vectors(reference, sensor)
@@ -223,7 +228,10 @@ def test_rotation_model_of_exact_flipped_axis_data_returns_a_usable_fit():
 def test_rotation_model_minimises_the_loss_among_rotations():
     sensor = anisotropic_readings(200, rng=10)
     reference = sensor @ (np.diag([1.0, -1.0, 1.0]) @ ma.euler_to_matrix(0.3, 0.2, 0.1)).T
-    with pytest.warns(ma.CalibrationWarning, match="residual covariance is singular"):
+    with (
+        pytest.warns(ma.MisfitWarning, match="rotation model does not fit"),
+        pytest.warns(ma.CalibrationWarning, match="residual covariance is singular"),
+    ):
         fit = ma.fit_alignment(reference, sensor, model="rotation")
 
     def loss(matrix: np.ndarray) -> float:

@@ -24,7 +24,7 @@ from magalign.calibration import (
     load,
     save,
 )
-from magalign.errors import CalibrationWarning, DegenerateDataError, FitError
+from magalign.errors import CalibrationWarning, DegenerateDataError, FitError, MisfitWarning
 from magalign.estimators import (
     crlb,
     fit_alignment,
@@ -59,6 +59,7 @@ __all__ = [
     "DelayFit",
     "FitError",
     "Intrinsic",
+    "MisfitWarning",
     "Recording",
     "RobustFit",
     "Simulation",

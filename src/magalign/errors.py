@@ -20,6 +20,7 @@ __all__ = [
     "CalibrationWarning",
     "DegenerateDataError",
     "FitError",
+    "MisfitWarning",
     "command_line_vocabulary",
     "option",
 ]
@@ -41,6 +42,15 @@ class FitError(RuntimeError):
 
 class CalibrationWarning(UserWarning):
     """The fit is usable but poor: weak excitation, a large residual, an undefined quantity."""
+
+
+class MisfitWarning(CalibrationWarning):
+    """The model does not describe the data: its residual is a large part of the field.
+
+    The estimate is then the best the model can do, not a calibration, and its standard errors
+    (which assume the model holds) understate how wrong it is. The message says how large the
+    residual is, what usually causes it and what to try (:mod:`magalign.estimators.misfit`).
+    """
 
 
 # The command line's flag for each keyword argument that messages name; None: Python's names.

@@ -8,6 +8,7 @@ excitation condition, warnings.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -22,7 +23,7 @@ from magalign.calibration.document import (
     ParameterEstimate,
     register,
 )
-from magalign.models import METHODS, PARAMETER_NAMES, ROBUST_LOSSES
+from magalign.models import METHODS, NOISE_MODELS, PARAMETER_NAMES, ROBUST_LOSSES
 from magalign.rotation import matrix_to_euler
 from magalign.units import normalise_unit, scale_between
 
@@ -87,6 +88,32 @@ class Alignment(ParameterEstimate, CalibrationDocument):
         squares; the covariance is then that of the fit at the final weights.
     n_outliers : int or None
         Samples a robust fit set aside as outliers; None for a plain fit.
+    noise_ratio : float or None
+        The ratio ``σ_s / σ_r`` of the sensor's noise to the reference's that the fit assumed,
+        dimensionless: 0 for least squares (the sensor exact), ``inf`` for an exact reference.
+        None for the paper's method, and in files written before it was recorded.
+    noise_model : str or None
+        Where :attr:`noise_ratio` came from (:data:`magalign.models.NOISE_MODELS`):
+        ``"measured"`` from the sensors' own sample-to-sample differences, ``"equal (not
+        measurable)"``, ``"declared"`` by the user, ``"sensor exact"`` (declared, or least
+        squares' own assumption) or ``"reference exact"``. None where :attr:`noise_ratio` is.
+    covariance_kind : str
+        Which noise model :attr:`covariance` rests on: ``"independent"`` (residuals independent
+        from sample to sample), ``"independent (rows not in time order)"``,
+        ``"independent (too few rows for batches)"``, or ``"jackknife over B batches"`` where
+        the residuals were found correlated in time (:mod:`magalign.estimators.long_run`).
+    effective_samples : float or None
+        Independent samples the covariance is worth: :attr:`n_samples` for independent
+        residuals, fewer where they are correlated; None in files written before it was
+        recorded.
+    field_rms : float or None
+        RMS magnitude of the reference field, in :attr:`unit`: what the residual is judged
+        against (:mod:`magalign.estimators.misfit`). None in files written before it was
+        recorded.
+    reference_noise, sensor_noise : float or None
+        Each sensor's own white noise per axis (standard deviation), in :attr:`unit`, from its
+        sample-to-sample differences (:mod:`magalign.reductions.noise`); None where the rows
+        were not in time order or the differences did not measure it.
     """
 
     TYPE: ClassVar[str] = "alignment"
@@ -108,6 +135,13 @@ class Alignment(ParameterEstimate, CalibrationDocument):
     excitation_ratio: float | None = None
     loss: str | None = None
     n_outliers: int | None = None
+    noise_ratio: float | None = None
+    noise_model: str | None = None
+    covariance_kind: str = "independent"
+    effective_samples: float | None = None
+    field_rms: float | None = None
+    reference_noise: float | None = None
+    sensor_noise: float | None = None
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
@@ -198,6 +232,18 @@ class Alignment(ParameterEstimate, CalibrationDocument):
             "n_outliers": self.n_outliers,
             "parameter_names": list(self.parameter_names),
             "covariance": None if self.covariance is None else self.covariance.tolist(),
+            "covariance_kind": self.covariance_kind,
+            "effective_samples": self.effective_samples,
+            "field_rms": self.field_rms,
+            "reference_noise": self.reference_noise,
+            "sensor_noise": self.sensor_noise,
+            # JSON has no infinity: an exact reference's ratio is written as the string "inf".
+            "noise_ratio": (
+                "inf"
+                if self.noise_ratio is not None and math.isinf(self.noise_ratio)
+                else self.noise_ratio
+            ),
+            "noise_model": self.noise_model,
             "warnings": list(self.warnings),
         }
 
@@ -224,4 +270,29 @@ class Alignment(ParameterEstimate, CalibrationDocument):
             excitation_ratio=fields.optional_number("excitation_ratio"),
             loss=loss,
             n_outliers=n_outliers,
+            noise_ratio=_noise_ratio(fields),
+            noise_model=(
+                None
+                if fields.document.get("noise_model") is None
+                else fields.choice("noise_model", NOISE_MODELS)
+            ),
+            covariance_kind=(
+                "independent"  # files written before it was recorded
+                if fields.document.get("covariance_kind") is None
+                else fields.typed("covariance_kind", str)
+            ),
+            effective_samples=fields.optional_number("effective_samples"),
+            field_rms=fields.optional_number("field_rms"),
+            reference_noise=fields.optional_number("reference_noise"),
+            sensor_noise=fields.optional_number("sensor_noise"),
         )
+
+
+def _noise_ratio(fields: Fields) -> float | None:
+    """The optional ``noise_ratio``: a number >= 0, or ``"inf"`` (None in older files)."""
+    if fields.document.get("noise_ratio") == "inf":
+        return math.inf
+    ratio = fields.optional_number("noise_ratio")
+    if ratio is not None and not ratio >= 0.0:
+        raise ValueError(f"Calibration field 'noise_ratio' must be >= 0 or \"inf\", got {ratio!r}.")
+    return ratio

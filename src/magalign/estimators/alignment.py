@@ -9,20 +9,28 @@ Three models of the map (the paper's Eq. 2 and its premise):
 
 And three methods:
 
-- ``"lstsq"`` (default), direct least squares of the model,
+- ``"tls"`` (default), errors in variables (:mod:`magalign.estimators.tls`): the
+  maximum-likelihood estimate when both sensors are noisy, by total least squares of the same
+  moments, with the ratio :math:`\kappa = \sigma_s / \sigma_r` of their noise levels
+  measured from the sensors' own sample-to-sample differences where the rows are in time
+  order (:mod:`magalign.reductions.noise`), taken as 1 where nothing can be measured, or
+  declared (``noise_ratio``: 0 for an exact sensor, which is least squares; ``inf`` for an
+  exact reference, the reverse regression). Least squares takes the sensor's readings as exact
+  and shrinks :math:`H` by about :math:`3\sigma_s^2 / F^2` (3e-4 at a noise of 1% of the field
+  :math:`F`), a bias that does not shrink with :math:`N` (2.4 times the Cramér-Rao bound in
+  RMS at :math:`N = 10^5`); this does not. For the rotation model Wahba's solution is already
+  the maximum likelihood with isotropic noise on both sensors, for any ratio, and ``"tls"``
+  returns it;
+- ``"lstsq"``, direct least squares of the model,
   :math:`\min \sum_i w_i \lVert r_i - H s_i - o \rVert^2`, linear in the parameters; for the
   rotation model it is Wahba's problem [1]_, solved by the SVD of
   :math:`B = \sum w_i r_i s_i^T = U S V^T` as :math:`R = U \operatorname{diag}(1, 1,
   \det U V^T) V^T`, never a reflection [2]_;
 - ``"quadratic"``, the paper's estimator (Eq. 5-8, :mod:`magalign.estimators.paper`), linear
-  model only;
-- ``"tls"``, errors in variables (:mod:`magalign.estimators.tls`): the maximum-likelihood
-  estimate when both sensors are noisy, with the ratio of their noise levels known (equal by
-  default), by total least squares of the same moments. Least squares takes the sensor's
-  readings as exact and shrinks :math:`H` by about :math:`3\sigma_s^2 / F^2` (3e-4 at a noise
-  of 1% of the field :math:`F`); this does not. For the rotation model Wahba's solution is
-  already the maximum likelihood with isotropic noise on both sensors, and ``"tls"`` returns
-  it.
+  model only.
+
+The result records the noise model the fit assumed (``Alignment.noise_ratio`` and
+``noise_model``).
 
 Every fit is a reduction (:mod:`magalign.reductions`): one pass over a source of chunks into
 fixed-size moments (:class:`~magalign.reductions.alignment.AlignmentMoments`), then a small
@@ -55,6 +63,7 @@ References
 from __future__ import annotations
 
 import functools
+import math
 import warnings
 from collections.abc import Callable
 from typing import Any
@@ -76,8 +85,17 @@ from magalign._validation import (
 )
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.robust import RobustFit
-from magalign.errors import CalibrationWarning, DegenerateDataError, option
-from magalign.estimators.excitation import assess
+from magalign.errors import CalibrationWarning, DegenerateDataError, MisfitWarning, option
+from magalign.estimators.excitation import assess, require_motion
+from magalign.estimators.long_run import (
+    INDEPENDENT,
+    UNORDERED,
+    LongRun,
+    batches_of,
+    choose,
+    jackknife_covariance,
+)
+from magalign.estimators.misfit import misfit_message, noise_multiple
 from magalign.estimators.paper import covariance as paper_covariance
 from magalign.estimators.paper import solve_squared_rows
 from magalign.estimators.robust import reweight
@@ -85,6 +103,7 @@ from magalign.estimators.tls import DEFAULT_NOISE_RATIO, solve_total_least_squar
 from magalign.models import (
     ALIGNMENT_MODELS,
     DEFAULT_ALIGNMENT_MODEL,
+    DEFAULT_METHOD,
     METHODS,
     PARAMETER_NAMES,
     ROBUST_LOSSES,
@@ -92,6 +111,7 @@ from magalign.models import (
 )
 from magalign.reductions.alignment import AlignmentMoments
 from magalign.reductions.engine import reduce
+from magalign.reductions.linear import LinearMoments
 from magalign.reductions.sources import DEFAULT_CHUNK_ROWS, ArraySource, Chunk, ChunkSource
 from magalign.rotation import matrix_to_euler, turn_information, turn_to_euler
 
@@ -126,8 +146,8 @@ SINGULAR_NOISE_RATIO = 1e-12
 
 def _check_options(
     model: str, method: str, noise_ratio: float | None, loss: str | None = None
-) -> float:
-    """Refuse an unknown or impossible combination; the noise ratio ``method="tls"`` assumes."""
+) -> float | None:
+    """Refuse an unknown or impossible combination; the declared noise ratio (None: measured)."""
     as_choice(model, "model", ALIGNMENT_MODELS)
     as_choice(method, "method", METHODS)
     if method == "quadratic" and model != "linear":
@@ -137,18 +157,40 @@ def _check_options(
         )
     if loss is not None:
         as_choice(loss, "loss", ROBUST_LOSSES)
-        if method != "lstsq" or noise_ratio is not None:
+        if method == "quadratic":
             raise ValueError(
-                f"{option('loss')} reweights direct least squares; use method='lstsq'."
+                f"{option('loss')} reweights least squares or errors in variables, not the "
+                f"paper's method; use {option('method', repr('tls'), flag_value='tls')}."
             )
     if noise_ratio is None:
-        return DEFAULT_NOISE_RATIO
+        return None
     if method != "tls":
         raise ValueError(
-            f"`noise_ratio` is the errors-in-variables assumption of method='tls'; "
-            f"method={method!r} takes the sensor's readings as exact and has none."
+            f"{option('noise_ratio')} is the errors-in-variables assumption of "
+            f"{option('method', repr('tls'), flag_value='tls')}; "
+            f"{option('method', repr(method), flag_value=method)} takes the sensor's readings as "
+            "exact and has none."
         )
     return as_noise_ratio(noise_ratio)
+
+
+def _noise_model(
+    method: str, declared: float | None, moments: AlignmentMoments, time_ordered: bool
+) -> tuple[float | None, str | None]:
+    """The noise ratio a fit assumes, and where it comes from (``NOISE_MODELS``)."""
+    if method == "lstsq":
+        return 0.0, "sensor exact"
+    if method != "tls":
+        return None, None
+    if declared is not None:
+        if declared == 0.0:
+            return declared, "sensor exact"
+        return declared, "reference exact" if math.isinf(declared) else "declared"
+    noise = moments.noise
+    measured = None if noise is None or not time_ordered else noise.noise_ratio
+    if measured is None:
+        return DEFAULT_NOISE_RATIO, "equal (not measurable)"
+    return measured, "measured"
 
 
 def alignment_moments(model: str, method: str) -> Callable[..., AlignmentMoments]:
@@ -175,7 +217,7 @@ def fit_alignment(
     sensor: ArrayLike,
     *,
     model: str = DEFAULT_ALIGNMENT_MODEL,
-    method: str = "lstsq",
+    method: str = DEFAULT_METHOD,
     weights: ArrayLike | None = None,
     noise_ratio: float | None = None,
     loss: str | None = None,
@@ -198,23 +240,26 @@ def fit_alignment(
         ``reference``.
     model : {"linear", "affine", "rotation"}, optional
         ``H`` a general matrix (9 parameters), plus an offset (12), or a rotation (3).
-    method : {"lstsq", "quadratic", "tls"}, optional
-        Direct least squares (default), the paper's squared-row estimator (Eq. 5-8, linear
-        model only), or errors in variables (both sensors noisy:
-        :mod:`magalign.estimators.tls`), unbiased where the noise is not small against the
-        field (MEMS sensors).
+    method : {"tls", "lstsq", "quadratic"}, optional
+        Errors in variables (default: both sensors noisy, :mod:`magalign.estimators.tls`),
+        unbiased where least squares is not (noise not small against the field, many
+        samples); direct least squares (the sensor taken as exact); or the paper's
+        squared-row estimator (Eq. 5-8, linear model only).
     weights : array_like, optional
         Non-negative weight of each sample, shape ``(N,)``: relative inverse noise variances
         (of both sensors for ``method="tls"``).
     noise_ratio : float, optional
         ``method="tls"`` only: the sensor's noise standard deviation over the reference's,
-        dimensionless, >= 0. Default 1 (two sensors of one type); 0 gives least squares. The
-        rotation's estimate does not depend on it.
+        dimensionless, >= 0. Default: measured from the sensors' own differences of
+        consecutive rows where the rows are in time order and the noise is white
+        (:mod:`magalign.reductions.noise`), else 1 (two sensors of one type). 0 declares the
+        sensor exact (least squares), ``math.inf`` the reference (the reverse regression).
+        The rotation's estimate does not depend on it. The result says which was assumed.
     loss : {"huber", "tukey"}, optional
         Fit with a robust loss by reweighted passes (:mod:`magalign.estimators.robust`), so
         that spikes and interference do not move the estimate; the result records the loss
         and how many samples it set aside, and :func:`fit_alignment_robust` also returns the
-        weights and which samples. Default: plain least squares.
+        weights and which samples. Default: a plain fit.
     unit : str, optional
         Unit of both sensors' readings (:mod:`magalign.units`), recorded in the result: the
         offset and the residuals are in it. Default nT.
@@ -347,7 +392,7 @@ def reduce_alignment(
     source: ChunkSource,
     *,
     model: str = DEFAULT_ALIGNMENT_MODEL,
-    method: str = "lstsq",
+    method: str = DEFAULT_METHOD,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
 ) -> AlignmentMoments:
     """The moments of an alignment fit from one pass over a source, checked.
@@ -387,7 +432,7 @@ def fit_alignment_source(
     source: ChunkSource,
     *,
     model: str = DEFAULT_ALIGNMENT_MODEL,
-    method: str = "lstsq",
+    method: str = DEFAULT_METHOD,
     noise_ratio: float | None = None,
     loss: str | None = None,
     unit: str = "nT",
@@ -462,7 +507,7 @@ def fit_alignment_robust(
     sensor: ArrayLike,
     *,
     model: str = DEFAULT_ALIGNMENT_MODEL,
-    method: str = "lstsq",
+    method: str = DEFAULT_METHOD,
     weights: ArrayLike | None = None,
     noise_ratio: float | None = None,
     loss: str = "huber",
@@ -480,7 +525,7 @@ def fit_alignment_robust(
     reference, sensor : array_like
         Readings ``(N, 3)`` in ``unit``, row for row.
     model, method, noise_ratio, unit, reference_name, sensor_name, chunk_rows
-        As for :func:`fit_alignment` (direct least squares only: the losses reweight it).
+        As for :func:`fit_alignment` (not the paper's method): the losses reweight it.
     weights : array_like, optional
         Prior weights ``(N,)``, multiplied by the robust ones.
     loss : {"huber", "tukey"}, optional
@@ -515,7 +560,7 @@ def fit_alignment_robust_source(
     source: ChunkSource,
     *,
     model: str = DEFAULT_ALIGNMENT_MODEL,
-    method: str = "lstsq",
+    method: str = DEFAULT_METHOD,
     noise_ratio: float | None = None,
     loss: str = "huber",
     unit: str = "nT",
@@ -577,11 +622,12 @@ def solve_alignment(
     moments: AlignmentMoments,
     *,
     model: str = DEFAULT_ALIGNMENT_MODEL,
-    method: str = "lstsq",
+    method: str = DEFAULT_METHOD,
     unit: str = "nT",
     reference_name: str | None = None,
     sensor_name: str | None = None,
     noise_ratio: float | None = None,
+    time_ordered: bool = True,
 ) -> Alignment:
     """Solve the alignment from reduced moments (the last step of :func:`fit_alignment`).
 
@@ -596,13 +642,19 @@ def solve_alignment(
     reference_name, sensor_name : str, optional
         Names of the sensors, recorded in the result.
     noise_ratio : float, optional
-        As for :func:`fit_alignment` (``method="tls"`` only).
+        As for :func:`fit_alignment` (``method="tls"`` only); None measures it from
+        ``moments.noise`` where measurable and the rows are in time order, else takes 1.
+    time_ordered : bool, optional
+        Whether the rows were reduced in time order (default): the covariance then holds for
+        residuals correlated in time (:mod:`magalign.estimators.long_run`). False reports the
+        covariance of independent residuals.
 
     Returns
     -------
     Alignment
     """
-    ratio = _check_options(model, method, noise_ratio)
+    declared = _check_options(model, method, noise_ratio)
+    ratio, noise_model = _noise_model(method, declared, moments, time_ordered)
     unit = as_unit(unit)
     linear = moments.linear
     if linear.intercept != (model == "affine") or (moments.quadratic is None) != (
@@ -628,24 +680,49 @@ def solve_alignment(
         matrix = solve_squared_rows(moments.quadratic, linear.cross[:, :3])
         residual = linear.residual_at(matrix)
         covariance = paper_covariance(moments.quadratic, matrix, residual / dof)
+        long_run = _regression_long_run(linear, matrix, residual / dof, time_ordered)
+        if covariance is not None and long_run.correlated:
+            # The paper's scores are not the regression's; their long-run factor is taken as
+            # the regression's at the same estimate (first order in the misfit).
+            covariance = covariance * float(long_run.factor or 1.0)
     elif model == "rotation":
         # Wahba's solution is also the maximum likelihood of method="tls" (estimators.tls).
         matrix = _wahba(linear.cross)
         residual = linear.residual_at(matrix)
-        covariance = _rotation_covariance(matrix, linear.gram, residual / dof, notes)
+        covariance, long_run = _rotation_covariance(
+            matrix, linear, residual / dof, notes, time_ordered
+        )
     else:
         if method == "tls":
-            coefficients = solve_total_least_squares(linear, noise_ratio=ratio)
+            coefficients = solve_total_least_squares(
+                linear, noise_ratio=DEFAULT_NOISE_RATIO if ratio is None else ratio
+            )
         else:
             coefficients = linear.solution()
         matrix = coefficients[:, :3].copy()
         if model == "affine":
             offset = coefficients[:, 3].copy()
         residual = linear.residual_at(coefficients)
-        covariance = _regression_covariance(linear.gram, residual / dof, model)
+        long_run = _regression_long_run(linear, coefficients, residual / dof, time_ordered)
+        covariance = _regression_covariance(linear, residual / dof, model, long_run)
+    residual_rms = np.sqrt(np.clip(np.diag(residual), 0.0, None) / linear.weight)
+    reference_noise, sensor_noise = _own_noise(moments, time_ordered)
+    if sensor_noise is not None:
+        # Only the sensor's own noise (its differences) can say that it did not move: the
+        # residual would also hold any misfit of the model.
+        require_motion(linear.gram[:3, :3] / linear.weight, mean, model, sensor_noise, unit=unit)
+    field_rms = float(
+        np.sqrt(
+            max(np.trace(linear.residual_at(np.zeros_like(linear.anchor))), 0.0) / linear.weight
+        )
+    )
+    multiple = noise_multiple(residual_rms, reference_noise, sensor_noise)
+    misfit = misfit_message(model, residual_rms, field_rms, multiple, unit)
     for note in notes:
         warnings.warn(note, CalibrationWarning, stacklevel=3)
-    residual_rms = np.sqrt(np.clip(np.diag(residual), 0.0, None) / linear.weight)
+    if misfit is not None:
+        warnings.warn(misfit, MisfitWarning, stacklevel=3)
+        notes.append(misfit)
     return Alignment(
         matrix=matrix,
         offset=offset,
@@ -661,7 +738,22 @@ def solve_alignment(
         reference_name=reference_name,
         sensor_name=sensor_name,
         warnings=tuple(notes),
+        covariance_kind=long_run.kind,
+        effective_samples=long_run.effective_samples,
+        noise_ratio=ratio,
+        noise_model=noise_model,
+        field_rms=field_rms,
+        reference_noise=reference_noise,
+        sensor_noise=sensor_noise,
     )
+
+
+def _own_noise(moments: AlignmentMoments, time_ordered: bool) -> tuple[float | None, float | None]:
+    """Each sensor's white noise per axis from its differences, where they measure it."""
+    noise = getattr(moments, "noise", None)
+    if noise is None or not time_ordered or not noise.measurable:
+        return None, None
+    return float(noise.reference_sigma), float(noise.sensor_sigma)
 
 
 def _wahba(cross: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -671,21 +763,120 @@ def _wahba(cross: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.asarray(u @ correction @ vt, dtype=np.float64)
 
 
+def _regression_long_run(
+    linear: LinearMoments,
+    coefficients: NDArray[np.float64],
+    noise: NDArray[np.float64],
+    time_ordered: bool,
+) -> LongRun:
+    """Jackknife over batches of a regression's coefficients ``C`` (3, k), and the choice.
+
+    Without batch ``b`` the least-squares coefficients move by ``S_b (G - G_b)⁻¹`` (transposed:
+    ``(G - G_b)⁻¹ S_b`` with the score ``S_b = Σ_b w x eᵀ`` at ``C``), exactly for least
+    squares and to first order for the other methods, whose batch scores are first centred on
+    their share of the total (the constant part of total least squares' estimating equation).
+    The covariance is in the order ``row * k + regressor``.
+    """
+    if not time_ordered or linear.blocks is None:
+        return LongRun(UNORDERED if not time_ordered else INDEPENDENT, None, linear.count, 0)
+    k = linear.gram.shape[0]
+    coefficients = np.asarray(coefficients, dtype=np.float64)[:, :k]
+    batches = batches_of(linear.blocks)
+    scores = batches.scores(coefficients, linear.anchor)  # (B, k, 3)
+    scores = scores - np.multiply.outer(batches.weight / linear.weight, scores.sum(axis=0))
+    remaining = linear.gram[None] - batches.gram
+    try:
+        deltas = np.linalg.solve(remaining, scores)  # (B, k, 3): the change of Cᵀ
+    except np.linalg.LinAlgError:
+        return LongRun(INDEPENDENT, None, linear.count, 0)
+    by_row = np.swapaxes(deltas, 1, 2).reshape(batches.count, 3 * k)
+    independent = np.asarray(np.kron(noise, inverse_scaled(linear.gram)), dtype=np.float64)
+    return choose(independent, jackknife_covariance(by_row), batches.count, linear.count)
+
+
 def _regression_covariance(
-    gram: NDArray[np.float64], noise: NDArray[np.float64], model: str
+    linear: LinearMoments, noise: NDArray[np.float64], model: str, long_run: LongRun
 ) -> NDArray[np.float64]:
-    """``Σ ⊗ G⁻¹`` of the coefficients, reordered as ``PARAMETER_NAMES[model]``."""
-    by_row = np.kron(noise, inverse_scaled(gram))  # index: row * k + regressor
+    """Covariance of the coefficients, reordered as ``PARAMETER_NAMES[model]``.
+
+    ``Σ ⊗ G⁻¹`` for independent residuals, the jackknife over batches where the residuals are
+    correlated in time (:mod:`magalign.estimators.long_run`).
+    """
+    if long_run.covariance is not None:
+        by_row = long_run.covariance
+    else:
+        inverse = inverse_scaled(linear.gram)
+        by_row = np.asarray(np.kron(noise, inverse), dtype=np.float64)  # row * k + regressor
     order = by_row_order(model)
     return np.asarray(by_row[np.ix_(order, order)], dtype=np.float64)
 
 
+# [e_a]× for the unit vectors e_a: the cross-product matrices a turn's scores are built from.
+_SKEW = np.array(
+    [
+        [[0.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]],
+        [[0.0, 0.0, 1.0], [0.0, 0.0, 0.0], [-1.0, 0.0, 0.0]],
+        [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]],
+    ]
+)
+
+
+def _turn_hessian(rotation: NDArray[np.float64], gram: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``H = tr(U) I - U`` with ``U = R G Rᵀ``: Hessian of ``Σ w |r - R s|²`` in a small turn.
+
+    ``gram`` is ``(3, 3)`` or a stack ``(B, 3, 3)``.
+    """
+    rotated = rotation @ gram @ rotation.T
+    trace = np.trace(rotated, axis1=-2, axis2=-1)
+    return np.asarray(np.multiply.outer(trace, np.eye(3)) - rotated, dtype=np.float64)
+
+
+def _rotation_long_run(
+    rotation: NDArray[np.float64],
+    linear: LinearMoments,
+    noise: NDArray[np.float64],
+    time_ordered: bool,
+) -> LongRun:
+    """Jackknife over batches of a Wahba fit's small turn ``δ`` of ``R``, and the choice.
+
+    A turn ``δ`` changes the residuals by ``-δ × u`` with ``u = R s``: the criterion's score of
+    a batch is ``g_b = Σ_b w u × e`` and its Hessian :func:`_turn_hessian`; without batch ``b``
+    the turn moves by ``(H - H_b)⁻¹ g_b``. For independent residuals of covariance ``Σ`` the
+    turn's covariance is ``H⁻¹ (Σ w [u]×ᵀ Σ [u]×) H⁻¹``.
+    """
+    if not time_ordered or linear.blocks is None:
+        return LongRun(UNORDERED if not time_ordered else INDEPENDENT, None, linear.count, 0)
+    batches = batches_of(linear.blocks)
+    moments = rotation @ batches.scores(rotation, linear.anchor)  # Σ u eᵀ =: A per batch
+    # u × e = (A₁₂ - A₂₁, A₂₀ - A₀₂, A₀₁ - A₁₀).
+    scores = np.stack(
+        [
+            moments[:, 1, 2] - moments[:, 2, 1],
+            moments[:, 2, 0] - moments[:, 0, 2],
+            moments[:, 0, 1] - moments[:, 1, 0],
+        ],
+        axis=1,
+    )
+    hessian = _turn_hessian(rotation, linear.gram[:3, :3])
+    try:
+        remaining = hessian[None] - _turn_hessian(rotation, batches.gram)
+        deltas = np.asarray(np.linalg.solve(remaining, scores[..., None])[..., 0], np.float64)
+        bread = np.linalg.inv(hessian)
+    except np.linalg.LinAlgError:
+        return LongRun(INDEPENDENT, None, linear.count, 0)
+    rotated = rotation @ linear.gram[:3, :3] @ rotation.T
+    meat = np.einsum("ab,aji,jk,bkl->il", rotated, _SKEW, noise, _SKEW)
+    independent = np.asarray(bread @ meat @ bread, dtype=np.float64)
+    return choose(independent, jackknife_covariance(deltas), batches.count, linear.count)
+
+
 def _rotation_covariance(
     rotation: NDArray[np.float64],
-    gram: NDArray[np.float64],
+    linear: LinearMoments,
     noise: NDArray[np.float64],
     notes: list[str],
-) -> NDArray[np.float64] | None:
+    time_ordered: bool,
+) -> tuple[NDArray[np.float64] | None, LongRun]:
     """Covariance of the Euler angles ``(alpha, beta, gamma)`` of a Wahba fit, rad²."""
     spread = np.linalg.eigvalsh(noise)
     # Relative test, not a Cholesky: rounding leaves a singular covariance tiny but positive.
@@ -695,12 +886,16 @@ def _rotation_covariance(
             "The residual covariance is singular (exact data, or a rotation that does not fit): "
             "the covariance is None."
         )
-        return None
-    rotated = rotation @ gram[:3, :3] @ rotation.T  # Σ w u uᵀ with u = R s
-    weight = np.asarray(np.linalg.inv(noise), dtype=np.float64)  # Σ⁻¹
-    turn_covariance = np.linalg.inv(turn_information(rotated, weight))
+        return None, LongRun(INDEPENDENT, None, linear.count, 0)
+    long_run = _rotation_long_run(rotation, linear, noise, time_ordered)
+    if long_run.covariance is not None:
+        turn_covariance = long_run.covariance
+    else:
+        rotated = rotation @ linear.gram[:3, :3] @ rotation.T  # Σ w u uᵀ with u = R s
+        weight = np.asarray(np.linalg.inv(noise), dtype=np.float64)  # Σ⁻¹
+        turn_covariance = np.asarray(np.linalg.inv(turn_information(rotated, weight)), np.float64)
     to_angles = turn_to_euler(matrix_to_euler(rotation))
     if to_angles is None:
         notes.append("beta is at ±90° (gimbal lock): the Euler angles' covariance is None.")
-        return None
-    return symmetric(to_angles @ turn_covariance @ to_angles.T)
+        return None, long_run
+    return symmetric(to_angles @ turn_covariance @ to_angles.T), long_run

@@ -12,7 +12,13 @@ An alignment is determined only by readings whose field directions span what the
   way leave the rotation about that direction undetermined.
 
 The figure used is the ratio of the RMS field along the weakest direction to that along the
-strongest, :math:`\sqrt{\lambda_{min} / \lambda_{max}}`. Below
+strongest, :math:`\sqrt{\lambda_{min} / \lambda_{max}}`. That ratio compares the readings
+with themselves; :func:`require_motion` compares them with the noise: along the weakest
+direction (the smallest eigenvalue, the middle one for the rotation) the readings must vary
+beyond the sensor's own noise :math:`\sigma` by :data:`MOTION_TO_NOISE` times it,
+:math:`\lambda - \sigma^2 \geq (k \sigma)^2`, or the fit is refused: a still recording has a
+spread of :math:`\sigma` in every direction and an affine "fit" to it returns the field as the
+offset. Below
 :data:`DEGENERATE_EXCITATION_RATIO` a fit is refused with :class:`DegenerateDataError`; below
 :data:`WEAK_EXCITATION_RATIO` it is made with a :class:`CalibrationWarning`. The condition
 number reported with a fit is :math:`\lambda_{max} / \lambda_{min}` of the same matrix (of the
@@ -31,6 +37,7 @@ from magalign.errors import DegenerateDataError
 
 __all__ = [
     "DEGENERATE_EXCITATION_RATIO",
+    "MOTION_TO_NOISE",
     "WEAK_EXCITATION_RATIO",
     "Excitation",
     "assess",
@@ -43,6 +50,11 @@ __all__ = [
 DEGENERATE_EXCITATION_RATIO = 1e-3
 # Below 10% the parameters are determined but their errors are ten times those of a full turn.
 WEAK_EXCITATION_RATIO = 0.1
+
+# The readings must vary along their weakest direction by at least this many times the sensor's
+# own noise (RMS per axis), beyond the noise itself: a recording that never moved has a spread
+# equal to its noise along every direction, which the ratio above cannot tell from a full turn.
+MOTION_TO_NOISE = 1.0
 
 _AXES = ("x", "y", "z")
 _COLUMN_OF_AXIS = {0: "h11, h21, h31", 1: "h12, h22, h32", 2: "h13, h23, h33"}
@@ -187,3 +199,49 @@ def _assess_rotation(
     if ratio < WEAK_EXCITATION_RATIO:
         warnings = (f"Weak excitation: nearly {message}.",)
     return Excitation(condition, ratio, warnings)
+
+
+def require_motion(
+    second_moment: NDArray[np.float64],
+    mean: NDArray[np.float64],
+    model: str,
+    noise: float,
+    *,
+    unit: str = "nT",
+) -> None:
+    """Refuse readings that vary along some needed direction by no more than their noise.
+
+    Parameters
+    ----------
+    second_moment, mean : numpy.ndarray
+        As for :func:`assess`.
+    model : str
+        ``"linear"``, ``"affine"`` or ``"rotation"``.
+    noise : float
+        The sensor's white noise per axis (standard deviation), in ``unit``: from its
+        sample-to-sample differences (:mod:`magalign.reductions.noise`) or the fit's residual.
+    unit : str, optional
+        Unit of the readings, for the message.
+
+    Raises
+    ------
+    DegenerateDataError
+        If the variation beyond the noise along the weakest direction is below
+        :data:`MOTION_TO_NOISE` times the noise.
+    """
+    if not noise > 0.0:
+        return
+    matrix = second_moment - np.outer(mean, mean) if model == "affine" else second_moment
+    eigenvalues, eigenvectors = np.linalg.eigh(symmetric(matrix))
+    index = 1 if model == "rotation" else 0
+    excess = max(float(eigenvalues[index]) - noise**2, 0.0)
+    if np.sqrt(excess) >= MOTION_TO_NOISE * noise:
+        return
+    name, axis = direction_name(eigenvectors[:, index])
+    if model == "rotation":
+        name = f"every direction but {direction_name(eigenvectors[:, 2])[0]}"
+    raise DegenerateDataError(
+        f"The sensor's readings vary along {name} by only {np.sqrt(excess):.3g} {unit} RMS "
+        f"beyond their own noise ({noise:.3g} {unit}): the recording does not move enough to "
+        f"determine the {model} model; {turn_advice(axis if model != 'rotation' else None)}."
+    )

@@ -47,6 +47,7 @@ from numpy.typing import NDArray
 
 from magalign._linalg import solve_scaled, symmetric
 from magalign.reductions._blocks import BLOCK_ROWS, Columns, gemm, row_blocks
+from magalign.reductions.batches import FINE_BLOCK_ROWS, FINE_CHUNK_ROWS, RegressionBlocks
 
 __all__ = ["POOR_ANCHOR_RATIO", "LinearMoments", "shift_anchor"]
 
@@ -131,6 +132,84 @@ def _rebase_sums(
     sums[k:, 3:] = residual
 
 
+class _BlockLog:
+    """The regressor rows of every block's sums, in row order, for :class:`RegressionBlocks`.
+
+    Blocks are logged as raw stacked sums (a copy of a few dozen numbers per block) and turned
+    into :class:`RegressionBlocks` once, when the anchor moves or the chunk ends.
+    """
+
+    __slots__ = ("done", "fine", "first", "pending", "rows", "weights")
+
+    def __init__(self, first: int, fine: bool) -> None:
+        self.first = first
+        self.fine = fine
+        self.done: list[RegressionBlocks] = []
+        self.pending: list[NDArray[np.float64]] = []
+        self.rows: list[NDArray[np.int64]] = []
+        self.weights: list[NDArray[np.float64]] = []
+
+    def add(
+        self,
+        block: _LinearBlock,
+        block_sums: NDArray[np.float64],
+        weights: NDArray[np.float64] | None,
+        block_weight: float,
+    ) -> None:
+        """Log one block (in sub-blocks of :data:`FINE_BLOCK_ROWS` rows for a short chunk)."""
+        k = self.first + 3
+        if not self.fine:
+            self.pending.append(block_sums[None, :k].copy())
+            self.rows.append(np.array([block.n]))
+            self.weights.append(np.array([block_weight]))
+            return
+        # Σ over each sub-block of (w z)[s, e]ᵀ: one batched product of the block's columns.
+        left = (block.rows if block.weighted is None else block.weighted.rows)[:k]
+        right = block.rows[self.first :]
+        starts = np.arange(0, block.n, FINE_BLOCK_ROWS)
+        full = block.n // FINE_BLOCK_ROWS
+        parts = []
+        if full:
+            span = full * FINE_BLOCK_ROWS
+            a = left[:, :span].reshape(k, full, FINE_BLOCK_ROWS).transpose(1, 0, 2)
+            b = right[:, :span].reshape(6, full, FINE_BLOCK_ROWS).transpose(1, 2, 0)
+            parts.append(a @ b)
+        if block.n % FINE_BLOCK_ROWS:
+            tail = full * FINE_BLOCK_ROWS
+            parts.append((left[:, tail:] @ right[:, tail:].T)[None])
+        self.pending.append(np.concatenate(parts))
+        self.rows.append(np.diff(np.append(starts, block.n)))
+        if weights is None:
+            self.weights.append(self.rows[-1].astype(np.float64))
+        else:
+            self.weights.append(np.add.reduceat(weights, starts))
+
+    def _flush(self) -> None:
+        if self.pending:
+            self.done.append(
+                RegressionBlocks.from_sums(
+                    np.concatenate(self.pending),
+                    np.concatenate(self.rows),
+                    np.concatenate(self.weights),
+                    self.first,
+                )
+            )
+            self.pending, self.rows, self.weights = [], [], []
+
+    def rebase(self, delta: NDArray[np.float64]) -> None:
+        """Move every block logged so far to the anchor ``C0 + delta``."""
+        self._flush()
+        self.done = [part.rebased(delta) for part in self.done]
+
+    def blocks(self) -> RegressionBlocks:
+        """Every block logged, in row order."""
+        self._flush()
+        total = RegressionBlocks.empty(self.first + 3)
+        for part in self.done:
+            total = total.then(part)
+        return total
+
+
 def _linear_sums(
     reference: NDArray[np.float64],
     sensor: NDArray[np.float64],
@@ -138,13 +217,14 @@ def _linear_sums(
     intercept: bool,
     anchor: NDArray[np.float64] | None,
     residual_level: float | None,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], int, float]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64], int, float, RegressionBlocks]:
     """Cross products of ``z = [1, s, e]`` (affine) or ``[s, e]`` over all rows, and the anchor.
 
-    Returns ``(sums, anchor, count, weight)``: ``sums`` is ``Σ w z [s, e]ᵀ``, shape
+    Returns ``(sums, anchor, count, weight, blocks)``: ``sums`` is ``Σ w z [s, e]ᵀ``, shape
     ``(k + 3, 6)`` with ``k`` regressors (its first row holds ``Σ w s`` and ``Σ w e`` in the
-    affine case), taken about ``anchor``. Without an anchor, the least-squares solution of the
-    first block with weight is the anchor. A block that the anchor does not fit (see
+    affine case), taken about ``anchor``; ``blocks`` the same regression sums per block of
+    rows (:mod:`magalign.reductions.batches`). Without an anchor, the least-squares solution of
+    the first block with weight is the anchor. A block that the anchor does not fit (see
     :data:`POOR_ANCHOR_RATIO`, judged against ``residual_level`` or the blocks before it) moves
     the anchor to the solution of all rows so far.
     """
@@ -167,6 +247,7 @@ def _linear_sums(
     coefficients = None if anchor is None else _residual_map(anchor, first)
     block = None
     block_weights = None
+    log = _BlockLog(first, fine=m <= FINE_CHUNK_ROWS)
     for start, stop in row_blocks(m):
         if weights is not None:
             block_weights = weights[start:stop]
@@ -205,6 +286,7 @@ def _linear_sums(
             )
             delta = solve_scaled(total_gram, total_regressor).T
             _rebase_sums(sums, first, weight, delta)
+            log.rebase(delta)
             anchor = cast(NDArray[np.float64], anchor) + delta  # set with the coefficients
             coefficients = _residual_map(anchor, first)
             gemm(-1.0, block.regressors, _residual_map(delta, first), 1.0, block.residuals)
@@ -212,12 +294,13 @@ def _linear_sums(
             residual_trace = float(np.trace(sums[k:, 3:]))
             block_trace = traces[0] @ flat_block_sums
         sums += block_sums
+        log.add(block, block_sums, block_weights, block_weight)
         residual_trace += block_trace
         weight += block_weight
         count += stop - start if block_weights is None else int(np.count_nonzero(block_weights))
     if anchor is None:  # no rows with weight at all
         anchor = np.zeros((3, k))
-    return sums, np.asarray(anchor, dtype=np.float64), count, weight
+    return sums, np.asarray(anchor, dtype=np.float64), count, weight, log.blocks()
 
 
 def _block_products(
@@ -279,6 +362,10 @@ class LinearMoments:
         ``E = Σ w e eᵀ`` with ``e = reference - C0 @ x``, shape ``(3, 3)``, nT².
     residual_regressor : numpy.ndarray
         ``P = Σ w x eᵀ``, shape ``(k, 3)``.
+    blocks : RegressionBlocks or None
+        ``(G_b, P_b)`` of consecutive blocks of rows about the same anchor, in row order, for
+        a covariance that holds when residuals are correlated in time
+        (:mod:`magalign.reductions.batches`); None where not gathered.
     """
 
     intercept: bool
@@ -288,6 +375,7 @@ class LinearMoments:
     anchor: NDArray[np.float64]
     residual: NDArray[np.float64]
     residual_regressor: NDArray[np.float64]
+    blocks: RegressionBlocks | None = None
 
     @classmethod
     def from_chunk(
@@ -323,7 +411,7 @@ class LinearMoments:
         """
         reference = np.asarray(reference, dtype=np.float64)
         sensor = np.asarray(sensor, dtype=np.float64)
-        sums, anchor, count, weight = _linear_sums(
+        sums, anchor, count, weight, blocks = _linear_sums(
             reference, sensor, weights, intercept, anchor, residual_level
         )
         first = 1 if intercept else 0
@@ -337,6 +425,7 @@ class LinearMoments:
             anchor,
             symmetric(residual),
             residual_regressor,
+            blocks,
         )
 
     def is_finite(self) -> bool:
@@ -365,8 +454,9 @@ class LinearMoments:
 
     def rebased(self, anchor: NDArray[np.float64]) -> LinearMoments:
         """The same statistic with its residuals taken about another ``anchor`` ``(3, k)``."""
+        delta = anchor - self.anchor
         residual_regressor, residual = shift_anchor(
-            self.gram, self.residual_regressor, self.residual, anchor - self.anchor
+            self.gram, self.residual_regressor, self.residual, delta
         )
         return LinearMoments(
             self.intercept,
@@ -376,6 +466,7 @@ class LinearMoments:
             anchor,
             residual,
             residual_regressor,
+            None if self.blocks is None else self.blocks.rebased(delta),
         )
 
     def merge(self, other: LinearMoments) -> LinearMoments:
@@ -401,6 +492,9 @@ class LinearMoments:
             first.anchor,
             first.residual + second.residual,
             first.residual_regressor + second.residual_regressor,
+            None
+            if first.blocks is None or second.blocks is None
+            else first.blocks.then(second.blocks),
         )
 
     __add__ = merge
