@@ -139,7 +139,17 @@ class _BlockLog:
     into :class:`RegressionBlocks` once, when the anchor moves or the chunk ends.
     """
 
-    __slots__ = ("done", "fine", "first", "pending", "rows", "weights")
+    __slots__ = (
+        "coarse",
+        "coarse_rows",
+        "coarse_weights",
+        "done",
+        "fine",
+        "first",
+        "pending",
+        "rows",
+        "weights",
+    )
 
     def __init__(self, first: int, fine: bool) -> None:
         self.first = first
@@ -148,6 +158,9 @@ class _BlockLog:
         self.pending: list[NDArray[np.float64]] = []
         self.rows: list[NDArray[np.int64]] = []
         self.weights: list[NDArray[np.float64]] = []
+        self.coarse: list[NDArray[np.float64]] = []
+        self.coarse_rows: list[int] = []
+        self.coarse_weights: list[float] = []
 
     def add(
         self,
@@ -159,9 +172,10 @@ class _BlockLog:
         """Log one block (in sub-blocks of :data:`FINE_BLOCK_ROWS` rows for a short chunk)."""
         k = self.first + 3
         if not self.fine:
-            self.pending.append(block_sums[None, :k].copy())
-            self.rows.append(np.array([block.n]))
-            self.weights.append(np.array([block_weight]))
+            # A few numbers per 8192 rows: kept as they come, stacked once at the end.
+            self.coarse.append(block_sums[:k].copy())
+            self.coarse_rows.append(block.n)
+            self.coarse_weights.append(block_weight)
             return
         # Σ over each sub-block of (w z)[s, e]ᵀ: one batched product of the block's columns.
         left = (block.rows if block.weighted is None else block.weighted.rows)[:k]
@@ -185,6 +199,11 @@ class _BlockLog:
             self.weights.append(np.add.reduceat(weights, starts))
 
     def _flush(self) -> None:
+        if self.coarse:
+            self.pending.append(np.stack(self.coarse))
+            self.rows.append(np.array(self.coarse_rows, dtype=np.int64))
+            self.weights.append(np.array(self.coarse_weights))
+            self.coarse, self.coarse_rows, self.coarse_weights = [], [], []
         if self.pending:
             self.done.append(
                 RegressionBlocks.from_sums(
