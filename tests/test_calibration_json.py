@@ -11,6 +11,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import magalign as ma
+from magalign.models import NOISE_MODELS
 
 # Every finite float64, subnormals and extremes included: JSON through repr must keep them all.
 finite = st.floats(allow_nan=False, allow_infinity=False)
@@ -42,6 +43,9 @@ def alignments(draw) -> ma.Alignment:
         reference_name=draw(names),
         sensor_name=draw(names),
         warnings=tuple(draw(st.lists(st.text(max_size=40), max_size=3))),
+        # Any ratio >= 0, the infinite one (an exact reference) included, or none.
+        noise_ratio=draw(st.none() | st.floats(min_value=0.0, allow_nan=False)),
+        noise_model=draw(st.none() | st.sampled_from(NOISE_MODELS)),
     )
 
 

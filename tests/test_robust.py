@@ -88,7 +88,7 @@ def test_robust_keyword_of_the_fits_gives_the_robust_result():
     by_keyword = ma.fit_alignment(reference, sim.sensor, model="rotation", loss="tukey")
     direct = fit_alignment_robust(reference, sim.sensor, model="rotation", loss="tukey").result
     assert by_keyword == direct
-    with pytest.raises(ValueError, match="reweights direct least squares"):
+    with pytest.raises(ValueError, match="reweights least squares or errors in variables, not"):
         ma.fit_alignment(reference, sim.sensor, method="quadratic", loss="huber")
     array = ma.simulate_array(1500, sensors=2, noise=0.5, rng=9)
     raw, _ = spiked(array.readings["s2"], rng)

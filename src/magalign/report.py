@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -12,6 +13,7 @@ from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
 from magalign.calibration.document import Fields
 from magalign.calibration.intrinsic import Intrinsic
+from magalign.estimators.misfit import misfit_ratio, noise_multiple
 from magalign.rotation import matrix_to_euler
 
 __all__ = [
@@ -39,6 +41,53 @@ def _matrix_lines(matrix: NDArray[np.float64], stderr: NDArray[np.float64] | Non
             cells.append(value)
         lines.append("    [" + ",  ".join(cells) + "]")
     return lines
+
+
+def _noise_line(alignment: Alignment) -> str | None:
+    """What the fit assumed of the two sensors' noise, or None where it says nothing."""
+    ratio, model = alignment.noise_ratio, alignment.noise_model
+    if ratio is None or model is None:
+        return None
+    if alignment.method == "lstsq":
+        return "  noise model: least squares, the sensor's readings taken as exact"
+    if model in ("sensor exact", "reference exact"):
+        text = f"{model} (declared)"
+    elif math.isinf(ratio):
+        text = f"the reference shows no noise ({model})"
+    else:
+        text = f"sensor ÷ reference noise {ratio:.3g}, {model}"
+    unaffected = "; the rotation does not depend on it" if alignment.model == "rotation" else ""
+    return f"  noise model: errors in variables, {text}{unaffected}"
+
+
+def _goodness_line(alignment: Alignment) -> str | None:
+    """The residual beside the field and the sensors' own noise (estimators.misfit)."""
+    if alignment.field_rms is None or not alignment.field_rms > 0.0:
+        return None
+    share = misfit_ratio(alignment.residual_rms, alignment.field_rms)
+    text = (
+        f"  residual: {100 * share:.2g}% of the field ({alignment.field_rms:.4g} {alignment.unit})"
+    )
+    multiple = noise_multiple(
+        alignment.residual_rms, alignment.reference_noise, alignment.sensor_noise
+    )
+    if multiple is not None:
+        noise = f"{alignment.reference_noise:.3g} and {alignment.sensor_noise:.3g} {alignment.unit}"
+        text += f", {multiple:.3g}× the sensors' own noise (reference and sensor {noise} per axis)"
+    else:
+        text += "; the sensors' own noise was not measurable (rows not in time order, or not white)"
+    return text
+
+
+def _covariance_line(alignment: Alignment) -> str:
+    """Which noise model the standard errors rest on, and what the samples are worth."""
+    kind = alignment.covariance_kind
+    if kind.startswith("jackknife") and alignment.effective_samples is not None:
+        return (
+            f"  standard errors: {kind} (residuals correlated in time; the samples are worth "
+            f"about {alignment.effective_samples:.0f} independent ones)"
+        )
+    return f"  standard errors: residuals taken as {kind}"
 
 
 def alignment_summary(
@@ -72,6 +121,9 @@ def alignment_summary(
         f"Alignment{pair}: {alignment.model} model, method {alignment.method!r}, "
         f"{_DIRECTIONS[alignment.model]}",
     ]
+    noise = _noise_line(alignment)
+    if noise is not None:
+        lines.append(noise)
     if rows_read is not None:
         skipped = "" if not rows_skipped else f", {rows_skipped} skipped (missing or non-finite)"
         lines.append(f"  rows: {rows_read} read, {alignment.n_samples} used{skipped}")
@@ -105,6 +157,10 @@ def alignment_summary(
         lines.append(f"  RMS reference − sensor before: ({before}) {unit}")
     after = ", ".join(f"{value:.4g}" for value in alignment.residual_rms)
     lines.append(f"  RMS reference − corrected after: ({after}) {unit}")
+    fit_line = _goodness_line(alignment)
+    if fit_line is not None:
+        lines.append(fit_line)
+    lines.append(_covariance_line(alignment))
     coverage = ""
     if alignment.excitation_ratio is not None:
         coverage = f"; coverage {alignment.excitation_ratio:.3f} (least-seen ÷ best-seen direction)"

@@ -46,6 +46,7 @@ FLAGS = {
     "sensor": "--sensor",
     "model": "--model",
     "method": "--method",
+    "noise_ratio": "--exact",
     "loss": "--robust",
     "field": "--field",
     "rate_hz": "--rate",

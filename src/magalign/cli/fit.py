@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from typing import Any
 
 from magalign._atomic import require_folder
@@ -45,6 +46,7 @@ from magalign.models import (
     ALIGNMENT_MODELS,
     DEFAULT_ALIGNMENT_MODEL,
     DEFAULT_INTRINSIC_MODEL,
+    DEFAULT_METHOD,
     INTRINSIC_MODELS,
     METHODS,
     ROBUST_LOSSES,
@@ -63,10 +65,18 @@ _MODEL_CHOICES = {
     "rotation": "a rotation, 3 (sensors already calibrated)",
 }
 _METHOD_CHOICES = {
-    "lstsq": "direct least squares",
+    "tls": "errors in variables, both sensors noisy, their noise ratio measured from the "
+    "rows' own differences where they are in time order (else equal; see --exact)",
+    "lstsq": "direct least squares, the sensor taken as exact",
     "quadratic": "the paper's squared-row estimator (Eq. 5-8, linear model only)",
-    "tls": "total least squares, both sensors noisy (MEMS)",
 }
+_EXACT_CHOICES = {
+    "sensor": "the sensor has no noise (the fit is least squares)",
+    "reference": "the reference has no noise (an optical attitude, a survey fluxgate: the "
+    "fit is the reverse regression)",
+}
+# The noise ratio σ_sensor / σ_reference that each --exact declares.
+_EXACT_RATIOS = {"sensor": 0.0, "reference": math.inf}
 _INTRINSIC_CHOICES = {
     "ellipsoid": "offset and a symmetric matrix (gains, non-orthogonality, soft iron), 9",
     "diagonal": "offset and three gains, 6",
@@ -87,7 +97,8 @@ _OWNED = (
 # Pairs of options that exclude each other, and why, in the order they are checked.
 _CONFLICTS = (
     ("array", "sensor", "`--sensor` does not go with --array, which calibrates every sensor."),
-    ("array", "method", "`--array` aligns by least squares only; drop --method."),
+    ("array", "method", "`--array` aligns by the default method only; drop --method."),
+    ("array", "exact", "`--exact` does not go with --array; drop it."),
     ("array", "fit_delay", "`--fit-delay` does not go with --array."),
     ("array", "sensor_time", "`--time` and `--sensor-time` do not go with --array."),
     ("robust", "fit_delay", "Give --robust or --fit-delay, not both."),
@@ -96,11 +107,11 @@ _CONFLICTS = (
         "sensor_time",
         "`--fit-delay` fits a constant lag on one time base; drop --sensor-time.",
     ),
-    ("robust", "method", "`--robust` reweights least squares; drop --method."),
-    ("fit_delay", "method", "`--fit-delay` refits by least squares; drop --method."),
+    ("fit_delay", "method", "`--fit-delay` refits by its own method; drop --method."),
+    ("fit_delay", "exact", "`--exact` does not go with --fit-delay; drop it."),
 )
 # An option counts as given when it differs from this (None or False otherwise).
-_UNSET = {"method": "lstsq"}
+_UNSET = {"method": DEFAULT_METHOD}
 
 
 def _flag(name: str) -> str:
@@ -137,7 +148,15 @@ def add_parser(commands: Any) -> None:
     command.add_argument(
         "--method",
         choices=METHODS,
-        help=choices_help("estimation method", _METHOD_CHOICES, "lstsq"),
+        help=choices_help("estimation method", _METHOD_CHOICES, DEFAULT_METHOD),
+    )
+    command.add_argument(
+        "--exact",
+        choices=tuple(_EXACT_CHOICES),
+        help=choices_help(
+            "with --method tls: declare one side free of noise instead of measuring the ratio",
+            _EXACT_CHOICES,
+        ),
     )
     command.add_argument(
         "--unit",
@@ -232,6 +251,11 @@ def add_parser(commands: Any) -> None:
     command.set_defaults(handler=run)
 
 
+def _noise_ratio(arguments: argparse.Namespace) -> float | None:
+    """The noise ratio ``--exact`` declares; None: measured."""
+    return None if arguments.exact is None else _EXACT_RATIOS[arguments.exact]
+
+
 def _given(arguments: argparse.Namespace, name: str) -> bool:
     value = getattr(arguments, name)
     return value not in (None, False, _UNSET.get(name))
@@ -290,7 +314,8 @@ def _fit_alignment(arguments: argparse.Namespace, unit: str, progress: ProgressL
         reference=arguments.reference,
         sensor=arguments.sensor,
         model=arguments.model or DEFAULT_ALIGNMENT_MODEL,
-        method=arguments.method or "lstsq",
+        method=arguments.method or DEFAULT_METHOD,
+        noise_ratio=_noise_ratio(arguments),
         unit=unit,
         columns=columns_of(arguments),
         skip_rows=arguments.skip_rows,
@@ -335,7 +360,8 @@ def _fit_streamed(arguments: argparse.Namespace, unit: str, progress: ProgressLi
     """``--robust`` and ``--sensor-time``: an alignment from several passes or resampled rows."""
     options: dict[str, Any] = {
         "model": arguments.model or DEFAULT_ALIGNMENT_MODEL,
-        "method": arguments.method or "lstsq",
+        "method": arguments.method or DEFAULT_METHOD,
+        "noise_ratio": _noise_ratio(arguments),
         "unit": unit,
         "reference_name": arguments.reference,
         "sensor_name": arguments.sensor,

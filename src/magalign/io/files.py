@@ -26,7 +26,7 @@ from magalign.estimators.alignment import difference_rms, reduce_alignment, solv
 from magalign.io.columns import convention_columns, list_columns, sensor_columns
 from magalign.io.sources import FileSource
 from magalign.io.tables import DEFAULT_BATCH_ROWS, numeric_columns, open_table, open_writer
-from magalign.models import DEFAULT_ALIGNMENT_MODEL
+from magalign.models import DEFAULT_ALIGNMENT_MODEL, DEFAULT_METHOD
 from magalign.units import scale_between
 
 __all__ = [
@@ -90,7 +90,8 @@ def fit_file(
     reference: str,
     sensor: str,
     model: str = DEFAULT_ALIGNMENT_MODEL,
-    method: str = "lstsq",
+    method: str = DEFAULT_METHOD,
+    noise_ratio: float | None = None,
     unit: str = "nT",
     columns: Mapping[str, Sequence[str]] | None = None,
     skip_rows: int = 0,
@@ -109,6 +110,8 @@ def fit_file(
         ``columns``.
     model, method : str
         As for :func:`magalign.fit_alignment`.
+    noise_ratio : float, optional
+        As for :func:`magalign.fit_alignment` (``method="tls"``; default: measured).
     unit : str, optional
         Unit of the sensor columns; the calibration is made and recorded in it.
     columns : mapping, optional
@@ -132,6 +135,7 @@ def fit_file(
         moments,
         model=model,
         method=method,
+        noise_ratio=noise_ratio,
         unit=unit,
         reference_name=reference,
         sensor_name=sensor,

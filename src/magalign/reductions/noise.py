@@ -24,8 +24,9 @@ taken only inside one chunk, never across two (a chunk boundary loses :math:`k` 
 and introduces none), so that the statistic merges by addition like every other. To keep a
 fit of millions of rows as fast as before, only the first :data:`NOISE_ROWS_PER_CHUNK` rows of
 each chunk are differenced: the estimate then depends (slightly) on how the rows are chunked.
-With the default chunks of a million rows that is a few hundred thousand differences per
-hundred million rows: far more than the ratio needs.
+With the default chunks of a million rows that is 400,000 differences per hundred million
+rows, and 4096 for any recording of up to a million: more than the ratio needs (it enters the
+fit as a correction of a bias, so that 1.5 % of it leaves 3 % of that bias).
 
 **When it measures noise.** Rows that are not in time order (a table sorted by something else,
 simulated orientations drawn at random) have differences of the size of the field; rows at a
@@ -96,9 +97,11 @@ NOISE_ORDER = 4
 change per sample to the 4th power (3e-5 nT for 50,000 nT turned at 30°/s read at 100 Hz)."""
 CHECK_ORDER = 6
 """Order of the differences that check the estimate: white noise gives the same variance."""
-NOISE_ROWS_PER_CHUNK = 8_192
-"""Rows differenced at the start of each chunk (module notes): 8192 rows give the variance of
-each axis to 2.5 % (one standard deviation) and cost a few percent of a fit's pass."""
+NOISE_ROWS_PER_CHUNK = 4_096
+"""Rows differenced at the start of each chunk (module notes): 4096 rows give the variance of
+each axis to 3.6 % and the noise ratio to 1.5 % (one standard deviation), in about 0.1 ms, a
+percent of the pass over a chunk of a million rows (more rows fall out of the processor's cache,
+and cost ten times as much)."""
 MINIMUM_DIFFERENCES = 100
 """Fewer differences than this measure nothing: the ratio would be known to no better than
 15 %, and the consistency check would pass almost anything."""
@@ -152,7 +155,7 @@ def ratio_tolerance(count: int) -> float:
     """How far ``σ̂²_4 / σ̂²_6`` of one sensor may depart from 1 for its noise to count as white.
 
     Five standard deviations of the ratio for white Gaussian noise, pooled over three axes of
-    ``count`` differences each (0.26 % at 8192 differences), plus 5 % for noise that is white
+    ``count`` differences each (0.36 % at 4096 differences), plus 5 % for noise that is white
     enough: the ratio enters the fit as its square, and 5 % of it leaves a twentieth of the
     bias of least squares.
     """
@@ -160,25 +163,26 @@ def ratio_tolerance(count: int) -> float:
     return _WHITE_TOLERANCE_SIGMAS * spread + _COLOURED_TOLERANCE
 
 
-def _squared_differences(
-    rows: NDArray[np.float64],
+def _squared_sums(
+    differences: NDArray[np.float64],
     coefficients: NDArray[np.float64],
     gain: float,
     inverse_weights: NDArray[np.float64] | None,
 ) -> tuple[NDArray[np.float64], int]:
-    """``Σ_i (Δ^k x_i)² / v_i`` per column, and how many differences, ``v_i`` their variance."""
-    order = len(coefficients) - 1
-    if len(rows) <= order:
-        return np.zeros(rows.shape[1]), 0
-    differences = np.diff(rows, n=order, axis=0)
+    """``Σ_i (Δ^k x_i)² / v_i`` per row of ``differences`` (6, n), ``v_i`` their variance.
+
+    Returns the sums and how many differences they hold.
+    """
+    count = differences.shape[1]
+    if count == 0:
+        return np.zeros(differences.shape[0]), 0
     if inverse_weights is None:
-        return np.einsum("ij,ij->j", differences, differences) / gain, len(differences)
+        return np.einsum("ij,ij->i", differences, differences) / gain, count
     # Σ_j c_j² / w_{i+j}: infinite where the difference spans a row of zero weight.
     variance = np.convolve(inverse_weights, coefficients**2, mode="valid")
     usable = np.isfinite(variance)
-    kept = differences[usable]
-    scaled = kept / np.sqrt(variance[usable])[:, None]
-    return np.einsum("ij,ij->j", scaled, scaled), int(np.count_nonzero(usable))
+    scaled = differences[:, usable] / np.sqrt(variance[usable])
+    return np.einsum("ij,ij->i", scaled, scaled), int(np.count_nonzero(usable))
 
 
 @dataclass(frozen=True, eq=False)
@@ -228,7 +232,9 @@ class DifferenceNoise(NoHints):
             Non-negative weights ``(m,)``: relative inverse noise variances of both sensors.
         """
         rows = min(len(sensor), NOISE_ROWS_PER_CHUNK)
-        both = np.concatenate([reference[:rows], sensor[:rows]], axis=1)
+        both = np.empty((6, rows))  # one contiguous row per axis: the differences are fast
+        both[:3] = reference[:rows].T
+        both[3:] = sensor[:rows].T
         inverse = None
         used_rows = rows
         if weights is not None:
@@ -237,12 +243,16 @@ class DifferenceNoise(NoHints):
             inverse = np.full(rows, np.inf)
             np.divide(1.0, chunk_weights, out=inverse, where=positive)
             used_rows = int(np.count_nonzero(positive))
-            squares = np.einsum("ij,ij->j", both[positive], both[positive])
+            squares = np.einsum("ij,ij->i", both[:, positive], both[:, positive])
         else:
-            squares = np.einsum("ij,ij->j", both, both)
-        noise_sums, count = _squared_differences(both, _NOISE_COEFFICIENTS, _NOISE_GAIN, inverse)
-        check_sums, check_count = _squared_differences(
-            both, _CHECK_COEFFICIENTS, _CHECK_GAIN, inverse
+            squares = np.einsum("ij,ij->i", both, both)
+        noise_differences = np.diff(both, n=NOISE_ORDER, axis=1)
+        check_differences = np.diff(noise_differences, n=CHECK_ORDER - NOISE_ORDER, axis=1)
+        noise_sums, count = _squared_sums(
+            noise_differences, _NOISE_COEFFICIENTS, _NOISE_GAIN, inverse
+        )
+        check_sums, check_count = _squared_sums(
+            check_differences, _CHECK_COEFFICIENTS, _CHECK_GAIN, inverse
         )
         return cls(count, check_count, used_rows, noise_sums, check_sums, squares)
 
