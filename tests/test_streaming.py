@@ -90,12 +90,7 @@ def test_the_delay_fit_does_not_depend_on_the_chunks(model, chunk_rows):
         sim.reference, sim.sensor, rate_hz=RATE_HZ, model=model, chunk_rows=chunk_rows
     )
     assert abs(chunked.delay_samples - whole.delay_samples) < SAME_DELAY_SAMPLES
-    # Relative to the covariance's scale: the errors-in-variables refit of the linear model
-    # (the default method) moves entries near zero by rounding of the eigensolver.
-    scale = np.abs(whole.covariance).max()
-    np.testing.assert_allclose(
-        chunked.covariance, whole.covariance, rtol=SAME_RTOL, atol=SAME_RTOL * scale
-    )
+    np.testing.assert_allclose(chunked.covariance, whole.covariance, rtol=SAME_RTOL)
     np.testing.assert_allclose(
         chunked.alignment.matrix, whole.alignment.matrix, rtol=0, atol=MATRIX_ATOL
     )
