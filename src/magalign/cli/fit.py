@@ -107,7 +107,6 @@ _CONFLICTS = (
         "sensor_time",
         "`--fit-delay` fits a constant lag on one time base; drop --sensor-time.",
     ),
-    ("fit_delay", "method", "`--fit-delay` refits by its own method; drop --method."),
     ("fit_delay", "exact", "`--exact` does not go with --fit-delay; drop it."),
 )
 # An option counts as given when it differs from this (None or False otherwise).
@@ -263,6 +262,9 @@ def _given(arguments: argparse.Namespace, name: str) -> bool:
 
 def _check_options(arguments: argparse.Namespace) -> None:
     """Refuse options that do not go with the chosen path, before anything is read."""
+    if arguments.fit_delay and arguments.method not in (None, "lstsq"):
+        # The delay's profile is least squares' (magalign.estimators.delay), whatever the default.
+        raise ValueError("`--fit-delay` refits by least squares; drop --method.")
     for first, second, message in _CONFLICTS:
         if _given(arguments, first) and _given(arguments, second):
             raise ValueError(message)
