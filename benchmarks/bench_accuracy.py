@@ -26,7 +26,7 @@ seeded recordings (default 200: a Monte Carlo standard error of about 1.7 % of a
 everywhere.
 
 Run: ``.venv/bin/python benchmarks/bench_accuracy.py [--trials 2000] [--samples 1000]
-[--eiv-trials 200]``, or ``--quick`` (200 trials, 40 for the default's tables: about a minute).
+[--eiv-trials 200]``, or ``--quick`` (200 trials, 40 for the default's tables: half a minute).
 """
 
 from __future__ import annotations
