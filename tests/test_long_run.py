@@ -139,6 +139,15 @@ def test_rows_declared_out_of_time_order_keep_the_independent_covariance():
     assert unordered.effective_samples == N_SAMPLES
     np.testing.assert_array_equal(ordered.matrix, unordered.matrix)
     assert np.all(ordered.stderr > 2.0 * unordered.stderr)
+    # The same through the fit's own keyword, robust fits included.
+    again = ma.fit_alignment(
+        reference, sensor, model="rotation", method="lstsq", time_ordered=False
+    )
+    assert again.covariance_kind == unordered.covariance_kind
+    robust = ma.fit_alignment(
+        reference, sensor, model="rotation", method="lstsq", loss="huber", time_ordered=False
+    )
+    assert robust.covariance_kind == unordered.covariance_kind
 
 
 def test_few_rows_cannot_measure_a_correlation():

@@ -225,6 +225,7 @@ def fit_alignment(
     reference_name: str | None = None,
     sensor_name: str | None = None,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
+    time_ordered: bool = True,
 ) -> Alignment:
     r"""Estimate the map from ``sensor`` readings to ``reference`` readings.
 
@@ -268,6 +269,11 @@ def fit_alignment(
     chunk_rows : int, optional
         Rows per chunk of the reduction: memory does not depend on it, only the Python work
         per chunk does.
+    time_ordered : bool, optional
+        Whether the rows are in time order (default). The covariance is then tested for
+        residuals correlated in time and, where they are, is the jackknife over batches of
+        rows (:mod:`magalign.estimators.long_run`), and each sensor's noise is measured from
+        its differences. Say False for rows gathered from several recordings or shuffled.
 
     Returns
     -------
@@ -309,6 +315,7 @@ def fit_alignment(
             reference_name=reference_name,
             sensor_name=sensor_name,
             chunk_rows=chunk_rows,
+            time_ordered=time_ordered,
         ).result
     source, options = _array_source(
         reference,
@@ -334,7 +341,7 @@ def fit_alignment(
             "The readings are too large for their squares to be summed in float64; "
             "express them in a larger unit."
         )
-    return solve_alignment(moments, **options)
+    return solve_alignment(moments, time_ordered=time_ordered, **options)
 
 
 def _array_source(
@@ -439,6 +446,7 @@ def fit_alignment_source(
     reference_name: str | None = None,
     sensor_name: str | None = None,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
+    time_ordered: bool = True,
 ) -> Alignment:
     """:func:`fit_alignment` of the rows of any source of chunks: one pass, or reweighted ones.
 
@@ -447,7 +455,7 @@ def fit_alignment_source(
     source : ChunkSource
         Chunks holding ``"reference"`` and ``"sensor"`` arrays ``(m, 3)``, finite, in ``unit``,
         with optional weights.
-    model, method, noise_ratio, loss, unit, reference_name, sensor_name, chunk_rows
+    model, method, noise_ratio, loss, unit, reference_name, sensor_name, chunk_rows, time_ordered
         As for :func:`fit_alignment`.
 
     Returns
@@ -470,6 +478,7 @@ def fit_alignment_source(
             reference_name=reference_name,
             sensor_name=sensor_name,
             chunk_rows=chunk_rows,
+            time_ordered=time_ordered,
         ).result
     _check_options(model, method, noise_ratio)
     moments = reduce_alignment(source, model=model, method=method, chunk_rows=chunk_rows)
@@ -481,6 +490,7 @@ def fit_alignment_source(
         unit=unit,
         reference_name=reference_name,
         sensor_name=sensor_name,
+        time_ordered=time_ordered,
     )
 
 
@@ -515,6 +525,7 @@ def fit_alignment_robust(
     reference_name: str | None = None,
     sensor_name: str | None = None,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
+    time_ordered: bool = True,
 ) -> RobustFit[Alignment]:
     """Fit ``reference ≈ H @ sensor (+ offset)`` with a robust loss; say which samples it set aside.
 
@@ -524,7 +535,7 @@ def fit_alignment_robust(
     ----------
     reference, sensor : array_like
         Readings ``(N, 3)`` in ``unit``, row for row.
-    model, method, noise_ratio, unit, reference_name, sensor_name, chunk_rows
+    model, method, noise_ratio, unit, reference_name, sensor_name, chunk_rows, time_ordered
         As for :func:`fit_alignment` (not the paper's method): the losses reweight it.
     weights : array_like, optional
         Prior weights ``(N,)``, multiplied by the robust ones.
@@ -552,7 +563,12 @@ def fit_alignment_robust(
         check_finite=True,
     )
     return fit_alignment_robust_source(
-        source, loss=loss, chunk_rows=chunk_rows, rows=source.rows, **options
+        source,
+        loss=loss,
+        chunk_rows=chunk_rows,
+        rows=source.rows,
+        time_ordered=time_ordered,
+        **options,
     )
 
 
@@ -568,6 +584,7 @@ def fit_alignment_robust_source(
     sensor_name: str | None = None,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     rows: int | None = None,
+    time_ordered: bool = True,
 ) -> RobustFit[Alignment]:
     """:func:`fit_alignment_robust` of the rows of any source of chunks.
 
@@ -575,7 +592,7 @@ def fit_alignment_robust_source(
     ----------
     source : ChunkSource
         As for :func:`fit_alignment_source`.
-    model, method, noise_ratio, loss, unit, reference_name, sensor_name, chunk_rows
+    model, method, noise_ratio, loss, unit, reference_name, sensor_name, chunk_rows, time_ordered
         As for :func:`fit_alignment_robust`.
     rows : int, optional
         The source's number of rows where it is held in memory: the weights and outlier flags
@@ -597,6 +614,7 @@ def fit_alignment_robust_source(
             reference_name=reference_name,
             sensor_name=sensor_name,
             chunk_rows=chunk_rows,
+            time_ordered=time_ordered,
         )
 
     return reweight(
