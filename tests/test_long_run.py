@@ -55,6 +55,18 @@ def ar1(n: int, rho: float, sigma: float, rng: np.random.Generator) -> np.ndarra
     return signal.lfilter([1.0], [1.0, -rho], drive, axis=0, zi=rho * start)[0]
 
 
+def smooth(n: int, width: int, sigma: float, rng: np.random.Generator) -> np.ndarray:
+    """A smooth error ``(n, 3)`` along the path: white noise through two boxcars of ``width``.
+
+    Its autocorrelation reaches zero at a lag of ``2 width`` samples; standard deviation
+    ``sigma``.
+    """
+    kernel = np.convolve(np.ones(width), np.ones(width))
+    kernel /= np.sqrt(np.sum(kernel**2))
+    drive = rng.normal(scale=sigma, size=(n + kernel.size - 1, 3))
+    return signal.fftconvolve(drive, kernel[:, None], mode="valid", axes=0)
+
+
 def recording(model: str, rho: float, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """``(reference, sensor)`` of one trial with AR(1) reference noise (rho 0: white)."""
     field = turning_field(N_SAMPLES, rng)
@@ -166,3 +178,24 @@ def test_the_choice_survives_the_json_round_trip():
     again = ma.Alignment.from_json(fit.to_json())
     assert again.covariance_kind == fit.covariance_kind
     assert again.effective_samples == pytest.approx(fit.effective_samples)
+
+
+def test_a_smooth_field_error_along_the_path_gets_a_covariance_that_holds():
+    # A field error that varies smoothly along the path (a room's field not quite uniform),
+    # 5x the white noise: correlated over 2 x 64 samples.
+    width = 64
+    rng = np.random.default_rng([SEED, 7])
+    nees = []
+    for _ in range(TRIALS):
+        field = turning_field(N_SAMPLES, rng)
+        sensor = field @ ma.euler_to_matrix(*EULER_RAD)  # reference = R @ sensor
+        reference = field + smooth(N_SAMPLES, width, 5 * NOISE_NT, rng)
+        reference += rng.normal(scale=NOISE_NT, size=field.shape)
+        fit = ma.fit_alignment(reference, sensor, model="rotation", method="lstsq")
+        assert fit.covariance_kind.startswith("jackknife")
+        error = fit.euler - EULER_RAD
+        nees.append(float(error @ np.linalg.solve(fit.covariance, error)))
+    mean, sd = hotelling_mean_and_sd(3, BATCHES - 1)
+    # Batch-length bias: about (correlation length) / (batch length), here 2 width / 512.
+    bias = 2 * width / (N_SAMPLES / BATCHES)
+    assert abs(np.mean(nees) - mean) < SIGMAS * sd / np.sqrt(TRIALS) + bias * mean, np.mean(nees)
