@@ -83,10 +83,12 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
         Covariance of the parameters, shape ``(p, p)``, in the order of
         :attr:`parameter_names`: ``o1 o2 o3`` (:attr:`unit`), then the matrix's independent
         entries, ``m11 m12 m13 m22 m23 m33`` (ellipsoid, upper triangle row by row),
-        ``g1 g2 g3`` (diagonal) or ``g`` (sphere). The Gauss-Newton normal matrix's inverse
-        times the residual variance: residuals independent, zero mean, of one variance, to
-        first order in the noise over the field. ``None`` only in files written when a fit with
-        no degree of freedom was still made; such a fit is refused now.
+        ``g1 g2 g3`` (diagonal) or ``g`` (sphere). To first order in the noise over the field:
+        the Gauss-Newton normal matrix's inverse times the residual variance (residuals
+        independent, zero mean, of one variance), or the jackknife over batches of readings
+        where the residuals were found correlated in time (:attr:`covariance_kind`). ``None``
+        only in files written when a fit with no degree of freedom was still made; such a fit
+        is refused now.
     degrees_of_freedom : int
         Readings minus parameters, used to estimate the residual variance.
     condition_number : float
@@ -114,6 +116,16 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
         The robust loss of a reweighted fit (``"huber"``, ``"tukey"``), None for a plain one.
     n_outliers : int or None
         Readings a robust fit set aside as outliers; None for a plain fit.
+    covariance_kind : str
+        Which noise model :attr:`covariance` rests on: ``"independent"`` (residuals independent
+        from reading to reading), ``"independent (rows not in time order)"``,
+        ``"independent (too few rows for batches)"``, or ``"jackknife over B batches"`` where
+        the residuals were found correlated in time (:mod:`magalign.estimators.long_run`).
+        ``"independent"`` in files written before it was recorded.
+    effective_samples : float or None
+        Independent readings the covariance is worth: :attr:`n_samples` for independent
+        residuals, fewer where they are correlated; None in files written before it was
+        recorded.
     """
 
     TYPE: ClassVar[str] = "intrinsic"
@@ -137,6 +149,8 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
     warnings: tuple[str, ...] = ()
     loss: str | None = None
     n_outliers: int | None = None
+    covariance_kind: str = "independent"
+    effective_samples: float | None = None
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
@@ -220,6 +234,8 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
             "n_outliers": self.n_outliers,
             "parameter_names": list(self.parameter_names),
             "covariance": None if self.covariance is None else self.covariance.tolist(),
+            "covariance_kind": self.covariance_kind,
+            "effective_samples": self.effective_samples,
             "warnings": list(self.warnings),
         }
 
@@ -248,4 +264,10 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
             warnings=fields.strings("warnings"),
             loss=loss,
             n_outliers=n_outliers,
+            covariance_kind=(
+                "independent"  # files written before it was recorded
+                if fields.document.get("covariance_kind") is None
+                else fields.typed("covariance_kind", str)
+            ),
+            effective_samples=fields.optional_number("effective_samples"),
         )

@@ -59,6 +59,7 @@ def fit_array(
     positions: Mapping[str, ArrayLike] | None = None,
     unit: str = "nT",
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
+    time_ordered: bool = True,
 ) -> ArrayCalibration:
     """Calibrate every sensor of an array and align it to the reference sensor's frame.
 
@@ -84,6 +85,11 @@ def fit_array(
         Unit of the readings, recorded in every part of the result. Default nT.
     chunk_rows : int, optional
         Rows per chunk of every pass.
+    time_ordered : bool, optional
+        Whether the rows are in time order (default True): each sensor's intrinsic covariance
+        then holds for residuals correlated in time (:func:`magalign.fit_intrinsic`); its
+        ``covariance_kind`` and ``effective_samples`` say which it is. False reports the
+        covariance of independent residuals.
 
     Returns
     -------
@@ -110,6 +116,7 @@ def fit_array(
         positions=positions,
         unit=unit,
         chunk_rows=chunk_rows,
+        time_ordered=time_ordered,
     )
 
 
@@ -125,6 +132,7 @@ def fit_array_source(
     positions: Mapping[str, ArrayLike] | None = None,
     unit: str = "nT",
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
+    time_ordered: bool = True,
 ) -> ArrayCalibration:
     """:func:`fit_array` of the rows of any source of chunks, one sensor at a time.
 
@@ -139,7 +147,7 @@ def fit_array_source(
         The sensor whose calibrated frame is the array's.
     sensors : sequence of str, optional
         The sensors to calibrate (default: every array of the source).
-    field, intrinsic_model, alignment_model, loss, positions, unit, chunk_rows
+    field, intrinsic_model, alignment_model, loss, positions, unit, chunk_rows, time_ordered
         As for :func:`fit_array`.
 
     Returns
@@ -167,6 +175,7 @@ def fit_array_source(
                 unit=unit,
                 sensor_name=name,
                 chunk_rows=chunk_rows,
+                time_ordered=time_ordered,
             )
         for warning in caught:
             warnings.warn(f"{name}: {warning.message}", CalibrationWarning, stacklevel=2)

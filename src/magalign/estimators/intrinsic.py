@@ -82,9 +82,30 @@ the source of chunks (:class:`magalign.reductions.refinement.RefinementSums`), a
 move the parameters by less than :data:`STEP_TOLERANCE` of their standard errors (or by less
 than the rounding of float64).
 
-Uncertainty. The covariance of :math:`\theta` is :math:`\hat\sigma^2 (J^T W J)^{-1}` at the
-solution with :math:`\hat\sigma^2 = \sum w r^2 / (n - p)`: the Gauss-Newton approximation, to
-first order in the noise over the field.
+Uncertainty. For residuals independent from reading to reading, the covariance of
+:math:`\theta` is :math:`C_0 = \hat\sigma^2 (J^T W J)^{-1}` at the solution with
+:math:`\hat\sigma^2 = \sum w r^2 / (n - p)`: the Gauss-Newton approximation, to first order
+in the noise over the field. Real residuals are seldom independent: a field that is not quite
+uniform along the path, a magnet or a current that comes and goes, a temperature drift of the
+offset, stay correlated over many readings, and :math:`C_0` is then too small. For readings in
+time order, the last pass (at the solution) also keeps :math:`N_b = J_b^T W_b J_b` and
+:math:`g_b = J_b^T W_b r_b` of every block of consecutive rows
+(:class:`~magalign.reductions.refinement.RefinementBlocks`); grouped into :math:`B = 32`
+batches of equal rows, they give the delete-one-batch jackknife, each batch left out by one
+Newton step from the solution,
+
+.. math::
+
+    \hat\theta_{(b)} - \hat\theta = (N - N_b)^{-1} (g_b - s_b g), \qquad
+    \hat C = \frac{B - 1}{B} \sum_b (\delta_b - \bar\delta)(\delta_b - \bar\delta)^T,
+
+with :math:`s_b` the batch's share of the weight and :math:`g = \sum_b g_b` (nearly zero at the
+solution). :math:`\hat C` replaces :math:`C_0` where the long-run factor
+:math:`\operatorname{tr}(C_0^{-1} \hat C) / p` shows a correlation (the rule, and why, in
+:mod:`magalign.estimators.long_run`); the result says which it reports
+(:attr:`~magalign.Intrinsic.covariance_kind`) and with what effective number of samples. With
+``time_ordered=False`` (rows gathered from several recordings, or shuffled) :math:`C_0` is
+reported.
 
 Excitation. The information of the fit, :math:`J^T W J`, is compared with what a recording of
 the same weight whose directions were spread evenly over the sphere would give,
@@ -140,6 +161,17 @@ from magalign.estimators.excitation import (
     WEAK_EXCITATION_RATIO,
     direction_name,
     turn_advice,
+)
+from magalign.estimators.long_run import (
+    BATCHES,
+    FEW_BATCHES,
+    INDEPENDENT,
+    MIN_BATCHES,
+    UNORDERED,
+    LongRun,
+    choose,
+    jackknife_covariance,
+    newton_deltas,
 )
 from magalign.estimators.robust import reweight
 from magalign.models import (
@@ -223,6 +255,7 @@ def fit_intrinsic(
     unit: str = "nT",
     sensor_name: str | None = None,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
+    time_ordered: bool = True,
 ) -> Intrinsic:
     r"""Estimate a sensor's offset and matrix from readings taken while it turns in a uniform field.
 
@@ -258,12 +291,17 @@ def fit_intrinsic(
         The sensor's name, recorded in the result.
     chunk_rows : int, optional
         Rows per chunk of each pass over the readings.
+    time_ordered : bool, optional
+        Whether the rows are in time order (default True): the covariance then holds for
+        residuals correlated in time (the jackknife over batches, where the data show such a
+        correlation; see the module's notes). False reports the covariance of independent
+        residuals, of kind ``"independent (rows not in time order)"``.
 
     Returns
     -------
     Intrinsic
-        The calibration, with its residuals, covariance, excitation condition, coverage of the
-        sphere of directions and convergence.
+        The calibration, with its residuals, covariance (and its kind), excitation condition,
+        coverage of the sphere of directions and convergence.
 
     Raises
     ------
@@ -309,9 +347,18 @@ def fit_intrinsic(
             unit=unit,
             sensor_name=sensor_name,
             chunk_rows=chunk_rows,
+            time_ordered=time_ordered,
         ).result
     source, options = _array_source(
-        readings, weights, field, model, unit, sensor_name, chunk_rows, check_finite=False
+        readings,
+        weights,
+        field,
+        model,
+        unit,
+        sensor_name,
+        chunk_rows,
+        check_finite=False,
+        time_ordered=time_ordered,
     )
 
     def refuse_non_finite() -> None:
@@ -330,9 +377,10 @@ def _array_source(
     chunk_rows: int,
     *,
     check_finite: bool,
+    time_ordered: bool,
 ) -> tuple[ArraySource, dict[str, Any]]:
     """Every option and the readings checked, as a source and the keywords of :func:`_fit`."""
-    options = _options(field, model, unit, sensor_name, chunk_rows)
+    options = _options(field, model, unit, sensor_name, chunk_rows, time_ordered)
     raw = as_vectors(readings, "readings", check_finite=check_finite)
     weight_array = as_weights(weights, raw.shape[0])
     count = raw.shape[0] if weight_array is None else int(np.count_nonzero(weight_array))
@@ -341,7 +389,12 @@ def _array_source(
 
 
 def _options(
-    field: float | None, model: str, unit: str, sensor_name: str | None, chunk_rows: int
+    field: float | None,
+    model: str,
+    unit: str,
+    sensor_name: str | None,
+    chunk_rows: int,
+    time_ordered: bool,
 ) -> dict[str, Any]:
     as_choice(model, "model", INTRINSIC_MODELS)
     as_count(chunk_rows, "chunk_rows")
@@ -350,6 +403,7 @@ def _options(
         "model": model,
         "unit": as_unit(unit),
         "sensor_name": as_name(sensor_name, "sensor_name"),
+        "time_ordered": bool(time_ordered),
     }
 
 
@@ -379,6 +433,7 @@ def fit_intrinsic_source(
     unit: str = "nT",
     sensor_name: str | None = None,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
+    time_ordered: bool = True,
 ) -> Intrinsic:
     """:func:`fit_intrinsic` of the rows of any source of chunks: one pass, then one per step.
 
@@ -386,15 +441,15 @@ def fit_intrinsic_source(
     ----------
     source : ChunkSource
         Chunks holding a ``"readings"`` array ``(m, 3)``, finite, in ``unit``, with optional
-        weights.
-    field, model, loss, unit, sensor_name, chunk_rows
+        weights; in time order (chunk after chunk) unless ``time_ordered`` is False.
+    field, model, loss, unit, sensor_name, chunk_rows, time_ordered
         As for :func:`fit_intrinsic`.
 
     Returns
     -------
     Intrinsic
     """
-    options = _options(field, model, unit, sensor_name, chunk_rows)
+    options = _options(field, model, unit, sensor_name, chunk_rows, time_ordered)
     if loss is not None:
         return fit_intrinsic_robust_source(
             source, loss=loss, chunk_rows=chunk_rows, **options
@@ -417,6 +472,7 @@ def _fit(
     unit: str,
     sensor_name: str | None,
     chunk_rows: int,
+    time_ordered: bool,
     non_finite: Callable[[], None],
 ) -> Intrinsic:
     """The algebraic start from one pass, refined by Levenberg-Marquardt passes."""
@@ -459,7 +515,18 @@ def _fit(
         return sums
 
     parameters, sums, converged, iterations = _refine(refinement_pass, model, start, target)
-    return _result(model, parameters, sums, target, field, unit, sensor_name, converged, iterations)
+    return _result(
+        model,
+        parameters,
+        sums,
+        target,
+        field,
+        unit,
+        sensor_name,
+        converged,
+        iterations,
+        time_ordered,
+    )
 
 
 def intrinsic_residuals(intrinsic: Intrinsic, chunk: Chunk) -> NDArray[np.float64]:
@@ -480,6 +547,7 @@ def fit_intrinsic_robust(
     unit: str = "nT",
     sensor_name: str | None = None,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
+    time_ordered: bool = True,
 ) -> RobustFit[Intrinsic]:
     """Intrinsic calibration with a robust loss on ``|M (x - o)| - field``, and its outliers.
 
@@ -489,7 +557,7 @@ def fit_intrinsic_robust(
     ----------
     readings : array_like
         Raw readings ``(N, 3)``, in ``unit``.
-    field, model, unit, sensor_name, chunk_rows
+    field, model, unit, sensor_name, chunk_rows, time_ordered
         As for :func:`fit_intrinsic`.
     weights : array_like, optional
         Prior weights ``(N,)``, multiplied by the robust ones.
@@ -504,7 +572,15 @@ def fit_intrinsic_robust(
     """
     as_choice(loss, "loss", ROBUST_LOSSES)
     source, options = _array_source(
-        readings, weights, field, model, unit, sensor_name, chunk_rows, check_finite=True
+        readings,
+        weights,
+        field,
+        model,
+        unit,
+        sensor_name,
+        chunk_rows,
+        check_finite=True,
+        time_ordered=time_ordered,
     )
     return fit_intrinsic_robust_source(
         source, loss=loss, chunk_rows=chunk_rows, rows=source.rows, **options
@@ -521,6 +597,7 @@ def fit_intrinsic_robust_source(
     sensor_name: str | None = None,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     rows: int | None = None,
+    time_ordered: bool = True,
 ) -> RobustFit[Intrinsic]:
     """:func:`fit_intrinsic_robust` of the rows of any source of chunks.
 
@@ -528,7 +605,7 @@ def fit_intrinsic_robust_source(
     ----------
     source : ChunkSource
         As for :func:`fit_intrinsic_source`.
-    field, model, loss, unit, sensor_name, chunk_rows
+    field, model, loss, unit, sensor_name, chunk_rows, time_ordered
         As for :func:`fit_intrinsic_robust`.
     rows : int, optional
         The source's number of rows where it is held in memory: the weights and outlier flags
@@ -539,7 +616,7 @@ def fit_intrinsic_robust_source(
     RobustFit
     """
     as_choice(loss, "loss", ROBUST_LOSSES)
-    options = _options(field, model, unit, sensor_name, chunk_rows)
+    options = _options(field, model, unit, sensor_name, chunk_rows, time_ordered)
     return reweight(
         source,
         lambda weighted: fit_intrinsic_source(weighted, chunk_rows=chunk_rows, **options),
@@ -855,6 +932,7 @@ def _result(
     sensor_name: str | None,
     converged: bool,
     iterations: int,
+    time_ordered: bool,
 ) -> Intrinsic:
     n_parameters = _MODEL_PARAMETERS[model]
     if not (np.all(np.isfinite(parameters)) and np.isfinite(sums.cost)):
@@ -895,6 +973,9 @@ def _result(
         )
     dof = sums.count - n_parameters  # >= 1: _require_count
     covariance = sums.cost / dof * inverse_scaled(sums.normal)
+    long_run = _long_run(sums, covariance, time_ordered)
+    if long_run.covariance is not None:
+        covariance = long_run.covariance
     for note in notes:
         warnings.warn(note, CalibrationWarning, stacklevel=3)
     mean_residual = sums.residual_sum / sums.weight
@@ -917,4 +998,29 @@ def _result(
         unit=unit,
         sensor_name=sensor_name,
         warnings=tuple(notes),
+        covariance_kind=long_run.kind,
+        effective_samples=long_run.effective_samples,
     )
+
+
+def _long_run(
+    sums: RefinementSums, independent: NDArray[np.float64], time_ordered: bool
+) -> LongRun:
+    """The jackknife over batches of the parameters from the last pass's blocks, and the choice.
+
+    ``independent`` is :math:`C_0`, ``(p, p)``. Each batch is left out by one Gauss-Newton step
+    from the solution, :math:`(N - N_b)^{-1} (g_b - s_b g)` (the module's notes).
+    """
+    if not time_ordered:
+        return LongRun(UNORDERED, None, float(sums.count), 0)
+    blocks = sums.blocks
+    batches = blocks.grouped(blocks.batches(BATCHES))
+    if batches.count < MIN_BATCHES:
+        return LongRun(FEW_BATCHES, None, float(sums.count), batches.count)
+    try:
+        deltas = newton_deltas(
+            sums.normal, batches.normal, batches.gradient, batches.weight / sums.weight
+        )
+    except np.linalg.LinAlgError:  # a batch that alone determines some parameter
+        return LongRun(INDEPENDENT, None, float(sums.count), 0)
+    return choose(independent, jackknife_covariance(deltas), batches.count, sums.count)

@@ -64,6 +64,7 @@ __all__ = [
     "batches_of",
     "choose",
     "jackknife_covariance",
+    "newton_deltas",
 ]
 
 # Batches of the jackknife covariance: enough degrees of freedom that its inverse is not
@@ -135,6 +136,54 @@ def jackknife_covariance(deltas: NDArray[np.float64]) -> NDArray[np.float64]:
     count = deltas.shape[0]
     centred = deltas - deltas.mean(axis=0)
     return np.asarray((count - 1) / count * (centred.T @ centred), dtype=np.float64)
+
+
+def newton_deltas(
+    hessian: NDArray[np.float64],
+    batch_hessians: NDArray[np.float64],
+    batch_scores: NDArray[np.float64],
+    shares: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    r"""Leave-one-batch-out changes of an M-estimate by one Newton step each (module docstring).
+
+    .. math::
+
+        \hat\theta_{(b)} - \hat\theta = (H - H_b)^{-1} (g_b - s_b g),
+        \qquad g = \sum_b g_b ,
+
+    with the batch scores first centred on their share :math:`s_b` of the total (which is zero
+    at an exact solution, and whatever the stopping rule left of it otherwise). The systems
+    are solved in the unit-diagonal scaling of :math:`H`, whose parameters may differ in unit
+    by many orders of magnitude.
+
+    Parameters
+    ----------
+    hessian : numpy.ndarray
+        :math:`H`, the criterion's Hessian over all rows, ``(q, q)``.
+    batch_hessians : numpy.ndarray
+        :math:`H_b` of each batch alone, ``(B, q, q)``.
+    batch_scores : numpy.ndarray
+        :math:`g_b`, each batch's part of the criterion's gradient (with the sign of the
+        Newton step: :math:`\hat\theta_{(b)} - \hat\theta \approx (H - H_b)^{-1} g_b` where
+        :math:`g = 0`), ``(B, q)``.
+    shares : numpy.ndarray
+        :math:`s_b`, each batch's share of the weight, summing to 1, ``(B,)``.
+
+    Returns
+    -------
+    numpy.ndarray
+        The changes, shape ``(B, q)``, for :func:`jackknife_covariance`.
+
+    Raises
+    ------
+    numpy.linalg.LinAlgError
+        If some :math:`H - H_b` is singular.
+    """
+    scores = batch_scores - np.multiply.outer(shares, batch_scores.sum(axis=0))
+    scale = 1.0 / np.sqrt(np.diag(hessian))
+    remaining = (hessian[None] - batch_hessians) * scale[:, None] * scale[None, :]
+    scaled = np.linalg.solve(remaining, (scores * scale)[..., None])[..., 0]
+    return np.asarray(scaled * scale, dtype=np.float64)
 
 
 def choose(

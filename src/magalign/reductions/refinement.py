@@ -7,6 +7,14 @@ The refinement of :mod:`magalign.estimators.intrinsic` minimises
 :math:`\partial r / \partial o = -u^T M` and :math:`\partial r / \partial M_{jk} = u_j (x - o)_k`),
 all sums that merge by addition; and which cells of an equal-area grid on the sphere of
 directions the calibrated readings fall into, for the coverage.
+
+The same sums are kept per block of consecutive rows (:class:`RefinementBlocks`): the normal
+matrix :math:`N_b = J_b^T W_b J_b` and gradient :math:`g_b = J_b^T W_b r_b` of each block, from
+which the fit forms a covariance that holds when the residuals are correlated in time (the
+delete-one-batch jackknife of :mod:`magalign.estimators.long_run`). They cost nothing more than
+the totals: the products are formed block by block in one batched product, and the totals are
+their sum. Memory stays bounded: past :data:`~magalign.reductions.batches.MAX_BLOCKS` blocks,
+neighbours are summed pairwise.
 """
 
 from __future__ import annotations
@@ -18,18 +26,22 @@ from numpy.typing import NDArray
 
 from magalign._linalg import symmetric
 from magalign.models import INTRINSIC_PARAMETER_NAMES, intrinsic_matrix
+from magalign.reductions._blocks import BLOCK_ROWS
+from magalign.reductions.batches import FINE_BLOCK_ROWS, FINE_CHUNK_ROWS, MAX_BLOCKS
 from magalign.reductions.engine import NoHints
 
 __all__ = [
     "COVERAGE_CELLS",
     "REFINEMENT_BLOCK_ROWS",
+    "RefinementBlocks",
     "RefinementSums",
     "cells_hit",
     "jacobian",
 ]
 
 # Rows per block: the Jacobian of a block (65,536 × 10 float64, 5 MiB) and its few temporaries
-# stay small whatever the chunk.
+# stay small whatever the chunk. A multiple of the rows of the blocks kept for the long-run
+# covariance (FINE_BLOCK_ROWS, BLOCK_ROWS), so that those never straddle two of these.
 REFINEMENT_BLOCK_ROWS = 1 << 16
 # Coverage of the sphere of directions: the calibrated directions fall into the cells of an
 # equal-area grid of 10 bands of equal height in z (equal areas, by Archimedes' hat-box theorem)
@@ -69,6 +81,78 @@ def jacobian(
 
 
 @dataclass(frozen=True, eq=False)
+class RefinementBlocks:
+    r"""The sums of consecutive blocks of rows, in row order, at the parameters of one pass.
+
+    Blocks of :data:`~magalign.reductions.batches.FINE_BLOCK_ROWS` rows in a chunk of at most
+    :data:`~magalign.reductions.batches.FINE_CHUNK_ROWS` rows, of
+    :data:`~magalign.reductions._blocks.BLOCK_ROWS` in a longer one (counted among the rows of
+    positive weight).
+
+    Attributes
+    ----------
+    rows : numpy.ndarray
+        Readings per block, shape ``(M,)``, int64.
+    weight : numpy.ndarray
+        :math:`\sum_b w` per block, shape ``(M,)``.
+    products : numpy.ndarray
+        :math:`[J_b, r_b]^T W_b [J_b, r_b]` per block, shape ``(M, p + 1, p + 1)``: the normal
+        matrix :math:`N_b` in ``[:, :p, :p]``, the gradient :math:`g_b` in ``[:, :p, p]``, the
+        cost :math:`\sum_b w r^2` in ``[:, p, p]`` (unit of the data squared).
+    """
+
+    rows: NDArray[np.int64]
+    weight: NDArray[np.float64]
+    products: NDArray[np.float64]
+
+    @property
+    def count(self) -> int:
+        """Number of blocks ``M``."""
+        return int(self.rows.size)
+
+    @property
+    def normal(self) -> NDArray[np.float64]:
+        """:math:`N_b`, shape ``(M, p, p)``."""
+        return self.products[:, :-1, :-1]
+
+    @property
+    def gradient(self) -> NDArray[np.float64]:
+        """:math:`g_b`, shape ``(M, p)``."""
+        return self.products[:, :-1, -1]
+
+    def then(self, other: RefinementBlocks) -> RefinementBlocks:
+        """These blocks followed by ``other``'s, coarsened to stay bounded."""
+        joined = RefinementBlocks(
+            np.concatenate([self.rows, other.rows]),
+            np.concatenate([self.weight, other.weight]),
+            np.concatenate([self.products, other.products]),
+        )
+        while joined.count > MAX_BLOCKS:
+            joined = joined.grouped(np.arange(0, joined.count, 2))
+        return joined
+
+    def grouped(self, starts: NDArray[np.int64]) -> RefinementBlocks:
+        """Consecutive blocks summed into groups beginning at the block indices ``starts``."""
+        return RefinementBlocks(
+            np.add.reduceat(self.rows, starts),
+            np.add.reduceat(self.weight, starts),
+            np.add.reduceat(self.products, starts, axis=0),
+        )
+
+    def batches(self, count: int) -> NDArray[np.int64]:
+        """Start index of each of about ``count`` batches of consecutive blocks, equal in rows.
+
+        Fewer batches where there are fewer blocks; every batch holds at least one block.
+        """
+        if self.count == 0:
+            return np.zeros(0, dtype=np.int64)
+        cumulative = np.cumsum(self.rows)
+        targets = cumulative[-1] * np.arange(count) / count
+        starts = np.unique(np.searchsorted(cumulative, targets, side="right"))
+        return np.asarray(starts[starts < self.count], dtype=np.int64)
+
+
+@dataclass(frozen=True, eq=False)
 class RefinementSums(NoHints):
     r"""One pass of the refinement at parameters :math:`\theta`: sums that merge by addition.
 
@@ -89,6 +173,9 @@ class RefinementSums(NoHints):
     hits : numpy.ndarray
         Boolean, shape ``(COVERAGE_CELLS,)``: which cells of directions the calibrated readings
         fell into.
+    blocks : RefinementBlocks
+        The same sums per block of consecutive rows, in row order (those of chunks merged in
+        the order of their rows).
     """
 
     count: int
@@ -98,6 +185,7 @@ class RefinementSums(NoHints):
     normal: NDArray[np.float64]
     gradient: NDArray[np.float64]
     hits: NDArray[np.bool_]
+    blocks: RefinementBlocks
 
     @classmethod
     def from_chunk(
@@ -118,7 +206,10 @@ class RefinementSums(NoHints):
             readings, weights = readings[keep], weights[keep]
         offset, matrix = parameters[:3], intrinsic_matrix(model, parameters[3:])
         n_parameters = len(INTRINSIC_PARAMETER_NAMES[model])
-        products = np.zeros((n_parameters + 1, n_parameters + 1))
+        # Blocks of the long-run covariance: fine in a chunk short enough that its blocks are
+        # few (FINE_CHUNK_ROWS / FINE_BLOCK_ROWS = 1024), coarse in a longer one.
+        block_rows = FINE_BLOCK_ROWS if readings.shape[0] <= FINE_CHUNK_ROWS else BLOCK_ROWS
+        parts: list[NDArray[np.float64]] = []
         residual_sum = 0.0
         hits = np.zeros(COVERAGE_CELLS, dtype=bool)
         for start in range(0, readings.shape[0], REFINEMENT_BLOCK_ROWS):
@@ -141,18 +232,27 @@ class RefinementSums(NoHints):
             jacobian(model, directions, centred, matrix, out=columns)
             np.subtract(magnitude, target, out=columns[:, n_parameters])
             weighted = columns if weights is None else columns * weights[start:stop, None]
-            products += weighted.T @ columns
+            parts.append(_block_products(weighted, columns, block_rows))
             residual_sum += float(weighted[:, -1].sum())
             hits |= cells_hit(directions[magnitude > 0])
-        products = symmetric(products)
+        m = readings.shape[0]
+        if parts:
+            block_products = np.concatenate(parts)
+        else:
+            block_products = np.zeros((0, n_parameters + 1, n_parameters + 1))
+        starts = np.arange(0, m, block_rows)
+        rows = np.diff(np.append(starts, m)).astype(np.int64)
+        block_weight = rows.astype(np.float64) if weights is None else _block_sums(weights, starts)
+        products = symmetric(block_products.sum(axis=0))
         return cls(
-            count=readings.shape[0],
-            weight=float(readings.shape[0] if weights is None else weights.sum()),
+            count=m,
+            weight=float(m if weights is None else weights.sum()),
             cost=float(products[-1, -1]),
             residual_sum=residual_sum,
             normal=products[:-1, :-1].copy(),
             gradient=products[:-1, -1].copy(),
             hits=hits,
+            blocks=RefinementBlocks(rows, block_weight, block_products),
         )
 
     def merge(self, other: RefinementSums) -> RefinementSums:
@@ -165,9 +265,37 @@ class RefinementSums(NoHints):
             self.normal + other.normal,
             self.gradient + other.gradient,
             self.hits | other.hits,
+            self.blocks.then(other.blocks),
         )
 
     __add__ = merge
+
+
+def _block_products(
+    weighted: NDArray[np.float64], columns: NDArray[np.float64], block_rows: int
+) -> NDArray[np.float64]:
+    """``Σ_b (w [J, r])ᵀ [J, r]`` of each block of ``block_rows`` rows, ``(M, p + 1, p + 1)``.
+
+    One batched product over the whole blocks (as fast as one product of all the rows), one
+    more for a last partial block.
+    """
+    m, k = columns.shape
+    full = m // block_rows
+    span = full * block_rows
+    parts = []
+    if full:
+        left = weighted[:span].reshape(full, block_rows, k).transpose(0, 2, 1)
+        parts.append(np.matmul(left, columns[:span].reshape(full, block_rows, k)))
+    if span < m:
+        parts.append((weighted[span:].T @ columns[span:])[None])
+    return np.concatenate(parts) if parts else np.zeros((0, k, k))
+
+
+def _block_sums(values: NDArray[np.float64], starts: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Sums of ``values`` over the blocks beginning at ``starts`` (none where there are none)."""
+    if starts.size == 0:
+        return np.zeros(0)
+    return np.asarray(np.add.reduceat(values, starts), dtype=np.float64)
 
 
 def cells_hit(directions: NDArray[np.float64]) -> NDArray[np.bool_]:
