@@ -221,6 +221,8 @@ def test_array_parts_carry_their_kinds():
         )
     assert {part.covariance_kind for part in array.intrinsics.values()} == {JACKKNIFE}
     assert {part.covariance_kind for part in unordered.intrinsics.values()} == {UNORDERED}
+    assert array.alignments["b"].covariance_kind == JACKKNIFE
+    assert unordered.alignments["b"].covariance_kind == UNORDERED
     again = ma.ArrayCalibration.from_json(array.to_json())
     for name, part in array.intrinsics.items():
         assert again.intrinsics[name].covariance_kind == part.covariance_kind

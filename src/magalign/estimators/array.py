@@ -86,10 +86,11 @@ def fit_array(
     chunk_rows : int, optional
         Rows per chunk of every pass.
     time_ordered : bool, optional
-        Whether the rows are in time order (default True): each sensor's intrinsic covariance
-        then holds for residuals correlated in time (:func:`magalign.fit_intrinsic`); its
-        ``covariance_kind`` and ``effective_samples`` say which it is. False reports the
-        covariance of independent residuals.
+        Whether the rows are in time order (default True): the covariance of every part (each
+        sensor's intrinsic calibration and alignment) then holds for residuals correlated in
+        time (:mod:`magalign.estimators.long_run`), and each part's ``covariance_kind`` and
+        ``effective_samples`` say which it reports. False reports the covariances of
+        independent residuals.
 
     Returns
     -------
@@ -188,6 +189,7 @@ def fit_array_source(
             reference_name=reference,
             sensor_name=name,
             chunk_rows=chunk_rows,
+            time_ordered=time_ordered,
         )
         for name in names
         if name != reference
