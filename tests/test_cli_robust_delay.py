@@ -44,6 +44,31 @@ def test_fit_delay_recovers_the_injected_delay(tmp_path, capsys):
     assert abs(report["delay_samples"] - 0.3) < 4 * report["delay_stderr_samples"]
     assert report["delay_seconds"] == report["delay_samples"] / 100.0
     assert ma.load(tmp_path / "cal.json").sensor_name == "b"
+    # The stream is the sensor's own (no repeated or interpolated rows), and the error says
+    # what kind it is.
+    assert report["repeated_fraction"] == 0.0
+    assert report["interpolated_fraction"] < 0.01
+    kind = report["delay_stderr_kind"]
+    assert kind == "sandwich" or kind.startswith("jackknife over")
+
+
+def test_rows_out_of_time_order_are_declared(tmp_path, capsys):
+    sim = ma.simulate_turning(6000, rate_hz=100.0, noise=5.0, rng=4)
+    data = tmp_path / "turn.csv"
+    write_pair(data, sim.reference, sim.sensor)
+    common = ["fit", str(data), "--reference", "a", "--sensor", "b", "--model", "rotation"]
+    out = ["-o", str(tmp_path / "cal.json"), "--force", "--output", "json"]
+    assert main([*common, *out]) == 0
+    ordered = json.loads(capsys.readouterr().out)
+    assert main([*common, "--unordered", *out]) == 0
+    unordered = json.loads(capsys.readouterr().out)
+    assert unordered["covariance_kind"] == "independent (rows not in time order)"
+    # In time order the white noise of each sensor is measured from its differences.
+    assert ordered["covariance_kind"] == "independent"
+    assert abs(ordered["reference_noise"] - 5.0) < 0.5
+    assert unordered["reference_noise"] is None
+    assert main([*common, "--unordered", "--fit-delay", *out]) == 2
+    assert "drop --unordered" in capsys.readouterr().err
 
 
 def test_fit_robust_reports_the_spikes(tmp_path, capsys):

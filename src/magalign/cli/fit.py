@@ -108,6 +108,16 @@ _CONFLICTS = (
         "`--fit-delay` fits a constant lag on one time base; drop --sensor-time.",
     ),
     ("fit_delay", "exact", "`--exact` does not go with --fit-delay; drop it."),
+    (
+        "fit_delay",
+        "unordered",
+        "`--fit-delay` needs rows in time order; drop --unordered.",
+    ),
+    (
+        "sensor_time",
+        "unordered",
+        "`--sensor-time` resamples rows in time order; drop --unordered.",
+    ),
 )
 # An option counts as given when it differs from this (None or False otherwise).
 _UNSET = {"method": DEFAULT_METHOD}
@@ -184,6 +194,14 @@ def add_parser(commands: Any) -> None:
         help="the sensor's own time column, seconds: its readings are resampled onto the "
         "reference's instants (--time) by cubic spline before the fit; rows outside the "
         "sensor's span are skipped and counted",
+    )
+    command.add_argument(
+        "--unordered",
+        action="store_true",
+        help="the rows are not in time order (gathered from several recordings, or sorted "
+        "by something else): the standard errors take the residuals as independent and the "
+        "sensors' noise is not measured from their differences (default: rows in time "
+        "order, their residuals tested for correlation in time)",
     )
     command.add_argument(
         "--fit-delay",
@@ -322,6 +340,7 @@ def _fit_alignment(arguments: argparse.Namespace, unit: str, progress: ProgressL
         columns=columns_of(arguments),
         skip_rows=arguments.skip_rows,
         progress=progress,
+        time_ordered=not arguments.unordered,
     )
     save(alignment, arguments.out)
     rows = (report.rows_read, report.rows_used, report.rows_skipped)
@@ -367,6 +386,7 @@ def _fit_streamed(arguments: argparse.Namespace, unit: str, progress: ProgressLi
         "unit": unit,
         "reference_name": arguments.reference,
         "sensor_name": arguments.sensor,
+        "time_ordered": not arguments.unordered,
     }
     notes: list[str] = []
     extra: dict[str, Any] = {}
@@ -427,14 +447,15 @@ def _fit_delay(arguments: argparse.Namespace, unit: str, progress: ProgressLine)
             delay_samples=delay.delay_samples,
             delay_seconds=delay.delay_seconds,
             delay_stderr_samples=delay.stderr_samples,
+            delay_stderr_kind=delay.stderr_kind,
+            native_rate_hz=delay.native_rate_hz,
+            repeated_fraction=delay.repeated_fraction,
+            interpolated_fraction=delay.interpolated_fraction,
         )
     else:
         print(alignment_summary(alignment, rows_read=file.rows_read, rows_skipped=0))
-        print(
-            f"  delay of the sensor: {delay.delay_samples:+.5f} ± {delay.stderr_samples:.1e} "
-            f"samples ({delay.delay_seconds:+.3e} s at {rate:g} Hz); the calibration holds "
-            "the alignment at that delay (apply does not shift rows)"
-        )
+        print(f"  {delay.summary()}")
+        print("  the calibration holds the alignment at that delay (apply does not shift rows)")
         print(f"wrote {arguments.out}")
     return EXIT_OK
 

@@ -96,6 +96,7 @@ def fit_file(
     columns: Mapping[str, Sequence[str]] | None = None,
     skip_rows: int = 0,
     progress: Progress | None = None,
+    time_ordered: bool = True,
 ) -> tuple[Alignment, FitReport]:
     """Fit ``reference ≈ H @ sensor (+ offset)`` to two sensors of a CSV or Parquet file.
 
@@ -120,6 +121,8 @@ def fit_file(
         Lines before the header row.
     progress : callable, optional
         Called with the number of rows read so far.
+    time_ordered : bool, optional
+        As for :func:`magalign.fit_alignment`: whether the file's rows are in time order.
 
     Returns
     -------
@@ -139,6 +142,7 @@ def fit_file(
         unit=unit,
         reference_name=reference,
         sensor_name=sensor,
+        time_ordered=time_ordered,
     )
     report = FitReport(
         rows_read=source.rows_read,
