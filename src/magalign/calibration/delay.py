@@ -43,8 +43,9 @@ class DelayFit(ParameterEstimate):
     alignment : Alignment
         :func:`magalign.fit_alignment` on the reference's rows and the sensor resampled at the
         estimated delay (the first and last ``ceil(max_delay_samples) + 1`` rows left out).
-        Its ``covariance`` is :func:`~magalign.fit_alignment`'s, conditional on the delay and
-        for independent residuals; :attr:`covariance` here has the joint one.
+        Its ``covariance`` is :func:`~magalign.fit_alignment`'s, conditional on the delay (the
+        jackknife over batches of rows where the residuals are correlated in time);
+        :attr:`covariance` here has the joint one.
     iterations : int
         Newton steps taken after the search on the fine grid (0 for an upsampled stream, whose
         delay is the vertex of the grid's averaged profile).
