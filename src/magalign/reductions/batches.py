@@ -27,7 +27,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["FINE_BLOCK_ROWS", "FINE_CHUNK_ROWS", "MAX_BLOCKS", "RegressionBlocks"]
+__all__ = [
+    "FINE_BLOCK_ROWS",
+    "FINE_CHUNK_ROWS",
+    "MAX_BLOCKS",
+    "RegressionBlocks",
+    "equal_row_batches",
+]
 
 # Blocks kept at most; beyond, pairs of neighbours are summed. Batches of a long-run covariance
 # number a few dozen, so a few thousand blocks leave every batch boundary within a fraction of
@@ -154,9 +160,29 @@ class RegressionBlocks:
 
         Fewer batches where there are fewer blocks; every batch holds at least one block.
         """
-        if self.count == 0:
-            return np.zeros(0, dtype=np.int64)
-        cumulative = np.cumsum(self.rows)
-        targets = cumulative[-1] * np.arange(count) / count
-        starts = np.unique(np.searchsorted(cumulative, targets, side="right"))
-        return np.asarray(starts[starts < self.count], dtype=np.int64)
+        return equal_row_batches(self.rows, count)
+
+
+def equal_row_batches(rows: NDArray[np.int64], count: int) -> NDArray[np.int64]:
+    """Start index of each of about ``count`` batches of consecutive blocks, equal in rows.
+
+    Parameters
+    ----------
+    rows : numpy.ndarray
+        Rows per block, in row order, shape ``(M,)``.
+    count : int
+        Batches wanted.
+
+    Returns
+    -------
+    numpy.ndarray
+        Index of each batch's first block, increasing; fewer than ``count`` where there are
+        fewer blocks (every batch holds at least one block), empty for no blocks.
+    """
+    if rows.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    cumulative = np.cumsum(rows)
+    targets = cumulative[-1] * np.arange(count) / count
+    # The batch that should start at row t starts with the block that holds row t.
+    starts = np.unique(np.searchsorted(cumulative, targets, side="right"))
+    return np.asarray(starts[starts < rows.size], dtype=np.int64)

@@ -27,7 +27,12 @@ from numpy.typing import NDArray
 from magalign._linalg import symmetric
 from magalign.models import INTRINSIC_PARAMETER_NAMES, intrinsic_matrix
 from magalign.reductions._blocks import BLOCK_ROWS
-from magalign.reductions.batches import FINE_BLOCK_ROWS, FINE_CHUNK_ROWS, MAX_BLOCKS
+from magalign.reductions.batches import (
+    FINE_BLOCK_ROWS,
+    FINE_CHUNK_ROWS,
+    MAX_BLOCKS,
+    equal_row_batches,
+)
 from magalign.reductions.engine import NoHints
 
 __all__ = [
@@ -144,12 +149,7 @@ class RefinementBlocks:
 
         Fewer batches where there are fewer blocks; every batch holds at least one block.
         """
-        if self.count == 0:
-            return np.zeros(0, dtype=np.int64)
-        cumulative = np.cumsum(self.rows)
-        targets = cumulative[-1] * np.arange(count) / count
-        starts = np.unique(np.searchsorted(cumulative, targets, side="right"))
-        return np.asarray(starts[starts < self.count], dtype=np.int64)
+        return equal_row_batches(self.rows, count)
 
 
 @dataclass(frozen=True, eq=False)
