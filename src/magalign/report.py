@@ -79,13 +79,13 @@ def _goodness_line(alignment: Alignment) -> str | None:
     return text
 
 
-def _covariance_line(alignment: Alignment) -> str:
+def _covariance_line(result: Alignment | Intrinsic) -> str:
     """Which noise model the standard errors rest on, and what the samples are worth."""
-    kind = alignment.covariance_kind
-    if kind.startswith("jackknife") and alignment.effective_samples is not None:
+    kind = result.covariance_kind
+    if kind.startswith("jackknife") and result.effective_samples is not None:
         return (
             f"  standard errors: {kind} (residuals correlated in time; the samples are worth "
-            f"about {alignment.effective_samples:.0f} independent ones)"
+            f"about {result.effective_samples:.0f} independent ones)"
         )
     return f"  standard errors: residuals taken as {kind}"
 
@@ -194,6 +194,7 @@ def intrinsic_summary(intrinsic: Intrinsic) -> str:
         f"  relative spread of the calibrated magnitude: {intrinsic.magnitude_spread:.3e}",
         f"  coverage of the sphere of directions: {intrinsic.coverage:.0%}",
         f"  condition number: {intrinsic.condition_number:.3g}",
+        _covariance_line(intrinsic),
     ]
     lines += [f"  warning: {warning}" for warning in intrinsic.warnings]
     return "\n".join(lines)
@@ -259,6 +260,18 @@ def array_summary(
             f"  robust {loss} fit: samples judged outliers (intrinsic/alignment): "
             + ", ".join(counts)
         )
+    parts: list[Alignment | Intrinsic] = [*calibration.intrinsics.values()]
+    parts += calibration.alignments.values()
+    kinds = sorted({part.covariance_kind for part in parts})
+    lines.append(
+        "  standard errors: "
+        + "; ".join(kinds)
+        + (
+            " (residuals correlated in time)"
+            if any(k.startswith("jackknife") for k in kinds)
+            else ""
+        )
+    )
     lines.append(
         f"  offsets in {calibration.unit}; gains are the singular values of M"
         + (

@@ -507,6 +507,7 @@ def _fit_array(arguments: argparse.Namespace, unit: str, progress: ProgressLine)
             alignment_model=arguments.model or DEFAULT_ARRAY_ALIGNMENT_MODEL,
             loss=arguments.robust,
             unit=unit,
+            time_ordered=not arguments.unordered,
         )
     save(calibration, arguments.out)
     rows = (file.rows_read, file.rows_used, file.rows_skipped)
