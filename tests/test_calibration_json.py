@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -68,7 +69,14 @@ def assert_identical(actual: ma.Alignment, expected: ma.Alignment) -> None:
 @pytest.fixture(scope="module")
 def fits() -> dict[str, ma.Alignment]:
     sim = ma.simulate(300, noise=1.0, offset=[10.0, -20.0, 5.0], rng=31)
-    results = {
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ma.MisfitWarning)  # Table 1's matrix is no rotation
+        results = _fits_of(sim)
+    return {f"{model}-{method}": fit for (model, method), fit in results.items()}
+
+
+def _fits_of(sim: ma.Simulation) -> dict[tuple[str, str], ma.Alignment]:
+    return {
         (model, method): ma.fit_alignment(sim.reference, sim.sensor, model=model, method=method)
         for model, method in [
             ("linear", "lstsq"),
@@ -77,7 +85,6 @@ def fits() -> dict[str, ma.Alignment]:
             ("linear", "quadratic"),
         ]
     }
-    return {f"{model}-{method}": fit for (model, method), fit in results.items()}
 
 
 @pytest.fixture

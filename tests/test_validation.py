@@ -350,6 +350,7 @@ def test_gimbal_lock_rotation_has_no_euler_covariance():
 
 
 @pytest.mark.parametrize(("model", "method"), MODEL_METHODS)
+@pytest.mark.filterwarnings("ignore::magalign.MisfitWarning")  # Table 1's matrix is no rotation
 def test_inputs_are_not_modified(model, method):
     sim = ma.simulate(60, noise=1.0, offset=[5.0, 6.0, 7.0], rng=48)
     reference, sensor = sim.reference.copy(), sim.sensor.copy()
