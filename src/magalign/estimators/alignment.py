@@ -53,6 +53,18 @@ zero-mean, with one 3×3 covariance :math:`\Sigma` estimated as :math:`S(\hat C)
   and the Euler angles' covariance is :math:`T^{-1} J^{-1} T^{-T}` with :math:`T` of
   :func:`magalign.rotation.euler_rate_matrix` (:func:`magalign.rotation.turn_information`).
 
+Real residuals are rarely independent. For rows in time order (``time_ordered=True``, the
+default) the linear moments keep per-block sums (:mod:`magalign.reductions.batches`), from
+which the fit measures the long-run factor of its scores and, where the residuals are
+correlated, reports instead the delete-one-batch jackknife over 32 batches of rows
+(:mod:`magalign.estimators.long_run`): exactly one Newton step per batch for least squares,
+to first order for ``"tls"``; the paper's covariance is scaled by the regression's long-run
+factor. ``Alignment.covariance_kind`` says which, ``effective_samples`` what the rows are
+worth. Each fit also judges its residual against the field and the sensors' own noise
+(:mod:`magalign.estimators.misfit`, :class:`~magalign.errors.MisfitWarning`) and refuses
+readings that vary by less than their noise
+(:func:`~magalign.estimators.excitation.require_motion`).
+
 References
 ----------
 .. [1] G. Wahba, "A Least Squares Estimate of Satellite Attitude", SIAM Review 7(3), 1965.
