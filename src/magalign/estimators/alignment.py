@@ -106,6 +106,7 @@ from magalign.estimators.long_run import (
     batches_of,
     choose,
     jackknife_covariance,
+    newton_deltas,
 )
 from magalign.estimators.misfit import misfit_message, noise_multiple
 from magalign.estimators.paper import covariance as paper_covariance
@@ -889,8 +890,8 @@ def _rotation_long_run(
     )
     hessian = _turn_hessian(rotation, linear.gram[:3, :3])
     try:
-        remaining = hessian[None] - _turn_hessian(rotation, batches.gram)
-        deltas = np.asarray(np.linalg.solve(remaining, scores[..., None])[..., 0], np.float64)
+        shares = batches.weight / linear.weight
+        deltas = newton_deltas(hessian, _turn_hessian(rotation, batches.gram), scores, shares)
         bread = np.linalg.inv(hessian)
     except np.linalg.LinAlgError:
         return LongRun(INDEPENDENT, None, linear.count, 0)

@@ -75,8 +75,11 @@ BATCHES = 32
 # Fewer batches than this test nothing: the independent-residual covariance is reported.
 MIN_BATCHES = 16
 # How far above its white-noise mean the long-run factor must lie, in its standard deviations
-# under independence, before the jackknife covariance replaces the independent one: three
-# keep the false alarms on white noise near 0.2 %.
+# under independence, before the jackknife covariance replaces the independent one. Measured on
+# white noise: no false alarm in 200 alignment fits of each of the rotation and linear models;
+# 3.5 % of intrinsic ellipsoid fits, whose jackknife overstates the variance by about a fifth
+# there (each batch of a smooth path sees a narrow range of directions), so that the reported
+# errors are then conservative by about a tenth.
 CORRELATION_SIGMAS = 3.0
 
 INDEPENDENT = "independent"
