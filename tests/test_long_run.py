@@ -199,3 +199,17 @@ def test_a_smooth_field_error_along_the_path_gets_a_covariance_that_holds():
     # Batch-length bias: about (correlation length) / (batch length), here 2 width / 512.
     bias = 2 * width / (N_SAMPLES / BATCHES)
     assert abs(np.mean(nees) - mean) < SIGMAS * sd / np.sqrt(TRIALS) + bias * mean, np.mean(nees)
+
+
+def test_the_papers_method_is_scaled_by_the_long_run_factor():
+    rng = np.random.default_rng(SEED + 5)
+    reference, sensor = recording("linear", 0.9, rng)
+    fit = ma.fit_alignment(reference, sensor, model="linear", method="quadratic")
+    independent = ma.fit_alignment(
+        reference, sensor, model="linear", method="quadratic", time_ordered=False
+    )
+    assert fit.covariance_kind.startswith("first order, scaled by the long-run factor")
+    factor = N_SAMPLES / fit.effective_samples
+    np.testing.assert_allclose(fit.covariance, factor * independent.covariance, rtol=1e-9)
+    # AR(1) with rho = 0.9: a factor near (1 + rho) / (1 - rho) = 19.
+    assert 19 / 2 < factor < 19 * 2

@@ -82,10 +82,11 @@ def _goodness_line(alignment: Alignment) -> str | None:
 def _covariance_line(result: Alignment | Intrinsic) -> str:
     """Which noise model the standard errors rest on, and what the samples are worth."""
     kind = result.covariance_kind
-    if kind.startswith("jackknife") and result.effective_samples is not None:
+    effective = result.effective_samples
+    if effective is not None and effective < result.n_samples:
         return (
             f"  standard errors: {kind} (residuals correlated in time; the samples are worth "
-            f"about {result.effective_samples:.0f} independent ones)"
+            f"about {effective:.0f} independent ones)"
         )
     return f"  standard errors: residuals taken as {kind}"
 

@@ -101,7 +101,9 @@ class Alignment(ParameterEstimate, CalibrationDocument):
         Which noise model :attr:`covariance` rests on: ``"independent"`` (residuals independent
         from sample to sample), ``"independent (rows not in time order)"``,
         ``"independent (too few rows for batches)"``, or ``"jackknife over B batches"`` where
-        the residuals were found correlated in time (:mod:`magalign.estimators.long_run`).
+        the residuals were found correlated in time (:mod:`magalign.estimators.long_run`); for
+        the paper's method, whose covariance is first order, ``"first order, scaled by the
+        long-run factor T of B batches"``.
     effective_samples : float or None
         Independent samples the covariance is worth: :attr:`n_samples` for independent
         residuals, fewer where they are correlated; None in files written before it was

@@ -74,6 +74,7 @@ References
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 import warnings
@@ -715,7 +716,14 @@ def solve_alignment(
         if covariance is not None and long_run.correlated:
             # The paper's scores are not the regression's; their long-run factor is taken as
             # the regression's at the same estimate (first order in the misfit).
-            covariance = covariance * float(long_run.factor or 1.0)
+            factor = float(long_run.factor or 1.0)
+            covariance = covariance * factor
+            long_run = dataclasses.replace(
+                long_run,
+                kind=f"first order, scaled by the long-run factor {factor:.3g} of "
+                f"{long_run.batches} batches",
+                covariance=None,
+            )
     elif model == "rotation":
         # Wahba's solution is also the maximum likelihood of method="tls" (estimators.tls).
         matrix = _wahba(linear.cross)
