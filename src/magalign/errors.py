@@ -22,6 +22,7 @@ __all__ = [
     "FitError",
     "MisfitWarning",
     "command_line_vocabulary",
+    "one_line",
     "option",
 ]
 
@@ -51,6 +52,36 @@ class MisfitWarning(CalibrationWarning):
     (which assume the model holds) understate how wrong it is. The message says how large the
     residual is, what usually causes it and what to try (:mod:`magalign.estimators.misfit`).
     """
+
+
+MESSAGE_CHARACTERS = 2000
+"""The longest message :func:`one_line` keeps whole; a longer one loses its middle."""
+
+
+def one_line(message: str, limit: int = MESSAGE_CHARACTERS) -> str:
+    """A message as one line of at most about ``limit`` characters.
+
+    Line breaks become spaces. A longer message (one that quotes a 2 MB column name, say)
+    keeps its beginning, which names the problem, and its end, which names the fix.
+
+    Parameters
+    ----------
+    message : str
+        The message.
+    limit : int, optional
+        The number of characters kept (default :data:`MESSAGE_CHARACTERS`).
+
+    Returns
+    -------
+    str
+        The message without line breaks, cut in the middle (marked ``…``) if too long.
+    """
+    text = " ".join(message.split("\n")).replace("\r", " ")
+    if len(text) <= limit:
+        return text
+    head = (limit * 3) // 4
+    tail = limit - head
+    return f"{text[:head]} … ({len(text) - limit} characters not shown) … {text[-tail:]}"
 
 
 # The command line's flag for each keyword argument that messages name; None: Python's names.

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from magalign.errors import DegenerateDataError
 from magalign.io.tables import DEFAULT_BATCH_ROWS, TableReader, numeric_columns, open_table
 from magalign.reductions.sources import Chunk
 
@@ -134,7 +135,9 @@ class FileSource:
                 "or cut them first."
             )
         if used == 0:
-            raise ValueError(
+            # Rows that were read but hold no usable value: the data, not the file, are at
+            # fault (exit 1 on the command line, like too few rows).
+            raise DegenerateDataError(
                 f"No usable rows in {os.fspath(self.path)!r}: {read} read, {read} with a "
                 "missing or non-finite value in the columns used."
             )
