@@ -213,7 +213,7 @@ def test_header_lines_are_skipped(tmp_path):
     path.write_text("Fs,50.00\nInitialization time,60\nmx,my,mz\n6202,682,4812\n6177,682,4827\n")
     recording = read_sensors(path, unit="counts", skip_rows=2)
     assert recording.sensors["m"].tolist() == [[6202, 682, 4812], [6177, 682, 4827]]
-    with pytest.raises(ValueError, match=r"skip them \(skip_rows, --skip-rows\)"):
+    with pytest.raises(ValueError, match=r"skip them \(`skip_rows`\)"):
         read_sensors(path)
 
 

@@ -199,7 +199,7 @@ def test_header_lines_not_skipped_say_how_to_skip_them(tmp_path):
         ValueError,
         match=r"^Cannot read '.*logger\.csv': line 3 has 3 fields, expected 2 as in the column "
         r"names \(line 1\): 'mx,my,mz'; if lines above the column names hold other text "
-        r"\(a logger's header\), skip them \(skip_rows, --skip-rows\)\.$",
+        r"\(a logger's header\), skip them \(`skip_rows`\)\.$",
     ):
         open_table(path)
 
@@ -338,7 +338,7 @@ def test_skipping_more_lines_than_the_file_has(tmp_path):
     with pytest.raises(
         ValueError,
         match=r"^'.*short\.csv' has fewer than 6 lines: nothing is left for the column names "
-        r"after skipping 5 \(check skip_rows, --skip-rows\)\.$",
+        r"after skipping 5 \(check `skip_rows`\)\.$",
     ):
         open_table(path, skip_rows=5)
 

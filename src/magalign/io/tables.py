@@ -37,6 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from magalign._atomic import atomic_path
+from magalign.errors import option
 from magalign.io.columns import list_columns
 
 if TYPE_CHECKING:
@@ -361,7 +362,7 @@ class TableReader:
             if int(line) <= self.skip_rows + _HEADER_LINES_HINT:
                 hint = (
                     "; if lines above the column names hold other text (a logger's header), "
-                    "skip them (skip_rows, --skip-rows)"
+                    f"skip them ({option('skip_rows')})"
                 )
             return ValueError(
                 f"Cannot read {where}: line {line} has {_fields(got)}, expected {expected} as in "
@@ -397,7 +398,7 @@ class TableReader:
         if "Could not skip initial" in text:
             return ValueError(
                 f"{where} has fewer than {self.skip_rows + 1} lines: nothing is left for the "
-                f"column names after skipping {self.skip_rows} (check skip_rows, --skip-rows)."
+                f"column names after skipping {self.skip_rows} (check {option('skip_rows')})."
             )
         if "Empty CSV file" in text:
             if self.skip_rows:
@@ -466,7 +467,9 @@ def open_table(
         is not of its format, a ragged CSV row among the first, or repeated column names.
     """
     if isinstance(skip_rows, bool) or int(skip_rows) != skip_rows or skip_rows < 0:
-        raise ValueError(f"Expected `skip_rows` to be a whole number >= 0, got {skip_rows!r}.")
+        raise ValueError(
+            f"Expected {option('skip_rows')} to be a whole number >= 0, got {skip_rows!r}."
+        )
     if isinstance(batch_rows, bool) or int(batch_rows) != batch_rows or batch_rows < 1:
         raise ValueError(f"Expected `batch_rows` to be a whole number >= 1, got {batch_rows!r}.")
     file_path = Path(path)
@@ -478,7 +481,8 @@ def open_table(
     if kind == "parquet":
         if skip_rows:
             raise ValueError(
-                f"`skip_rows` applies to CSV files only; {_quoted(path)} is a Parquet file."
+                f"{option('skip_rows')} applies to CSV files only; {_quoted(path)} is a "
+                "Parquet file."
             )
         return _open_parquet(file_path, int(batch_rows))
     return _open_csv(file_path, int(skip_rows), int(batch_rows))
