@@ -2,13 +2,14 @@
 #   make demo    create .venv if missing, install magalign into it, run the paper's experiment
 #   make test    same set-up, then the linter, the type check and the test suite
 #   make bench   same set-up, then the benchmarks (by hand; CI runs tests, not benchmarks)
+#   make fuzz    same set-up, then the command line's fuzzing suite with many more examples
 
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench fuzz clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -29,6 +30,11 @@ test: lint
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_fit.py
+
+MAGALIGN_FUZZ_EXAMPLES ?= 5000
+fuzz: $(STAMP)
+	MAGALIGN_FUZZ_EXAMPLES=$(MAGALIGN_FUZZ_EXAMPLES) $(BIN)/python -m pytest -p no:cacheprovider \
+		--hypothesis-show-statistics tests/test_fuzz_cli.py
 
 clean:
 	rm -rf $(VENV) magalign-demo .pytest_cache .ruff_cache .mypy_cache

@@ -46,8 +46,8 @@ def _simulation_truth(path: str) -> dict[str, Any] | None:
     """The truth document of ``magalign simulate``, or None for anything else."""
     try:
         document = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError):
-        return None  # load() below says what is wrong
+    except (OSError, ValueError, RecursionError):
+        return None  # load() below says what is wrong (JSON nested too deep included)
     if isinstance(document, dict) and document.get("type") == SIMULATION_TRUTH_TYPE:
         return document
     return None
