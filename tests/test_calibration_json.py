@@ -12,41 +12,74 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import magalign as ma
+from magalign._validation import LARGEST_VALUE
+from magalign.calibration.schema import require_sane_gain
 from magalign.models import NOISE_MODELS
 
-# Every finite float64, subnormals and extremes included: JSON through repr must keep them all.
+# Every float64 within the range the schema allows (magalign.calibration.schema), subnormals
+# and extremes included: JSON through repr must keep them all.
 finite = st.floats(allow_nan=False, allow_infinity=False)
-names = st.none() | st.text(max_size=20)
+non_negative = st.floats(min_value=0.0, allow_nan=False, allow_infinity=False)
+offsets = st.floats(min_value=-LARGEST_VALUE, max_value=LARGEST_VALUE)
+names = st.none() | st.text(min_size=1, max_size=20)
+# Gains of a matrix of full rank: drawn entries are kept where the schema accepts the matrix.
+gains = st.floats(min_value=-1e3, max_value=1e3)
+angles = st.floats(min_value=-np.pi, max_value=np.pi)
 
 
-def arrays(shape: tuple[int, ...]):
+def arrays(shape: tuple[int, ...], elements=finite):
     size = int(np.prod(shape))
-    return st.lists(finite, min_size=size, max_size=size).map(
+    return st.lists(elements, min_size=size, max_size=size).map(
         lambda values: np.array(values, dtype=np.float64).reshape(shape)
     )
+
+
+def is_sane(matrix: np.ndarray) -> bool:
+    try:
+        require_sane_gain("matrix", matrix)
+    except ValueError:
+        return False
+    return True
+
+
+def covariances(size: int):
+    """Symmetric, with variances >= 0: any bits otherwise."""
+
+    def mirrored(upper: np.ndarray) -> np.ndarray:
+        matrix = np.triu(upper, 1) + np.triu(upper, 1).T
+        return matrix + np.diag(np.abs(np.diag(upper)))
+
+    return arrays((size, size)).map(mirrored)
 
 
 @st.composite
 def alignments(draw) -> ma.Alignment:
     model = draw(st.sampled_from(sorted(ma.PARAMETER_NAMES)))
     n_parameters = len(ma.PARAMETER_NAMES[model])
+    if model == "rotation":
+        matrix = ma.euler_to_matrix(draw(angles), draw(angles), draw(angles))
+    else:
+        matrix = draw(arrays((3, 3), gains).filter(is_sane))
+    n_samples = draw(st.integers(min_value=1, max_value=2**53))
     return ma.Alignment(
-        matrix=draw(arrays((3, 3))),
-        offset=draw(arrays((3,))),
+        matrix=matrix,
+        offset=draw(arrays((3,), offsets)) if model == "affine" else np.zeros(3),
         model=model,
         method=draw(st.sampled_from(["lstsq", "quadratic"])),
-        n_samples=draw(st.integers(min_value=0, max_value=2**53)),
-        residual_rms=draw(arrays((3,))),
-        covariance=draw(st.none() | arrays((n_parameters, n_parameters))),
-        condition_number=draw(finite),
-        degrees_of_freedom=draw(st.integers(min_value=0, max_value=2**53)),
+        n_samples=n_samples,
+        residual_rms=draw(arrays((3,), non_negative)),
+        covariance=draw(st.none() | covariances(n_parameters)),
+        condition_number=draw(st.floats(min_value=1.0, allow_infinity=False)),
+        degrees_of_freedom=draw(st.integers(min_value=0, max_value=n_samples)),
         unit=draw(st.sampled_from(["nT", "uT", "mG", "G", "T", "counts"])),
         reference_name=draw(names),
         sensor_name=draw(names),
         warnings=tuple(draw(st.lists(st.text(max_size=40), max_size=3))),
+        excitation_ratio=draw(st.none() | st.floats(min_value=0.0, max_value=1.0)),
         # Any ratio >= 0, the infinite one (an exact reference) included, or none.
         noise_ratio=draw(st.none() | st.floats(min_value=0.0, allow_nan=False)),
         noise_model=draw(st.none() | st.sampled_from(NOISE_MODELS)),
+        field_rms=draw(st.none() | non_negative),
     )
 
 
@@ -201,17 +234,27 @@ def test_unknown_type_is_refused(fit, tmp_path):
         ma.Alignment.from_json(text)
 
 
-@pytest.mark.parametrize("version", [ma.Alignment.FORMAT_VERSION + 1, 0, "1", None])
-def test_unknown_format_version_is_refused(fit, tmp_path, version):
+@pytest.mark.parametrize(
+    ("version", "expected"),
+    [
+        # Only a newer version asks for a newer magalign.
+        (ma.Alignment.FORMAT_VERSION + 1, r"format_version 2;.*upgrade magalign or refit"),
+        (0, r"format_version 0, which no magalign wrote: 'alignment' files have format_version 1"),
+        ("1", r"format_version '1', which is not an integer"),
+        (None, r"no `format_version` field: it is not a magalign calibration, or was edited"),
+    ],
+)
+def test_unknown_format_version_is_refused(fit, tmp_path, version, expected):
     document = fit.to_dict()
     if version is None:
         del document["format_version"]
     else:
         document["format_version"] = version
     text = json.dumps(document)
-    expected = rf"format_version {version!r}.*upgrade magalign or refit"
-    with pytest.raises(ValueError, match=expected):
+    with pytest.raises(ValueError, match=expected) as refusal:
         ma.Alignment.from_json(text)
+    if version != ma.Alignment.FORMAT_VERSION + 1:
+        assert "upgrade" not in str(refusal.value)
     path = tmp_path / "calibration.json"
     path.write_text(text, encoding="utf-8")
     with pytest.raises(ValueError, match=expected):

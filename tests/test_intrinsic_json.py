@@ -11,15 +11,23 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import magalign as ma
+from magalign._validation import LARGEST_VALUE, SMALLEST_VALUE
 from magalign.models import INTRINSIC_PARAMETER_NAMES
 
-# Every finite float64, subnormals and extremes included: JSON through repr must keep them all.
+# Every float64 within the range the schema allows (magalign.calibration.schema), subnormals
+# and extremes included: JSON through repr must keep them all.
 finite = st.floats(allow_nan=False, allow_infinity=False)
+non_negative = st.floats(min_value=0.0, allow_nan=False, allow_infinity=False)
+offsets = st.floats(min_value=-LARGEST_VALUE, max_value=LARGEST_VALUE)
+# Gains and the off-diagonal entries that keep a matrix positive definite (Gershgorin: each
+# diagonal entry above the sum of its row's others).
+gains = st.floats(min_value=0.5, max_value=2.0)
+cross = st.floats(min_value=-0.2, max_value=0.2)
 
 
-def arrays(shape: tuple[int, ...]):
+def arrays(shape: tuple[int, ...], elements=finite):
     size = int(np.prod(shape))
-    return st.lists(finite, min_size=size, max_size=size).map(
+    return st.lists(elements, min_size=size, max_size=size).map(
         lambda values: np.array(values, dtype=np.float64).reshape(shape)
     )
 
@@ -28,11 +36,21 @@ def arrays(shape: tuple[int, ...]):
 def matrices(draw, model: str) -> np.ndarray:
     """A matrix of the model's structure (symmetric, diagonal, multiple of the identity)."""
     if model == "sphere":
-        return draw(finite) * np.eye(3)
+        return draw(gains) * np.eye(3)
     if model == "diagonal":
-        return np.diag(draw(arrays((3,))))
-    upper = draw(arrays((3, 3)))
-    return np.triu(upper) + np.triu(upper, 1).T
+        return np.diag(draw(arrays((3,), gains)))
+    upper = draw(arrays((3, 3), cross))
+    return np.diag(draw(arrays((3,), gains))) + np.triu(upper, 1) + np.triu(upper, 1).T
+
+
+def covariances(size: int):
+    """Symmetric, with variances >= 0: any bits otherwise."""
+
+    def mirrored(upper: np.ndarray) -> np.ndarray:
+        matrix = np.triu(upper, 1) + np.triu(upper, 1).T
+        return matrix + np.diag(np.abs(np.diag(upper)))
+
+    return arrays((size, size)).map(mirrored)
 
 
 @st.composite
@@ -40,22 +58,23 @@ def intrinsics(draw) -> ma.Intrinsic:
     model = draw(st.sampled_from(sorted(INTRINSIC_PARAMETER_NAMES)))
     n_parameters = len(INTRINSIC_PARAMETER_NAMES[model])
     counts = st.integers(min_value=0, max_value=2**53)
+    n_samples = draw(st.integers(min_value=1, max_value=2**53))
     return ma.Intrinsic(
         matrix=draw(matrices(model)),
-        offset=draw(arrays((3,))),
+        offset=draw(arrays((3,), offsets)),
         model=model,
-        field=draw(st.none() | finite),
-        n_samples=draw(counts),
-        residual_rms=draw(finite),
-        covariance=draw(st.none() | arrays((n_parameters, n_parameters))),
-        degrees_of_freedom=draw(counts),
-        condition_number=draw(finite),
-        magnitude_spread=draw(finite),
-        coverage=draw(finite),
+        field=draw(st.none() | st.floats(min_value=SMALLEST_VALUE, max_value=LARGEST_VALUE)),
+        n_samples=n_samples,
+        residual_rms=draw(non_negative),
+        covariance=draw(st.none() | covariances(n_parameters)),
+        degrees_of_freedom=draw(st.integers(min_value=0, max_value=n_samples)),
+        condition_number=draw(st.floats(min_value=1.0, allow_infinity=False)),
+        magnitude_spread=draw(non_negative),
+        coverage=draw(st.floats(min_value=0.0, max_value=1.0)),
         converged=draw(st.booleans()),
         iterations=draw(counts),
         unit=draw(st.sampled_from(["nT", "uT", "mG", "G", "T", "counts"])),
-        sensor_name=draw(st.none() | st.text(max_size=20)),
+        sensor_name=draw(st.none() | st.text(min_size=1, max_size=20)),
         warnings=tuple(draw(st.lists(st.text(max_size=40), max_size=3))),
     )
 

@@ -17,13 +17,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from magalign._validation import as_vector_or_vectors
 from magalign._version import __version__
-from magalign.calibration.document import (
-    CalibrationDocument,
-    Fields,
-    ParameterEstimate,
-    register,
-)
-from magalign.models import METHODS, NOISE_MODELS, PARAMETER_NAMES, ROBUST_LOSSES
+from magalign.calibration.document import CalibrationDocument, ParameterEstimate, register
+from magalign.calibration.schema import ALIGNMENT, validate
+from magalign.models import PARAMETER_NAMES
 from magalign.rotation import matrix_to_euler
 from magalign.units import normalise_unit, scale_between
 
@@ -251,50 +247,41 @@ class Alignment(ParameterEstimate, CalibrationDocument):
 
     @classmethod
     def from_dict(cls, document: dict[str, Any]) -> Alignment:
-        """Rebuild from :meth:`to_dict`'s output, checking every field."""
-        fields = Fields(document)
-        model = fields.choice("model", tuple(PARAMETER_NAMES))
-        loss, n_outliers = fields.loss(ROBUST_LOSSES)
+        """Rebuild from :meth:`to_dict`'s output, checking every field.
+
+        Every field is checked against :data:`magalign.calibration.schema.ALIGNMENT`: its JSON
+        type, shape and range, and the rules between fields (the rotation model's matrix is a
+        rotation, ``parameter_names`` are the model's ...).
+
+        Raises
+        ------
+        ValueError
+            For the first field that the schema refuses; the message names it.
+        """
+        values = validate(document, ALIGNMENT)
         return cls(
-            matrix=fields.array("matrix", (3, 3)),
-            offset=fields.array("offset", (3,)),
-            model=model,
-            method=fields.choice("method", METHODS),
-            n_samples=fields.typed("n_samples", int),
-            residual_rms=fields.array("residual_rms", (3,)),
-            covariance=fields.covariance(len(PARAMETER_NAMES[model])),
-            condition_number=float(fields.typed("condition_number", (int, float))),
-            degrees_of_freedom=fields.typed("degrees_of_freedom", int),
-            unit=fields.unit(),
-            reference_name=fields.typed("reference_name", str, optional=True),
-            sensor_name=fields.typed("sensor_name", str, optional=True),
-            warnings=fields.strings("warnings"),
-            excitation_ratio=fields.optional_number("excitation_ratio"),
-            loss=loss,
-            n_outliers=n_outliers,
-            noise_ratio=_noise_ratio(fields),
-            noise_model=(
-                None
-                if fields.document.get("noise_model") is None
-                else fields.choice("noise_model", NOISE_MODELS)
-            ),
-            covariance_kind=(
-                "independent"  # files written before it was recorded
-                if fields.document.get("covariance_kind") is None
-                else fields.typed("covariance_kind", str)
-            ),
-            effective_samples=fields.optional_number("effective_samples"),
-            field_rms=fields.optional_number("field_rms"),
-            reference_noise=fields.optional_number("reference_noise"),
-            sensor_noise=fields.optional_number("sensor_noise"),
+            matrix=values["matrix"],
+            offset=values["offset"],
+            model=values["model"],
+            method=values["method"],
+            n_samples=values["n_samples"],
+            residual_rms=values["residual_rms"],
+            covariance=values["covariance"],
+            condition_number=values["condition_number"],
+            degrees_of_freedom=values["degrees_of_freedom"],
+            unit=values["unit"],
+            reference_name=values["reference_name"],
+            sensor_name=values["sensor_name"],
+            warnings=values["warnings"] or (),
+            excitation_ratio=values["excitation_ratio"],
+            loss=values["loss"],
+            n_outliers=values["n_outliers"],
+            noise_ratio=values["noise_ratio"],
+            noise_model=values["noise_model"],
+            # "independent" in files written before it was recorded.
+            covariance_kind=values["covariance_kind"] or "independent",
+            effective_samples=values["effective_samples"],
+            field_rms=values["field_rms"],
+            reference_noise=values["reference_noise"],
+            sensor_noise=values["sensor_noise"],
         )
-
-
-def _noise_ratio(fields: Fields) -> float | None:
-    """The optional ``noise_ratio``: a number >= 0, or ``"inf"`` (None in older files)."""
-    if fields.document.get("noise_ratio") == "inf":
-        return math.inf
-    ratio = fields.optional_number("noise_ratio")
-    if ratio is not None and not ratio >= 0.0:
-        raise ValueError(f"Calibration field 'noise_ratio' must be >= 0 or \"inf\", got {ratio!r}.")
-    return ratio

@@ -8,18 +8,19 @@ itself). Made by :func:`magalign.fit_array`.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from magalign._validation import LARGEST_VALUE
 from magalign._version import __version__
 from magalign.calibration.alignment import Alignment
-from magalign.calibration.document import CalibrationDocument, read_document, register
+from magalign.calibration.document import CalibrationDocument, check_header, register
 from magalign.calibration.intrinsic import Intrinsic
+from magalign.calibration.schema import ARRAY_CALIBRATION, numbers, validate
 
 __all__ = ["ArrayCalibration"]
 
@@ -111,28 +112,82 @@ class ArrayCalibration(CalibrationDocument):
 
     @classmethod
     def from_dict(cls, document: dict[str, Any]) -> ArrayCalibration:
-        """Rebuild from :meth:`to_dict`'s output, checking every part."""
-        for name in ("reference", "intrinsics", "alignments"):
-            if name not in document:
-                raise ValueError(f"Array calibration file is missing the field {name!r}.")
-        reference = document["reference"]
+        """Rebuild from :meth:`to_dict`'s output, checking every part.
+
+        The document is checked against :data:`magalign.calibration.schema.ARRAY_CALIBRATION`,
+        and each nested document as if read on its own (its header and its schema).
+
+        Raises
+        ------
+        ValueError
+            For the first field that is refused; the message says which part holds it.
+        """
+        values = validate(document, ARRAY_CALIBRATION)
+        reference = values["reference"]
         intrinsics = {
-            name: Intrinsic.from_dict(read_document(json.dumps(part), Intrinsic.TYPE))
-            for name, part in document["intrinsics"].items()
+            name: _part(Intrinsic, "intrinsics", name, part)
+            for name, part in values["intrinsics"].items()
         }
         alignments = {
-            name: Alignment.from_dict(read_document(json.dumps(part), Alignment.TYPE))
-            for name, part in document["alignments"].items()
+            name: _part(Alignment, "alignments", name, part)
+            for name, part in values["alignments"].items()
         }
         if reference not in intrinsics:
             raise ValueError(f"Array calibration has no intrinsic calibration of {reference!r}.")
         missing = [name for name in intrinsics if name != reference and name not in alignments]
         if missing:
             raise ValueError(f"Array calibration has no alignment of {', '.join(missing)}.")
-        positions = {
-            name: np.asarray(value, dtype=np.float64)
-            for name, value in document.get("positions", {}).items()
-        }
+        for name, alignment in alignments.items():
+            if name == reference:
+                raise ValueError(
+                    f"Array calibration has an alignment of its reference {name!r}, which "
+                    "defines the frame and has none."
+                )
+            if name not in intrinsics:
+                raise ValueError(
+                    f"Array calibration has an alignment of {name!r} but no intrinsic "
+                    "calibration of it."
+                )
+            if alignment.sensor_name not in (None, name):
+                raise ValueError(
+                    f"Array calibration's alignments[{name!r}] is of sensor "
+                    f"{alignment.sensor_name!r}; it must be of {name!r}."
+                )
+            if alignment.reference_name not in (None, reference):
+                raise ValueError(
+                    f"Array calibration's alignments[{name!r}] is to sensor "
+                    f"{alignment.reference_name!r}; it must be to the reference {reference!r}."
+                )
+        for name, intrinsic in intrinsics.items():
+            if intrinsic.sensor_name not in (None, name):
+                raise ValueError(
+                    f"Array calibration's intrinsics[{name!r}] is of sensor "
+                    f"{intrinsic.sensor_name!r}; it must be of {name!r}."
+                )
+        units = {intrinsic.unit for intrinsic in intrinsics.values()}
+        if len(units) > 1:
+            raise ValueError(
+                f"Array calibration's intrinsic calibrations are in several units "
+                f"({', '.join(sorted(units))}); an array is calibrated in one."
+            )
+        if len({intrinsic.field is None for intrinsic in intrinsics.values()}) > 1:
+            raise ValueError(
+                "Array calibration's intrinsic calibrations are some to a field, some to unit "
+                "magnitude (field null): their readings cannot be aligned to one another."
+            )
+        positions = {}
+        for name, value in (values["positions"] or {}).items():
+            if name not in intrinsics:
+                raise ValueError(
+                    f"Array calibration has a position of {name!r}, which is none of its sensors."
+                )
+            array = numbers(f"positions[{name!r}]", value, (3,))
+            if np.abs(array).max() > LARGEST_VALUE:
+                raise ValueError(
+                    f"Calibration field positions[{name!r}] holds a coordinate beyond "
+                    f"{LARGEST_VALUE:g} m."
+                )
+            positions[name] = array
         return cls(reference, intrinsics, alignments, positions)
 
     def __eq__(self, other: object) -> bool:
@@ -145,3 +200,14 @@ class ArrayCalibration(CalibrationDocument):
             and self.positions.keys() == other.positions.keys()
             and all(np.array_equal(self.positions[k], other.positions[k]) for k in self.positions)
         )
+
+
+PartT = TypeVar("PartT", Intrinsic, Alignment)
+
+
+def _part(kind: type[PartT], field: str, name: str, part: Any) -> PartT:
+    """A nested document, checked as if read on its own; messages say where it is."""
+    try:
+        return kind.from_dict(check_header(part, kind.TYPE))
+    except ValueError as error:
+        raise ValueError(f"In {field}[{name!r}]: {error}") from None

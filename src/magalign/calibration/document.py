@@ -4,16 +4,23 @@ A calibration file is a JSON object ``{"type": ..., "format_version": N, ...}``,
 ``docs/calibration-format.md``. Every result type that can be saved subclasses
 :class:`CalibrationDocument`, declares its ``TYPE`` and ``FORMAT_VERSION`` and is registered
 (:func:`register`); :func:`save` writes any of them atomically and :func:`load` reads any back,
-refusing unknown types and versions. :class:`Fields` reads a document's fields, each checked
-for its JSON type, shape and range, with a message that names the field.
+refusing unknown types and versions.
+
+Reading is strict, so that no file can crash the reader or load into a calibration that
+corrupts data: :func:`read_text` bounds the size and accepts UTF-8 with or without a BOM;
+:func:`parse` refuses duplicate keys (JSON would keep the last one silently), nesting deeper
+than :data:`MAX_DEPTH` (before parsing, so that no recursion limit is met) and marks integers
+beyond int64 (:class:`~magalign.calibration.schema.HugeInteger`); :func:`check_header` checks
+``type`` and ``format_version``; each type's ``from_dict`` checks every field against its
+schema (:mod:`magalign.calibration.schema`), with one-line messages that name the field.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -21,14 +28,20 @@ from numpy.typing import NDArray
 
 from magalign._atomic import write_text_atomically
 from magalign._version import __version__
-from magalign.units import UNITS
+from magalign.calibration.schema import numbers, parse_integer, shown
 
 __all__ = [
+    "MAX_BYTES",
+    "MAX_DEPTH",
     "CalibrationDocument",
     "Fields",
     "ParameterEstimate",
+    "check_header",
     "load",
+    "parse",
     "read_document",
+    "read_json",
+    "read_text",
     "register",
     "save",
 ]
@@ -44,32 +57,165 @@ def register(cls: DocumentT) -> DocumentT:
     return cls
 
 
-def read_document(text: str, expected_type: str | None = None) -> dict[str, Any]:
-    """Parse a calibration JSON document and check its ``type`` and ``format_version``."""
+# No calibration nests deeper than 5 (an array's covariance rows); a deeper document is refused
+# before it is parsed, so that no depth of nesting can exhaust the parser's recursion.
+MAX_DEPTH = 32
+# An array calibration of 64 sensors takes about 1 MB; a larger file is no calibration.
+MAX_BYTES = 64 * 2**20
+_BOM = "\ufeff"
+# A JSON string (escapes included) or a bracket: the brackets inside strings are not nesting.
+_TOKENS = re.compile(r'"[^"\\]*(?:\\.[^"\\]*)*"|[\[\]{}]')
+
+
+class _RefusalError(ValueError):
+    """A refusal raised from inside the JSON parser's hooks."""
+
+
+def _object(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object, refused where a key appears twice (JSON would keep the last silently)."""
+    document = dict(pairs)
+    if len(document) != len(pairs):
+        seen: set[str] = set()
+        for key, _ in pairs:
+            if key in seen:
+                raise _RefusalError(
+                    f"Calibration file has the key {key!r} twice in one object; a key must "
+                    "appear once (which one was meant?)."
+                )
+            seen.add(key)
+    return document
+
+
+def _deeper_than(text: str, limit: int) -> bool:
+    depth = 0
+    for match in _TOKENS.finditer(text):
+        token = match.group()
+        if token in ("[", "{"):
+            depth += 1
+            if depth > limit:
+                return True
+        elif token in ("]", "}"):
+            depth -= 1
+    return False
+
+
+def parse(text: str) -> Any:
+    """Parse JSON text strictly: one leading BOM allowed, no duplicate keys, bounded nesting.
+
+    Integers beyond int64 are read as :class:`~magalign.calibration.schema.HugeInteger`, so
+    that the field that holds one is named when it is refused.
+
+    Raises
+    ------
+    ValueError
+        For text that is not JSON, nests deeper than :data:`MAX_DEPTH`, or repeats a key.
+    """
+    if text.startswith(_BOM):
+        text = text[len(_BOM) :]
+    if _deeper_than(text, MAX_DEPTH):
+        raise ValueError(
+            f"Calibration file nests arrays or objects more than {MAX_DEPTH} deep; "
+            "no calibration does."
+        )
     try:
-        document = json.loads(text)
+        return json.loads(text, object_pairs_hook=_object, parse_int=parse_integer)
+    except _RefusalError as refusal:
+        raise ValueError(str(refusal)) from None
     except json.JSONDecodeError as error:
         raise ValueError(f"Calibration file is not valid JSON: {error}.") from None
+    except RecursionError:  # not reached below MAX_DEPTH; kept as a last guard
+        raise ValueError("Calibration file nests arrays or objects too deep.") from None
+
+
+def read_text(path: str | os.PathLike[str]) -> str:
+    """The UTF-8 text of a calibration file (a BOM kept for :func:`parse`), of bounded size.
+
+    Raises
+    ------
+    ValueError
+        If the file cannot be read, is larger than :data:`MAX_BYTES` or is not UTF-8.
+    """
+    try:
+        with open(path, "rb") as stream:
+            data = stream.read(MAX_BYTES + 1)
+    except OSError as error:
+        raise ValueError(f"Cannot read calibration file {str(path)!r}: {error.strerror}.") from None
+    if len(data) > MAX_BYTES:
+        raise ValueError(
+            f"Calibration file {str(path)!r} is larger than {MAX_BYTES:,} bytes; no calibration is."
+        )
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ValueError(f"Calibration file {str(path)!r} is not UTF-8 text.") from None
+
+
+def read_json(path: str | os.PathLike[str]) -> Any:
+    """A JSON file read and parsed as :func:`load` does (:func:`read_text`, :func:`parse`)."""
+    return parse(read_text(path))
+
+
+def check_header(document: Any, expected_type: str | None = None) -> dict[str, Any]:
+    """Check a parsed document's ``type`` and ``format_version``; return the document.
+
+    Raises
+    ------
+    ValueError
+        For a document that is no object, has no ``type`` or one this magalign does not read
+        (or not ``expected_type``), and for a ``format_version`` that is missing, not an
+        integer, or not the type's (a newer one asks for a newer magalign).
+    """
     if not isinstance(document, dict) or "type" not in document:
         raise ValueError("Calibration file has no `type` field: it is not a magalign calibration.")
     kind = document["type"]
+    if not isinstance(kind, str):
+        raise ValueError(
+            f"Calibration field 'type' must be a string naming the kind of calibration, got "
+            f"{shown(kind)}: the file is not a magalign calibration, or was edited."
+        )
     if expected_type is not None and kind != expected_type:
         raise ValueError(f"Calibration file holds a {kind!r}, not an {expected_type!r}.")
     if kind not in _TYPES:
         known = ", ".join(repr(name) for name in sorted(_TYPES))
         raise ValueError(f"Unknown calibration type {kind!r}; this magalign reads {known}.")
-    version = document.get("format_version")
     supported = _TYPES[kind].FORMAT_VERSION
-    if type(version) is not int or version != supported:
+    if "format_version" not in document:
+        raise ValueError(
+            "Calibration file has no `format_version` field: it is not a magalign calibration, "
+            f"or was edited (magalign writes {kind!r} files with format_version {supported})."
+        )
+    version = document["format_version"]
+    if type(version) is not int:
+        raise ValueError(
+            f"Calibration file has format_version {version!r}, which is not an integer: it is "
+            f"not a magalign calibration, or was edited ({kind!r} files have format_version "
+            f"{supported})."
+        )
+    if version > supported:
         raise ValueError(
             f"Calibration file has format_version {version!r}; this magalign ({__version__}) "
             f"reads {kind!r} version {supported}: upgrade magalign or refit."
         )
+    if version != supported:
+        raise ValueError(
+            f"Calibration file has format_version {version!r}, which no magalign wrote: "
+            f"{kind!r} files have format_version {supported} (the file was edited, or is not a "
+            "magalign calibration)."
+        )
     return document
 
 
+def read_document(text: str, expected_type: str | None = None) -> dict[str, Any]:
+    """Parse a calibration JSON document (:func:`parse`) and check its header."""
+    return check_header(parse(text), expected_type)
+
+
 class Fields:
-    """The fields of a calibration document, each read with its checks.
+    """The fields of a JSON document other than a calibration, each read with its checks.
+
+    Calibration documents are checked against their schema
+    (:mod:`magalign.calibration.schema`); this reads the few fields of other magalign
+    documents (the truth file of a simulation) with the same messages.
 
     Parameters
     ----------
@@ -80,98 +226,24 @@ class Fields:
     def __init__(self, document: Mapping[str, Any]) -> None:
         self.document = document
 
-    def __contains__(self, name: str) -> bool:
-        return name in self.document
-
     def required(self, name: str) -> Any:
         """The field as it is; refused where it is missing."""
         if name not in self.document:
             raise ValueError(f"Calibration file is missing the field {name!r}.")
         return self.document[name]
 
-    def typed(self, name: str, kind: type | tuple[type, ...], *, optional: bool = False) -> Any:
-        """Field ``name``, which must be of JSON type ``kind`` (or null where ``optional``)."""
+    def typed(self, name: str, kind: type) -> Any:
+        """Field ``name``, which must be a string (``kind`` str) or an integer (int)."""
         value = self.required(name)
-        if value is None and optional:
-            return None
         # bool is a subclass of int in Python, but true is no count in JSON.
         if isinstance(value, bool) or not isinstance(value, kind):
-            names: dict[type | tuple[type, ...], str] = {int: "an integer", str: "a string"}
-            expected = names.get(kind, "a number")
-            raise ValueError(f"Calibration field {name!r} must be {expected}, got {value!r}.")
+            expected = "an integer" if kind is int else "a string"
+            raise ValueError(f"Calibration field {name!r} must be {expected}, got {shown(value)}.")
         return value
-
-    def number(self, name: str, *, optional: bool = False) -> float | None:
-        """A number (integer or float) as a float, or None where ``optional`` and null."""
-        value = self.typed(name, (int, float), optional=optional)
-        return None if value is None else float(value)
-
-    def optional_number(self, name: str) -> float | None:
-        """A number that older files may lack altogether: None then."""
-        if self.document.get(name) is None:
-            return None
-        return self.number(name)
-
-    def choice(self, name: str, options: tuple[str, ...]) -> str:
-        """A string among ``options``."""
-        value = self.typed(name, str)
-        if value not in options:
-            listed = ", ".join(repr(option) for option in options)
-            raise ValueError(f"Calibration field {name!r} is {value!r}; expected one of {listed}.")
-        return str(value)
 
     def array(self, name: str, shape: tuple[int, ...]) -> NDArray[np.float64]:
-        """A finite numeric array of ``shape``."""
-        value = self.required(name)
-        try:
-            array = np.array(value, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError(f"Calibration field {name!r} is not numeric.") from None
-        if array.shape != shape:
-            raise ValueError(
-                f"Calibration field {name!r} has shape {array.shape}, expected {shape}."
-            )
-        if not np.isfinite(array).all():
-            raise ValueError(f"Calibration field {name!r} holds a non-finite value.")
-        return array
-
-    def covariance(self, size: int) -> NDArray[np.float64] | None:
-        """The ``covariance`` field: a ``(size, size)`` array, or null."""
-        if self.required("covariance") is None:
-            return None
-        return self.array("covariance", (size, size))
-
-    def boolean(self, name: str) -> bool:
-        """``true`` or ``false``."""
-        value = self.required(name)
-        if not isinstance(value, bool):
-            raise ValueError(f"Calibration field {name!r} must be true or false, got {value!r}.")
-        return value
-
-    def unit(self) -> str:
-        """The ``unit`` field: one of the units magalign knows (:data:`magalign.units.UNITS`)."""
-        value = self.typed("unit", str)
-        if value not in UNITS:
-            listed = ", ".join(UNITS)
-            raise ValueError(f"Calibration field 'unit' is {value!r}; expected one of {listed}.")
-        return str(value)
-
-    def strings(self, name: str) -> tuple[str, ...]:
-        """A list of strings (empty where the field is absent)."""
-        value = self.document.get(name, [])
-        if not isinstance(value, list) or not all(isinstance(item, str) for item in value):
-            raise ValueError(f"Calibration field {name!r} must be a list of strings.")
-        return tuple(value)
-
-    def loss(self, losses: tuple[str, ...]) -> tuple[str | None, int | None]:
-        """The optional robust ``loss`` and ``n_outliers`` count (None in older files)."""
-        loss = self.document.get("loss")
-        if loss is not None:
-            loss = self.choice("loss", losses)
-        count = self.document.get("n_outliers")
-        if count is not None:
-            count = self.typed("n_outliers", int)
-        return loss, count
+        """A finite numeric array of ``shape`` (:func:`~magalign.calibration.schema.numbers`)."""
+        return numbers(name, self.required(name), shape)
 
 
 def _same(first: Any, second: Any) -> bool:
@@ -207,7 +279,11 @@ class CalibrationDocument:
 
     @classmethod
     def from_json(cls, text: str) -> Any:
-        """Read a calibration written by :meth:`to_json`; refuse other types and versions."""
+        """Read a calibration written by :meth:`to_json`; refuse other types and versions.
+
+        The text is parsed as :func:`load` parses a file (:func:`parse`) and every field
+        checked against the type's schema (:mod:`magalign.calibration.schema`).
+        """
         return cls.from_dict(read_document(text, expected_type=cls.TYPE))
 
     def __eq__(self, other: object) -> bool:
@@ -258,16 +334,13 @@ def load(path: str | os.PathLike[str]) -> Any:
     Raises
     ------
     ValueError
-        If the file cannot be read, is not JSON, or holds an unknown type or version.
+        If the file cannot be read, is not JSON (or repeats a key, or nests too deep), holds an
+        unknown type or version, or a field that its type's schema refuses; the message names
+        the file and the field.
     """
+    text = read_text(path)  # its messages name the file
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except OSError as error:
-        raise ValueError(f"Cannot read calibration file {str(path)!r}: {error.strerror}.") from None
-    except UnicodeDecodeError:
-        raise ValueError(f"Calibration file {str(path)!r} is not UTF-8 text.") from None
-    try:
-        document = read_document(text)
+        document = check_header(parse(text))
         return _TYPES[document["type"]].from_dict(document)
     except ValueError as error:
         raise ValueError(f"{os.fspath(path)!r}: {error}") from None

@@ -15,38 +15,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from magalign._validation import as_vector_or_vectors
 from magalign._version import __version__
-from magalign.calibration.document import (
-    CalibrationDocument,
-    Fields,
-    ParameterEstimate,
-    register,
-)
-from magalign.models import (
-    INTRINSIC_MODELS,
-    INTRINSIC_PARAMETER_NAMES,
-    ROBUST_LOSSES,
-    intrinsic_parameters,
-)
+from magalign.calibration.document import CalibrationDocument, ParameterEstimate, register
+from magalign.calibration.schema import INTRINSIC, validate
+from magalign.models import INTRINSIC_PARAMETER_NAMES, intrinsic_parameters
 from magalign.units import normalise_unit, scale_between
 
 __all__ = ["Intrinsic"]
-
-
-def _model_matrix(fields: Fields, model: str) -> NDArray[np.float64]:
-    """The ``matrix`` field, which must have the structure of ``model``."""
-    matrix = fields.array("matrix", (3, 3))
-    off_diagonal = matrix[~np.eye(3, dtype=bool)]
-    if model == "ellipsoid" and not np.array_equal(matrix, matrix.T):
-        raise ValueError("Calibration field 'matrix' of an 'ellipsoid' model must be symmetric.")
-    if model == "diagonal" and np.any(off_diagonal != 0.0):
-        raise ValueError("Calibration field 'matrix' of a 'diagonal' model must be diagonal.")
-    if model == "sphere" and (
-        np.any(off_diagonal != 0.0) or not np.all(np.diag(matrix) == matrix[0, 0])
-    ):
-        raise ValueError(
-            "Calibration field 'matrix' of a 'sphere' model must be a multiple of the identity."
-        )
-    return matrix
 
 
 @register
@@ -241,33 +215,38 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
 
     @classmethod
     def from_dict(cls, document: dict[str, Any]) -> Intrinsic:
-        """Rebuild from :meth:`to_dict`'s output, checking every field."""
-        fields = Fields(document)
-        model = fields.choice("model", INTRINSIC_MODELS)
-        loss, n_outliers = fields.loss(ROBUST_LOSSES)
+        """Rebuild from :meth:`to_dict`'s output, checking every field.
+
+        Every field is checked against :data:`magalign.calibration.schema.INTRINSIC`: its JSON
+        type, shape and range, and the rules between fields (the matrix has the model's
+        structure and is positive definite, ``parameter_names`` are the model's ...).
+
+        Raises
+        ------
+        ValueError
+            For the first field that the schema refuses; the message names it.
+        """
+        values = validate(document, INTRINSIC)
         return cls(
-            matrix=_model_matrix(fields, model),
-            offset=fields.array("offset", (3,)),
-            model=model,
-            field=fields.number("field", optional=True),
-            n_samples=fields.typed("n_samples", int),
-            residual_rms=float(fields.typed("residual_rms", (int, float))),
-            covariance=fields.covariance(len(INTRINSIC_PARAMETER_NAMES[model])),
-            degrees_of_freedom=fields.typed("degrees_of_freedom", int),
-            condition_number=float(fields.typed("condition_number", (int, float))),
-            magnitude_spread=float(fields.typed("magnitude_spread", (int, float))),
-            coverage=float(fields.typed("coverage", (int, float))),
-            converged=fields.boolean("converged"),
-            iterations=fields.typed("iterations", int),
-            unit=fields.unit(),
-            sensor_name=fields.typed("sensor_name", str, optional=True),
-            warnings=fields.strings("warnings"),
-            loss=loss,
-            n_outliers=n_outliers,
-            covariance_kind=(
-                "independent"  # files written before it was recorded
-                if fields.document.get("covariance_kind") is None
-                else fields.typed("covariance_kind", str)
-            ),
-            effective_samples=fields.optional_number("effective_samples"),
+            matrix=values["matrix"],
+            offset=values["offset"],
+            model=values["model"],
+            field=values["field"],
+            n_samples=values["n_samples"],
+            residual_rms=values["residual_rms"],
+            covariance=values["covariance"],
+            degrees_of_freedom=values["degrees_of_freedom"],
+            condition_number=values["condition_number"],
+            magnitude_spread=values["magnitude_spread"],
+            coverage=values["coverage"],
+            converged=values["converged"],
+            iterations=values["iterations"],
+            unit=values["unit"],
+            sensor_name=values["sensor_name"],
+            warnings=values["warnings"] or (),
+            loss=values["loss"],
+            n_outliers=values["n_outliers"],
+            # "independent" in files written before it was recorded.
+            covariance_kind=values["covariance_kind"] or "independent",
+            effective_samples=values["effective_samples"],
         )
