@@ -321,8 +321,8 @@ def test_value_that_does_not_fit_the_inferred_type(tmp_path):
         (b"\n\n\n", r"^'.*empty\.csv' is empty: no column names\.$"),
         (b"mx,my,mz\n", r"^'.*empty\.csv' has column names but no rows\.$"),
         (b"PAR1\x15\x04\x15", r"is a Parquet file, not CSV; name it \.parquet\."),
-        (bytes(range(256)) * 4, r"is not a CSV file: it is not UTF-8 text\."),
-        (b"a,b\n\xff\xfe,1\n", r"is not a CSV file: it is not UTF-8 text\."),
+        (bytes(range(256)) * 4, r"is not UTF-8 text: it holds NUL bytes .* binary, or UTF-16"),
+        (b"a,b\n\xff\xfe,1\n", r"not UTF-8 text \(byte 0xff on line 2 .*looks like Latin-1"),
         (b"a,a,b\n1,2,3\n", r"has two columns named 'a'; column names must be unique\."),
     ],
 )
@@ -570,7 +570,7 @@ def test_csv_header_is_quoted_only_where_needed(tmp_path):
     table = pa.table({"mx": [1.5], "a,b": [2.0], 'say "hi"': ["x y"], " pad": [3]})
     with open_writer(path, table.schema) as writer:
         writer.write_table(table)
-    assert path.read_text().splitlines() == ['mx,"a,b","say ""hi"""," pad"', '1.5,2,"x y",3']
+    assert path.read_text().splitlines() == ['mx,"a,b","say ""hi"""," pad"', "1.5,2,x y,3"]
     with open_table(path) as reader:
         assert reader.column_names == ["mx", "a,b", 'say "hi"', " pad"]
 

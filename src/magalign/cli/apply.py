@@ -8,7 +8,13 @@ from typing import Any
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
 from magalign.calibration.document import load
-from magalign.cli.common import EXIT_OK, add_data_options, columns_of, progress_line
+from magalign.cli.common import (
+    EXIT_OK,
+    add_data_options,
+    columns_of,
+    progress_line,
+    table_options,
+)
 from magalign.io.files import apply_file
 
 __all__ = ["add_parser", "run"]
@@ -78,7 +84,7 @@ def run(arguments: argparse.Namespace) -> int:
             arguments.out,
             unit=arguments.unit,
             columns=columns_of(arguments),
-            skip_rows=arguments.skip_rows,
+            **table_options(arguments),
             keep_original=arguments.keep_original,
             drop_invalid=arguments.drop_invalid,
             force=arguments.force,

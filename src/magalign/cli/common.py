@@ -34,6 +34,7 @@ __all__ = [
     "progress_line",
     "refuse_existing",
     "refuse_outputs",
+    "table_options",
 ]
 
 EXIT_OK, EXIT_FIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -41,6 +42,8 @@ EXIT_OK, EXIT_FIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
 FLAGS = {
     "columns": "--columns",
     "skip_rows": "--skip-rows",
+    "delimiter": "--delimiter",
+    "encoding": "--encoding",
     "unit": "--unit",
     "reference": "--reference",
     "sensor": "--sensor",
@@ -150,12 +153,33 @@ def add_data_options(command: argparse.ArgumentParser) -> None:
         metavar="N",
         help="lines before the header row to skip (default: 0)",
     )
+    command.add_argument(
+        "--delimiter",
+        metavar="CHAR",
+        help="CSV: the character between fields, e.g. ';', '|' or tab (written tab or \\t); "
+        "default: the commonest of , ; tab | in the header row, said when it is not ','",
+    )
+    command.add_argument(
+        "--encoding",
+        metavar="NAME",
+        help="CSV: the text encoding, e.g. cp1252 (Windows), latin-1, utf-16; decoded as the "
+        "file streams (default: UTF-8, with or without a byte-order mark)",
+    )
     command.add_argument("--quiet", action="store_true", help="no progress line on standard error")
 
 
 def columns_of(arguments: argparse.Namespace) -> dict[str, Triplet] | None:
     """The explicit sensor columns of ``--columns``, or None."""
     return dict(arguments.columns) or None
+
+
+def table_options(arguments: argparse.Namespace) -> dict[str, Any]:
+    """How the recording is read: ``skip_rows``, ``delimiter`` and ``encoding``."""
+    return {
+        "skip_rows": arguments.skip_rows,
+        "delimiter": arguments.delimiter,
+        "encoding": arguments.encoding,
+    }
 
 
 def progress_line(label: str, arguments: argparse.Namespace) -> ProgressLine:

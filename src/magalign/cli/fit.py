@@ -34,6 +34,7 @@ from magalign.cli.common import (
     location,
     progress_line,
     refuse_existing,
+    table_options,
 )
 from magalign.estimators.alignment import fit_alignment_robust_source, fit_alignment_source
 from magalign.estimators.array import DEFAULT_ARRAY_ALIGNMENT_MODEL, fit_array_source
@@ -338,7 +339,7 @@ def _fit_alignment(arguments: argparse.Namespace, unit: str, progress: ProgressL
         noise_ratio=_noise_ratio(arguments),
         unit=unit,
         columns=columns_of(arguments),
-        skip_rows=arguments.skip_rows,
+        **table_options(arguments),
         progress=progress,
         time_ordered=not arguments.unordered,
     )
@@ -371,7 +372,7 @@ def _pair_source(
         {"reference": arguments.reference, "sensor": arguments.sensor},
         columns=columns_of(arguments),
         single=times,
-        skip_rows=arguments.skip_rows,
+        **table_options(arguments),
         progress=progress,
         **options,
     )
@@ -482,7 +483,7 @@ def _array_field(arguments: argparse.Namespace, unit: str) -> float | None:
 
 def _fit_array(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
     """``--array``: every sensor calibrated and aligned, each part from passes of its own."""
-    with open_table(arguments.data, skip_rows=arguments.skip_rows) as table:
+    with open_table(arguments.data, **table_options(arguments)) as table:
         names = table.column_names
     triplets = find_sensors(names, columns_of(arguments))
     if len(triplets) < 2:
@@ -497,7 +498,7 @@ def _fit_array(arguments: argparse.Namespace, unit: str, progress: ProgressLine)
         )
     field = _array_field(arguments, unit)
     with FileSource(
-        arguments.data, arrays=triplets, skip_rows=arguments.skip_rows, progress=progress
+        arguments.data, arrays=triplets, progress=progress, **table_options(arguments)
     ) as file:
         calibration = fit_array_source(
             file,

@@ -53,6 +53,10 @@ CONVENTION = "NAME_x, NAME_y, NAME_z (or NAME.x, ... or NAMEx, ...)"
 # Column names listed in a message before it says how many more there are: enough to recognise
 # a file, short enough for one line on a terminal.
 _LISTED_COLUMNS = 12
+# Characters of a column name shown in a message (a name of megabytes is cut).
+_NAME_CHARACTERS = 60
+# Delimiters that, inside a column name, suggest the file was split at the wrong one.
+_OTHER_DELIMITERS = (";", "\t", "|", ",")
 
 Triplet = tuple[str, str, str]
 
@@ -150,9 +154,23 @@ def sensor_columns(
         )
     raise ValueError(
         f"No sensor {name!r} in the data: no columns are named {CONVENTION} (columns: "
-        f"{columns}).{hint} Name the columns so, or give them explicitly, e.g. "
-        f"{_columns_option(name, ('bx', 'by', 'bz'))}."
+        f"{columns}).{hint}{_delimiter_hint(column_names)} Name the columns so, or give them "
+        f"explicitly, e.g. {_columns_option(name, ('bx', 'by', 'bz'))}."
     )
+
+
+def _delimiter_hint(column_names: Sequence[str]) -> str:
+    """A hint where the column names hold a delimiter: the file was split at another one."""
+    for candidate in _OTHER_DELIMITERS:
+        if any(candidate in column for column in column_names):
+            shown = "tab" if candidate == "\t" else repr(candidate)
+            flag = "tab" if candidate == "\t" else f"'{candidate}'"
+            given = option("delimiter", repr(candidate), flag_value=flag)
+            return (
+                f" The column names hold {shown}: if the fields are separated by it, say so "
+                f"({given})."
+            )
+    return ""
 
 
 def _columns_option(name: str, triplet: Sequence[str]) -> str:
@@ -321,7 +339,10 @@ def _explicit(
 
 def list_columns(column_names: Sequence[str]) -> str:
     """Column names for a one-line message: the first few, and how many more there are."""
-    names = list(column_names)
+    names = [
+        name if len(name) <= _NAME_CHARACTERS else name[:_NAME_CHARACTERS] + "..."
+        for name in column_names
+    ]
     if not names:
         return "none"
     shown = ", ".join(names[:_LISTED_COLUMNS])

@@ -7,6 +7,14 @@ value are skipped and counted. :func:`sensor_source` gives any estimator a file'
 :func:`apply_file` corrects every batch and writes it at once, all other columns written
 through unchanged, the row count and order kept; the output appears under its name only when
 complete (:func:`magalign.io.tables.open_writer`).
+
+Passed through unchanged means: from Parquet, the same values of the same type; from CSV, the
+same text, field for field (the other columns are read as text, never converted, so an integer
+beyond int64 or a column whose values change kind halfway through comes out as it went in). A
+CSV output holds that text as it was, quoted only where it must be, with ``,`` between fields
+and line feeds between rows; a Parquet output holds it as text columns (``string``): magalign
+does not guess the types of columns it does not use. A Parquet column that CSV cannot hold (a
+list, a struct, a map) is refused before anything is written, with the advice to write Parquet.
 """
 
 from __future__ import annotations
@@ -23,9 +31,16 @@ from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
 from magalign.errors import option
 from magalign.estimators.alignment import difference_rms, reduce_alignment, solve_alignment
+from magalign.io._csvtext import csv_writable, unwritable_message
 from magalign.io.columns import convention_columns, list_columns, sensor_columns
 from magalign.io.sources import FileSource
-from magalign.io.tables import DEFAULT_BATCH_ROWS, numeric_columns, open_table, open_writer
+from magalign.io.tables import (
+    DEFAULT_BATCH_ROWS,
+    numeric_columns,
+    open_table,
+    open_writer,
+    table_format,
+)
 from magalign.models import DEFAULT_ALIGNMENT_MODEL, DEFAULT_METHOD
 from magalign.units import scale_between
 
@@ -97,6 +112,8 @@ def fit_file(
     skip_rows: int = 0,
     progress: Progress | None = None,
     time_ordered: bool = True,
+    delimiter: str | None = None,
+    encoding: str | None = None,
 ) -> tuple[Alignment, FitReport]:
     """Fit ``reference ≈ H @ sensor (+ offset)`` to two sensors of a CSV or Parquet file.
 
@@ -123,6 +140,8 @@ def fit_file(
         Called with the number of rows read so far.
     time_ordered : bool, optional
         As for :func:`magalign.fit_alignment`: whether the file's rows are in time order.
+    delimiter, encoding : str, optional
+        CSV only: how the text is read (:func:`magalign.io.tables.open_table`).
 
     Returns
     -------
@@ -131,7 +150,13 @@ def fit_file(
     unit = as_unit(unit)
     roles = {"reference": reference, "sensor": sensor}
     with sensor_source(
-        path, roles, columns=columns, skip_rows=skip_rows, progress=progress
+        path,
+        roles,
+        columns=columns,
+        skip_rows=skip_rows,
+        progress=progress,
+        delimiter=delimiter,
+        encoding=encoding,
     ) as source:
         moments = reduce_alignment(source, model=model, method=method)
     alignment = solve_alignment(
@@ -163,6 +188,8 @@ def sensor_source(
     progress: Progress | None = None,
     batch_rows: int = DEFAULT_BATCH_ROWS,
     refuse_missing: str | None = None,
+    delimiter: str | None = None,
+    encoding: str | None = None,
 ) -> FileSource:
     """A file's sensors, by role, as a source of chunks (the naming convention or ``columns``).
 
@@ -185,6 +212,8 @@ def sensor_source(
         Rows per batch read from the file.
     refuse_missing : str, optional
         Refuse rows with a missing value, for this reason (:class:`FileSource`).
+    delimiter, encoding : str, optional
+        CSV only: how the text is read (:func:`magalign.io.tables.open_table`).
 
     Returns
     -------
@@ -196,7 +225,7 @@ def sensor_source(
         For a sensor the file does not hold, two roles that name the same sensor's columns,
         or a problem with the file.
     """
-    with open_table(path, skip_rows=skip_rows) as table:
+    with open_table(path, skip_rows=skip_rows, delimiter=delimiter, encoding=encoding) as table:
         names = table.column_names
     triplets = {role: sensor_columns(names, name, columns) for role, name in roles.items()}
     seen: dict[frozenset[str], str] = {}
@@ -221,6 +250,8 @@ def sensor_source(
         progress=progress,
         batch_rows=batch_rows,
         refuse_missing=refuse_missing,
+        delimiter=delimiter,
+        encoding=encoding,
     )
 
 
@@ -263,13 +294,16 @@ def apply_file(
     drop_invalid: bool = False,
     force: bool = False,
     progress: Progress | None = None,
+    delimiter: str | None = None,
+    encoding: str | None = None,
 ) -> ApplyReport:
     """Correct the calibrated sensors of a file into the reference frame, writing a new file.
 
     Each corrected sensor's three columns are replaced, under the same names and in the same
     places, by the calibration's correction of their values; every other column is written
-    through unchanged, in the same order, row for row. A sensor's values that are missing or
-    non-finite in a row stay missing there (or the row is dropped with ``drop_invalid``).
+    through unchanged, in the same order, row for row (from a CSV file: its text, field for
+    field; see the module docstring). A sensor's values that are missing or non-finite in a row
+    stay missing there (or the row is dropped with ``drop_invalid``).
 
     Parameters
     ----------
@@ -295,31 +329,55 @@ def apply_file(
         Replace an existing ``out``.
     progress : callable, optional
         Called with the number of rows processed so far.
+    delimiter, encoding : str, optional
+        CSV only: how the text of ``path`` is read (:func:`magalign.io.tables.open_table`).
+        A CSV output is UTF-8, ``,``-separated.
 
     Returns
     -------
     ApplyReport
+
+    Raises
+    ------
+    ValueError
+        For a problem with the file or the calibration, or a column that the output's format
+        cannot hold (a Parquet list column written to CSV), before anything is written.
     """
     import pyarrow as pa
 
     data_unit = None if unit is None else as_unit(unit)
     correctors = _correctors(calibration, data_unit)
     rows_read = rows_written = rows_invalid = 0
-    with open_table(path, skip_rows=skip_rows) as table:
+    with open_table(path, skip_rows=skip_rows, delimiter=delimiter, encoding=encoding) as table:
         triplets = {name: sensor_columns(table.column_names, name, columns) for name in correctors}
         owner = {column: name for name, triplet in triplets.items() for column in triplet}
-        schema = table.schema
+        # A CSV file's other columns as their text: passed through, never converted.
+        text = {
+            name: pa.string()
+            for name in table.column_names
+            if table.format == "csv" and name not in owner
+        }
+        schema = pa.schema(
+            [
+                field.with_type(text[field.name]) if field.name in text else field
+                for field in table.schema
+            ]
+        )
         output_fields = []
         for field in schema:
             if field.name in owner:
                 output_fields.append(pa.field(field.name, pa.float64()))
                 if keep_original:
-                    output_fields.append(field.with_name(f"{field.name}_uncorrected"))
+                    output_fields.append(pa.field(f"{field.name}_uncorrected", pa.float64()))
             else:
                 output_fields.append(field)
         output_schema = pa.schema(output_fields)
+        if table_format(out) == "csv":
+            for field in output_schema:
+                if not csv_writable(field.type):
+                    raise ValueError(unwritable_message(field.name, field.type))
         with open_writer(out, output_schema, force=force, inputs=[path]) as writer:
-            for batch in table.batches(float_columns=list(owner)):
+            for batch in table.batches(float_columns=list(owner), column_types=text):
                 corrected, valid = {}, {}
                 for name, triplet in triplets.items():
                     values = numeric_columns(batch, triplet)

@@ -88,6 +88,8 @@ def read_sensors(
     unit: str = "nT",
     time: str | None = None,
     skip_rows: int = 0,
+    delimiter: str | None = None,
+    encoding: str | None = None,
 ) -> Recording:
     """Read the sensors of a CSV or Parquet recording into memory.
 
@@ -111,6 +113,8 @@ def read_sensors(
         (without regard to case) that is not a sensor's, if there is one.
     skip_rows : int, optional
         CSV only: lines before the column names to skip.
+    delimiter, encoding : str, optional
+        CSV only: how the text is read (:func:`magalign.io.tables.open_table`).
 
     Returns
     -------
@@ -132,7 +136,7 @@ def read_sensors(
         if missing:
             raise ValueError(f"`columns` gives no columns for {', '.join(missing)}.")
         sensors = {name: columns[name] for name in picked}
-    with open_table(path, skip_rows=skip_rows) as table:
+    with open_table(path, skip_rows=skip_rows, delimiter=delimiter, encoding=encoding) as table:
         names = table.column_names
         triplets = _choose_sensors(names, sensors, path)
         sensor_names = {column for triplet in triplets.values() for column in triplet}

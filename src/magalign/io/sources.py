@@ -6,6 +6,11 @@ columns asked for, as named float64 arrays (``(m, 3)`` for a sensor, ``(m,)`` fo
 column such as a time). A row with a missing or non-finite value in any of them is skipped and
 counted, never silently: :attr:`~FileSource.rows_skipped`. Values stay in the file's unit;
 whoever fits them records it.
+
+A finite value too large for the fits' sums is refused with its line and column: the sums hold
+products of up to four values (the squared rows of the paper's method, the intrinsic fit's
+quadratic terms), so a magnitude above :data:`LARGEST_VALUE` (about 1.2e74, in any unit; no
+magnetometer reads anything near it) could overflow them, over up to 2**40 rows.
 """
 
 from __future__ import annotations
@@ -20,7 +25,10 @@ from magalign.errors import DegenerateDataError
 from magalign.io.tables import DEFAULT_BATCH_ROWS, TableReader, numeric_columns, open_table
 from magalign.reductions.sources import Chunk
 
-__all__ = ["FileSource"]
+__all__ = ["LARGEST_VALUE", "FileSource"]
+
+LARGEST_VALUE = float((np.finfo(np.float64).max / 2.0**40) ** 0.25)
+"""The largest magnitude read into a fit: the sum of 2**40 fourth powers of it is finite."""
 
 Progress = Callable[[int], None]
 """Called with the number of rows read so far in the current pass."""
@@ -44,6 +52,8 @@ class FileSource:
         Called with the rows read so far in each pass.
     batch_rows : int, optional
         Rows per batch read from the file (:func:`magalign.io.tables.open_table`).
+    delimiter, encoding : str, optional
+        CSV only: how the text is read (:func:`magalign.io.tables.open_table`).
     refuse_missing : str, optional
         Why no row may be left out (``"the delay fit needs evenly sampled rows"``): a pass
         that meets a row with a missing value then ends with a :class:`ValueError` that says
@@ -62,7 +72,8 @@ class FileSource:
     ------
     ValueError
         For a file that cannot be opened, or a column that is not there (names checked at
-        once; values as they are read), and at the end of a pass that found no usable row.
+        once; values as they are read), a value beyond :data:`LARGEST_VALUE` (with its line),
+        and at the end of a pass that found no usable row.
     """
 
     def __init__(
@@ -74,6 +85,8 @@ class FileSource:
         progress: Progress | None = None,
         batch_rows: int = DEFAULT_BATCH_ROWS,
         refuse_missing: str | None = None,
+        delimiter: str | None = None,
+        encoding: str | None = None,
     ) -> None:
         self.path = path
         self.refuse_missing = refuse_missing
@@ -85,7 +98,7 @@ class FileSource:
         self.rows_used = 0
         self._columns = [column for columns in self.arrays.values() for column in columns]
         self._table: TableReader | None = open_table(
-            path, skip_rows=skip_rows, batch_rows=batch_rows
+            path, skip_rows=skip_rows, batch_rows=batch_rows, delimiter=delimiter, encoding=encoding
         )
         try:
             self._table.batches(columns=self._columns)  # checks the names, reads nothing
@@ -114,10 +127,12 @@ class FileSource:
         """One pass over the file: a chunk per batch of rows (at most ``chunk_rows``)."""
         if self._table is None:
             raise ValueError(f"{os.fspath(self.path)!r} is closed.")
+        table = self._table
         read = used = 0
-        for batch in self._table.batches(columns=self._columns, float_columns=self._columns):
+        for batch in table.batches(columns=self._columns, float_columns=self._columns):
             values = numeric_columns(batch, self._columns)
             valid = np.isfinite(values).all(axis=1)
+            self._refuse_huge(table, values, valid, read)
             read += len(values)
             if not valid.all():
                 values = values[valid]
@@ -141,6 +156,19 @@ class FileSource:
                 f"No usable rows in {os.fspath(self.path)!r}: {read} read, {read} with a "
                 "missing or non-finite value in the columns used."
             )
+
+    def _refuse_huge(self, table: TableReader, values: Any, valid: Any, first_row: int) -> None:
+        """Refuse a value beyond :data:`LARGEST_VALUE` in a row that would be used, by line."""
+        magnitude = np.abs(np.where(valid[:, None], values, 0.0))
+        if not len(values) or magnitude.max() <= LARGEST_VALUE:
+            return
+        row, column = np.argwhere(magnitude > LARGEST_VALUE)[0]
+        where = table.line_of(first_row + int(row))
+        raise ValueError(
+            f"Cannot fit {os.fspath(self.path)!r}: {where} holds {float(values[row, column])!r} in "
+            f"column {self._columns[column]!r}; readings beyond {LARGEST_VALUE:.1e} are too "
+            "large to be summed in float64; check the unit, or that line."
+        )
 
     def _split(self, values: Any) -> dict[str, Any]:
         """The columns of a block of rows as the named arrays (contiguous copies)."""

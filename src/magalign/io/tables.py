@@ -7,13 +7,26 @@ speed are best); :func:`open_writer` writes batches to a temporary file beside t
 and renames it into place only when every batch is written, so that an interrupted run leaves
 nothing under the output's name (DESIGN.md §5).
 
-The format follows the extension (:data:`TABLE_FORMATS`). CSV files are comma-separated UTF-8
-text with one row of column names, optionally after ``skip_rows`` lines of other text (a
-logger's header: sample rate, start time). The column types of a CSV file are inferred from its
-first block of rows (up to 1 MiB of text) and then held for the whole file, so that every
-batch has the schema :attr:`TableReader.schema`; columns empty in the first block are read as
-text. Columns read as sensor values (``float_columns``) are always float64. The usual spellings
-of missing values (empty, ``NA``, ``NaN``, ``null``, ...) are missing (null).
+The format follows the extension (:data:`TABLE_FORMATS`). CSV files are text with one row of
+column names, optionally after ``skip_rows`` lines of other text (a logger's header: sample
+rate, start time). Their fields are separated by ``delimiter``, by default the commonest of
+``,`` ``;`` tab ``|`` in the column names (a warning says which when it is not ``,``); their
+encoding is UTF-8 (with or without a byte-order mark) unless ``encoding`` says otherwise, read
+through a decoder as the file streams; a file in another encoding is refused with a message that
+names what it looks like (UTF-16, UTF-32, binary, Latin-1/Windows-1252). The column types of a
+CSV file are inferred from its first block of rows (about 1 MiB of text) and then held for the
+whole file, so that every batch has the schema :attr:`TableReader.schema`; columns empty in the
+first block are read as text. Columns read as sensor values (``float_columns``) are always
+float64, and columns read as ``pyarrow.string()`` (``column_types``) are their text exactly as in
+the file, whatever it looks like. The usual spellings of missing values (empty, ``NA``, ``NaN``,
+``null``, ...) are missing (null) in columns of numbers.
+
+A block grows where a line does not fit in it (a field of megabytes, long lines above the column
+names, a long column name), up to lines of 128 MiB. Only regular files are read: a pipe or
+standard input cannot be read twice, and a CSV file is read at least twice (its column types,
+then its rows; some fits make several passes), so they are refused at once. A file that does
+not end with a line break, and whose last value looks cut short beside the one above it, is read
+as it stands with an :class:`InputWarning` that names the line.
 
 Every problem with a file is a one-line :class:`ValueError` that names the file and, where it
 can, the line and column: missing or unreadable file, unknown extension, a file that is not CSV
@@ -25,10 +38,11 @@ pyarrow is imported inside the functions, so that ``import magalign`` does not l
 
 from __future__ import annotations
 
-import codecs
 import contextlib
 import os
 import re
+import stat
+import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Self
@@ -38,6 +52,23 @@ from numpy.typing import NDArray
 
 from magalign._atomic import atomic_path
 from magalign.errors import option
+from magalign.io._csvtext import (
+    LONGEST_LINE_BYTES,
+    End,
+    InputWarning,
+    as_delimiter,
+    as_encoding,
+    count_lines,
+    csv_lines,
+    delimiter_option,
+    describe_delimiter,
+    detect_delimiter,
+    encoding_problem,
+    longest_line,
+    looks_cut,
+    read_end,
+    read_head,
+)
 from magalign.io.columns import list_columns
 
 if TYPE_CHECKING:
@@ -46,6 +77,7 @@ if TYPE_CHECKING:
 __all__ = [
     "DEFAULT_BATCH_ROWS",
     "TABLE_FORMATS",
+    "InputWarning",
     "TableReader",
     "TableWriter",
     "numeric_columns",
@@ -70,6 +102,8 @@ _SAMPLE_BYTES = 1 << 16
 # 8.5 MiB). Below 64 KiB pyarrow's per-block work would show.
 _MIN_BLOCK_BYTES = 1 << 16
 _MAX_BLOCK_BYTES = 1 << 20
+# A block grown for long lines holds the longest twice over, up to this (pyarrow's limit is 2 GiB).
+_LARGEST_BLOCK_BYTES = 2 * LONGEST_LINE_BYTES + _MIN_BLOCK_BYTES
 # A ragged row this early in a file is most likely a logger's header above the column names.
 _HEADER_LINES_HINT = 10
 # Characters of a row's text quoted in a message.
@@ -81,6 +115,17 @@ _CONVERSION = re.compile(
     r"In CSV column #(\d+): (?:Row #(\d+): )?CSV conversion error to (\S+): "
     r"invalid value '(.*)'",
     re.DOTALL,
+)
+_NOT_UTF8 = re.compile(r"In CSV column #(\d+): (?:Row #(\d+): )?.*invalid UTF8", re.DOTALL)
+_DECIMAL_COMMA = re.compile(r"[+-]?\d*,\d+([eE][+-]?\d+)?")
+# pyarrow's complaint about a row longer than its block.
+_STRADDLING = "straddl"
+# What a file that is not a regular file is, by its mode.
+_SPECIAL_FILES = (
+    (stat.S_ISFIFO, "a named pipe"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISSOCK, "a socket"),
 )
 
 
@@ -170,8 +215,12 @@ class TableReader:
     skip_rows : int
         Lines skipped before the column names (CSV).
     batch_rows : int
-        Rows per batch (CSV: at most about as many, and about 1 MiB of text at most: batches
-        follow blocks of text).
+        Rows per batch (CSV: at most as many, and about 1 MiB of text at most: batches follow
+        blocks of text).
+    delimiter : str
+        The field delimiter (CSV; ``","`` for Parquet).
+    encoding : str or None
+        The encoding the file is decoded from (CSV), None for UTF-8.
     """
 
     def __init__(
@@ -184,6 +233,8 @@ class TableReader:
         batch_rows: int,
         block_bytes: int,
         parquet: Any = None,
+        delimiter: str = ",",
+        encoding: str | None = None,
     ):
         self.path = path
         self.format = kind
@@ -191,8 +242,11 @@ class TableReader:
         self.column_names: list[str] = list(schema.names)
         self.skip_rows = skip_rows
         self.batch_rows = batch_rows
+        self.delimiter = delimiter
+        self.encoding = encoding
         self._block_bytes = block_bytes
         self._parquet = parquet
+        self._end: End | None = None  # the last lines of a CSV file without a final line break
 
     def __enter__(self) -> Self:
         return self
@@ -326,30 +380,97 @@ class TableReader:
         convert = csv.ConvertOptions(include_columns=wanted, column_types=types)
         rows = 0
         try:
-            with pa.input_stream(str(self.path)) as stream:
-                reader = csv.open_csv(
-                    stream, read_options=self._read_options(), convert_options=convert
-                )
-                while True:
-                    try:
-                        batch = reader.read_next_batch()
-                    except StopIteration:
-                        break
-                    if batch.num_rows:
-                        rows += batch.num_rows
-                        yield batch
+            for batch in self._csv_stream(convert):
+                rows += batch.num_rows
+                yield batch
         except pa.ArrowInvalid as error:
             raise self._csv_error(error, floats, rows) from None
         except (pa.ArrowException, OSError) as error:
             raise ValueError(f"Cannot read {_quoted(self.path)}: {_one_line(error)}.") from None
+
+    def _csv_stream(self, convert: Any, limit: int | None = None) -> Iterator[pa.RecordBatch]:
+        """The file's non-empty batches of at most :attr:`batch_rows` rows, in order.
+
+        Where a row does not fit in pyarrow's block (a field of megabytes), the block grows to
+        hold the file's longest line twice over and the file is read again from the start,
+        the rows already given skipped: every row comes once, in order. ``limit``: at most so
+        many rows (the rest is not read).
+        """
+        import pyarrow as pa
+        import pyarrow.csv as csv
+
+        given = 0
+        while True:
+            seen = 0
+            try:
+                with pa.input_stream(str(self.path)) as stream:
+                    reader = csv.open_csv(
+                        stream,
+                        read_options=self._read_options(),
+                        parse_options=self._parse_options(),
+                        convert_options=convert,
+                    )
+                    for batch in reader:
+                        if seen + batch.num_rows <= given:
+                            seen += batch.num_rows
+                            continue
+                        if seen < given:
+                            batch = batch.slice(given - seen)
+                        seen = given
+                        for start in range(0, batch.num_rows, self.batch_rows):
+                            part = batch.slice(start, self.batch_rows)
+                            seen += part.num_rows
+                            given += part.num_rows
+                            yield part
+                            if limit is not None and given >= limit:
+                                return
+                return
+            except pa.ArrowInvalid as error:
+                if _STRADDLING not in str(error):
+                    raise
+                self._grow_block()
+
+    def _grow_block(self) -> None:
+        """A block that holds the longest line twice over (or four times the last one)."""
+        if self._block_bytes >= _LARGEST_BLOCK_BYTES:
+            raise ValueError(
+                f"Cannot read {_quoted(self.path)}: a row is longer than "
+                f"{LONGEST_LINE_BYTES >> 20} MiB, more than magalign reads as one row."
+            )
+        longest = longest_line(self.path)
+        if longest > LONGEST_LINE_BYTES:
+            raise ValueError(
+                f"Cannot read {_quoted(self.path)}: a line is {longest / (1 << 20):.0f} MiB "
+                f"long, more than the {LONGEST_LINE_BYTES >> 20} MiB magalign reads as one line."
+            )
+        grown = max(4 * self._block_bytes, 2 * longest + _MIN_BLOCK_BYTES)
+        self._block_bytes = min(grown, _LARGEST_BLOCK_BYTES)
 
     def _read_options(self) -> Any:
         import pyarrow.csv as csv
 
         # One thread: pyarrow then knows the line of a ragged row, and measured no slower.
         return csv.ReadOptions(
-            skip_rows=self.skip_rows, block_size=self._block_bytes, use_threads=False
+            skip_rows=self.skip_rows,
+            block_size=self._block_bytes,
+            use_threads=False,
+            encoding=self.encoding or "utf8",
         )
+
+    def _parse_options(self) -> Any:
+        import pyarrow.csv as csv
+
+        return csv.ParseOptions(delimiter=self.delimiter)
+
+    def line_of(self, row: int) -> str:
+        """Where the 0-based data row ``row`` is, for a message: ``"line 12"`` or ``"row 11"``.
+
+        CSV lines count from 1 with the lines skipped and the column names, and assume one line
+        a row (no blank lines, no line breaks inside quoted fields).
+        """
+        if self.format == "csv":
+            return f"line {self.skip_rows + 2 + row}"
+        return f"row {row + 1}"
 
     def _csv_error(self, error: Exception, floats: list[str], rows_before: int) -> ValueError:
         """A one-line message for pyarrow's complaint about this CSV file."""
@@ -363,6 +484,11 @@ class TableReader:
                 hint = (
                     "; if lines above the column names hold other text (a logger's header), "
                     f"skip them ({option('skip_rows')})"
+                )
+            elif self._end is not None and row_text.strip() == self._end.last.strip():
+                hint = (
+                    "; it is the last line, and the file ends there without a line break: "
+                    "it looks cut short"
                 )
             return ValueError(
                 f"Cannot read {where}: line {line} has {_fields(got)}, expected {expected} as in "
@@ -386,14 +512,29 @@ class TableReader:
                 line = None if row is None else str(self.skip_rows + 2 + row)
             place = f"line {line} " if line is not None else ""
             if name in floats:
+                hint = ""
+                if _DECIMAL_COMMA.fullmatch(value.strip()):
+                    hint = (
+                        "; numbers are read with a decimal point, the fields separated by "
+                        f"{describe_delimiter(self.delimiter)}"
+                    )
                 return ValueError(
                     f"Cannot read {where}: {place}holds {value!r} in column {name!r}, which "
-                    "is not a number."
+                    f"is not a number{hint}."
                 )
             return ValueError(
                 f"Cannot read {where}: {place}holds {value!r} in column {name!r}, which is "
                 f"not of the type {kind} that the first rows of the column suggest (a CSV "
                 "column's type is inferred from its first rows)."
+            )
+        not_utf8 = _NOT_UTF8.search(text)
+        if not_utf8:
+            index, line = not_utf8.groups()
+            name = self.column_names[int(index)] if int(index) < len(self.column_names) else "?"
+            place = f"line {line}" if line is not None else "a line"
+            return ValueError(
+                f"Cannot read {where}: {place} is not UTF-8 text (in column {name!r}); give the "
+                f"file's encoding, e.g. {option('encoding', repr('cp1252'), flag_value='cp1252')}."
             )
         if "Could not skip initial" in text:
             return ValueError(
@@ -422,29 +563,30 @@ class TableReader:
         convert = csv.ConvertOptions(include_columns=[name], column_types={name: pa.string()})
         rows = 0
         try:
-            with pa.input_stream(str(self.path)) as stream:
-                reader = csv.open_csv(
-                    stream, read_options=self._read_options(), convert_options=convert
-                )
-                for batch in reader:
-                    if rows + batch.num_rows > start:
-                        hits = pc.equal(batch.column(0), value)
-                        index = int(pc.index(hits, True).as_py())
-                        if index >= 0 and rows + index >= start:
-                            return rows + index
-                    rows += batch.num_rows
-        except (pa.ArrowException, OSError):
+            for batch in self._csv_stream(convert):
+                if rows + batch.num_rows > start:
+                    hits = pc.equal(batch.column(0), value)
+                    index = int(pc.index(hits, True).as_py())
+                    if index >= 0 and rows + index >= start:
+                        return rows + index
+                rows += batch.num_rows
+        except (pa.ArrowException, OSError, ValueError):
             return None
         return None
 
 
 def open_table(
-    path: str | os.PathLike[str], *, skip_rows: int = 0, batch_rows: int = DEFAULT_BATCH_ROWS
+    path: str | os.PathLike[str],
+    *,
+    skip_rows: int = 0,
+    batch_rows: int = DEFAULT_BATCH_ROWS,
+    delimiter: str | None = None,
+    encoding: str | None = None,
 ) -> TableReader:
     """Open a CSV or Parquet table for reading in batches.
 
-    Reads only the start of the file (CSV: the first block of rows, for the column types;
-    Parquet: the footer).
+    Reads only the start of the file (CSV: the lines up to the column names and the first block
+    of rows, for the column types, and the last 64 KiB; Parquet: the footer).
 
     Parameters
     ----------
@@ -454,7 +596,15 @@ def open_table(
         CSV only: lines before the column names to skip (e.g. 2 for a logger that writes
         ``Fs,50.00`` and ``Initialization time,60`` above ``mx,my,mz``).
     batch_rows : int, optional
-        Rows per batch of :meth:`TableReader.batches` (CSV: at most about as many).
+        Rows per batch of :meth:`TableReader.batches` (CSV: at most as many).
+    delimiter : str, optional
+        CSV only: the character between fields (``"tab"`` for a tab, or the tab itself). By default
+        the commonest of ``,`` ``;`` tab ``|`` in the line of column names, with an
+        :class:`InputWarning` that says so when it is not ``,``.
+    encoding : str, optional
+        CSV only: the file's text encoding, any Python codec (``"cp1252"``, ``"latin-1"``,
+        ``"utf-16"``), decoded as the file streams. By default UTF-8, with or without a
+        byte-order mark.
 
     Returns
     -------
@@ -463,8 +613,15 @@ def open_table(
     Raises
     ------
     ValueError
-        For a missing, unreadable, empty or header-only file, an unknown extension, a file that
-        is not of its format, a ragged CSV row among the first, or repeated column names.
+        For a missing, unreadable, empty or header-only file, one that is not a regular file (a
+        pipe, a device), an unknown extension, a file that is not of its format or encoding, a
+        ragged CSV row among the first, or repeated column names.
+
+    Warns
+    -----
+    InputWarning
+        For a delimiter found rather than given, other than ``,``; for a CSV file without a
+        final line break whose last value looks cut short.
     """
     if isinstance(skip_rows, bool) or int(skip_rows) != skip_rows or skip_rows < 0:
         raise ValueError(
@@ -472,20 +629,49 @@ def open_table(
         )
     if isinstance(batch_rows, bool) or int(batch_rows) != batch_rows or batch_rows < 1:
         raise ValueError(f"Expected `batch_rows` to be a whole number >= 1, got {batch_rows!r}.")
+    given_delimiter = as_delimiter(delimiter)
+    codec = as_encoding(encoding)
     file_path = Path(path)
+    _require_regular_file(file_path)
     kind = table_format(file_path)
     if not file_path.exists():
         raise ValueError(f"{_quoted(path)} does not exist.")
     if file_path.is_dir():
         raise ValueError(f"{_quoted(path)} is a folder, not a {kind.upper()} file.")
     if kind == "parquet":
-        if skip_rows:
+        for name, value in (("skip_rows", skip_rows), ("delimiter", delimiter)):
+            if value:
+                raise ValueError(
+                    f"{option(name)} applies to CSV files only; {_quoted(path)} is a Parquet file."
+                )
+        if encoding is not None:
             raise ValueError(
-                f"{option('skip_rows')} applies to CSV files only; {_quoted(path)} is a "
+                f"{option('encoding')} applies to CSV files only; {_quoted(path)} is a "
                 "Parquet file."
             )
         return _open_parquet(file_path, int(batch_rows))
-    return _open_csv(file_path, int(skip_rows), int(batch_rows))
+    return _open_csv(file_path, int(skip_rows), int(batch_rows), given_delimiter, codec)
+
+
+def _require_regular_file(path: Path) -> None:
+    """Refuse standard input, pipes, devices and sockets: a table is read more than once."""
+    if os.fspath(path) == "-" and not path.exists():
+        raise ValueError(
+            "Standard input ('-') is not read: a recording is read more than once (its columns, "
+            "then its rows; some fits make several passes). Save it to a .csv or .parquet file "
+            "and give that file."
+        )
+    try:
+        mode = path.stat().st_mode
+    except OSError:
+        return  # a missing file: said below
+    for test, what in _SPECIAL_FILES:
+        if test(mode):
+            raise ValueError(
+                f"{_quoted(path)} is {what}, not a regular file: a recording is read more than "
+                "once (its columns, then its rows; some fits make several passes), which a "
+                "stream cannot be. Save the stream to a .csv or .parquet file and give that file."
+            )
 
 
 def _open_parquet(path: Path, batch_rows: int) -> TableReader:
@@ -518,22 +704,38 @@ def _open_parquet(path: Path, batch_rows: int) -> TableReader:
     return reader
 
 
-def _open_csv(path: Path, skip_rows: int, batch_rows: int) -> TableReader:
+def _open_csv(
+    path: Path, skip_rows: int, batch_rows: int, delimiter: str | None, encoding: str | None
+) -> TableReader:
     import pyarrow as pa
-    import pyarrow.csv as csv
 
     try:
         with path.open("rb") as handle:
             sample = handle.read(_SAMPLE_BYTES)
+        if not sample:
+            raise ValueError(f"{_quoted(path)} is empty: no column names.")
+        if sample.startswith(b"PAR1"):
+            raise ValueError(f"{_quoted(path)} is a Parquet file, not CSV; name it .parquet.")
+        problem = encoding_problem(sample, path, encoding)
+        if problem:
+            raise ValueError(problem)
+        head = read_head(path, skip_rows, encoding)
+        end = read_end(path, encoding)
     except OSError as error:
         raise ValueError(f"Cannot read {_quoted(path)}: {error.strerror}.") from None
-    if not sample:
-        raise ValueError(f"{_quoted(path)} is empty: no column names.")
-    if sample.startswith(b"PAR1"):
-        raise ValueError(f"{_quoted(path)} is a Parquet file, not CSV; name it .parquet.")
-    if b"\0" in sample or not _is_utf8(sample):
-        raise ValueError(f"{_quoted(path)} is not a CSV file: it is not UTF-8 text.")
-    block_bytes = _block_bytes(sample, skip_rows, batch_rows)
+    if delimiter is None:
+        delimiter = "," if head.header is None else detect_delimiter(head.header)
+        if delimiter != ",":
+            warnings.warn(
+                f"{_quoted(path)} is read as {describe_delimiter(delimiter)}-separated, the "
+                f"delimiter of its column names (give {delimiter_option(delimiter)} to say so).",
+                InputWarning,
+                stacklevel=3,
+            )
+    # The first block must hold the lines skipped and the column names, with rows to spare.
+    block_bytes = max(
+        _block_bytes(sample, skip_rows, batch_rows), 2 * head.utf8_bytes + _MIN_BLOCK_BYTES
+    )
     # The schema is set below, once the first block has been read through this reader's options.
     reader = TableReader(
         path,
@@ -541,21 +743,17 @@ def _open_csv(path: Path, skip_rows: int, batch_rows: int) -> TableReader:
         pa.schema([]),
         skip_rows=skip_rows,
         batch_rows=batch_rows,
-        block_bytes=block_bytes,
+        block_bytes=min(block_bytes, _LARGEST_BLOCK_BYTES),
+        delimiter=delimiter,
+        encoding=encoding,
     )
-    # Infer the types from the first block, and make sure there is a data row.
-    try:
-        with pa.input_stream(str(path)) as stream:
-            streaming = csv.open_csv(stream, read_options=reader._read_options())
-            schema = streaming.schema
-            has_rows = any(batch.num_rows for batch in _first_batches(streaming))
-    except pa.ArrowInvalid as error:
-        raise reader._csv_error(error, [], 0) from None
-    except (pa.ArrowException, OSError) as error:
-        raise ValueError(f"Cannot read {_quoted(path)}: {_one_line(error)}.") from None
+    reader._end = end
+    schema, has_rows = _first_block(reader)
     _require_unique(schema.names, path)
     if not has_rows:
         raise ValueError(f"{_quoted(path)} has column names but no rows.")
+    if end is not None and end.above:
+        _warn_if_cut(reader, end, schema.names)
     # A column empty in the first block has no type yet; text holds whatever comes later.
     schema = pa.schema(
         [
@@ -568,6 +766,34 @@ def _open_csv(path: Path, skip_rows: int, batch_rows: int) -> TableReader:
     return reader
 
 
+def _first_block(reader: TableReader) -> tuple[pa.Schema, bool]:
+    """The schema pyarrow infers from the first block, and whether the file has a data row.
+
+    The block grows, as in :meth:`TableReader._csv_stream`, where a row does not fit in it.
+    """
+    import pyarrow as pa
+    import pyarrow.csv as csv
+
+    while True:
+        try:
+            with pa.input_stream(str(reader.path)) as stream:
+                streaming = csv.open_csv(
+                    stream,
+                    read_options=reader._read_options(),
+                    parse_options=reader._parse_options(),
+                )
+                schema = streaming.schema
+                has_rows = any(batch.num_rows for batch in _first_batches(streaming))
+            return schema, has_rows
+        except pa.ArrowInvalid as error:
+            if _STRADDLING in str(error):
+                reader._grow_block()
+                continue
+            raise reader._csv_error(error, [], 0) from None
+        except (pa.ArrowException, OSError) as error:
+            raise ValueError(f"Cannot read {_quoted(reader.path)}: {_one_line(error)}.") from None
+
+
 def _first_batches(streaming: Any) -> Iterator[Any]:
     """The batches of a reader up to the first non-empty one."""
     for batch in streaming:
@@ -576,20 +802,30 @@ def _first_batches(streaming: Any) -> Iterator[Any]:
             return
 
 
+def _warn_if_cut(reader: TableReader, end: End, names: Sequence[str]) -> None:
+    """Warn where the last line, without its line break, ends in a value that looks cut."""
+    last = end.last.split(reader.delimiter)
+    above = end.above.split(reader.delimiter)
+    if '"' in end.last + end.above or len(last) != len(names) or len(above) != len(names):
+        return  # quoted fields, or a ragged row that reading refuses with its line
+    if not looks_cut(last[-1], above[-1]):
+        return
+    line = count_lines(reader.path)
+    warnings.warn(
+        f"{_quoted(reader.path)} ends without a line break, and its last value, "
+        f"{last[-1].strip()!r} in column {names[-1]!r} on line {line}, looks cut short beside "
+        f"the one above it ({above[-1].strip()!r}): the file may be truncated. The row is read "
+        "as it stands; check the end of the file.",
+        InputWarning,
+        stacklevel=4,
+    )
+
+
 def _block_bytes(sample: bytes, skip_rows: int, batch_rows: int) -> int:
     """CSV block size for batches of about ``batch_rows`` rows, within the bounds above."""
     lines = sample.split(b"\n")[skip_rows + 1 : -1]  # data rows wholly inside the sample
     row_bytes = (sum(len(line) + 1 for line in lines) / len(lines)) if lines else 64.0
     return int(min(max(batch_rows * row_bytes, _MIN_BLOCK_BYTES), _MAX_BLOCK_BYTES))
-
-
-def _is_utf8(sample: bytes) -> bool:
-    """Whether ``sample``, perhaps cut inside a character at its end, is UTF-8."""
-    try:
-        codecs.getincrementaldecoder("utf-8")().decode(sample, final=False)
-    except UnicodeDecodeError:
-        return False
-    return True
 
 
 # Parquet row groups of about this many rows (or bytes, whichever comes first): every write
@@ -631,7 +867,6 @@ class TableWriter:
     def _start(self) -> None:
         """Create the temporary file and the pyarrow writer on it."""
         import pyarrow as pa
-        import pyarrow.csv as csv
         import pyarrow.parquet as pq
 
         temporary = self._stack.enter_context(atomic_path(self.path))
@@ -641,8 +876,7 @@ class TableWriter:
         sink = self._stack.enter_context(pa.OSFile(str(temporary), "wb"))
         # The column names as a person writes them (pyarrow would quote every one).
         sink.write((",".join(_csv_field(name) for name in self.schema.names) + "\n").encode())
-        options = csv.WriteOptions(include_header=False, quoting_style="needed")
-        self._writer = csv.CSVWriter(sink, self.schema, write_options=options)
+        self._writer = _CsvLines(sink)
 
     def __enter__(self) -> Self:
         return self
@@ -729,6 +963,26 @@ class TableWriter:
                 writer.close()
         # Leaving the stack as if by an exception: atomic_path then skips the rename.
         self._stack.__exit__(RuntimeError, RuntimeError("aborted"), None)
+
+
+class _CsvLines:
+    """What :class:`TableWriter` asks of pyarrow's CSV writer, fields as :func:`csv_lines` writes.
+
+    Text comes out as it was read, quoted only where it must be.
+    """
+
+    def __init__(self, sink: Any):
+        self._sink = sink
+
+    def write_batch(self, batch: pa.RecordBatch) -> None:
+        self._sink.write(csv_lines(batch))
+
+    def write_table(self, table: pa.Table) -> None:
+        for batch in table.to_batches():
+            self.write_batch(batch)
+
+    def close(self) -> None:
+        """Nothing to finish: the file is closed with the writer's stack."""
 
 
 def open_writer(
