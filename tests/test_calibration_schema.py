@@ -559,6 +559,12 @@ def test_calibration_with_a_utf8_bom_is_accepted(tmp_path, capsys):
     )
     assert code == 0, err
     assert out_csv.exists()
+    # The truth file of a simulation, which info reads as it reads a calibration.
+    truth = tmp_path / "truth.json"
+    truth.write_bytes(b"\xef\xbb\xbf" + (CORPUS / "simulation-truth.json").read_bytes())
+    code, out, err = run(["info", str(truth)], capsys)
+    assert (code, err) == (0, "")
+    assert "simulation_truth" in out
     # Only one: a second BOM is no whitespace of JSON.
     path.write_bytes(b"\xef\xbb\xbf\xef\xbb\xbf" + text.encode("utf-8"))
     with pytest.raises(ValueError, match="not valid JSON"):

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 from typing import Any
 
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
-from magalign.calibration.document import load
+from magalign.calibration.document import load, read_json
 from magalign.cli.common import EXIT_OK
 from magalign.report import (
     alignment_summary,
@@ -45,9 +44,9 @@ def add_parser(commands: Any) -> None:
 def _simulation_truth(path: str) -> dict[str, Any] | None:
     """The truth document of ``magalign simulate``, or None for anything else."""
     try:
-        document = json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, ValueError, RecursionError):
-        return None  # load() below says what is wrong (JSON nested too deep included)
+        document = read_json(path)  # read as load() reads: BOM, duplicate keys, depth, size
+    except ValueError:
+        return None  # load() below says what is wrong
     if isinstance(document, dict) and document.get("type") == SIMULATION_TRUTH_TYPE:
         return document
     return None
