@@ -255,13 +255,34 @@ def test_the_exit_codes_are_documented_in_help_and_reliability_notes(capsys):
 
 
 def test_one_line_joins_lines_and_keeps_both_ends_of_a_long_message():
-    assert one_line("a\nb\r\nc") == "a b  c"
+    assert one_line("a\nb\r\nc\rd") == "a b c d"
     long = "start " + "x" * 10 * MESSAGE_CHARACTERS + " the fix"
     shown = one_line(long)
     assert shown.startswith("start ")
     assert shown.endswith(" the fix")
     assert len(shown) < MESSAGE_CHARACTERS + 100
     assert "characters not shown" in shown
+
+
+def test_control_characters_quoted_from_a_file_are_escaped_not_printed():
+    """A column name holding \\x1e or \\x85 (line breaks to str.splitlines and some terminals)
+    or an escape sequence was printed raw; it is shown escaped, on one line."""
+    shown = one_line("columns: t, s1_x, \x1c\x97, \x1b[31mred, a\u2028b, tab\there, é")
+    assert shown == (
+        "columns: t, s1_x, \\x1c\\x97, \\x1b[31mred, a\\u2028b, tab\\x09here, é"
+    )
+    assert len(shown.splitlines()) == 1
+
+
+def test_a_column_name_with_control_characters_gives_one_line(tmp_path, capsys):
+    data = tmp_path / "data.csv"
+    data.write_bytes(b"t,s1_x,s1_y,\x1c\x1e\x1b[2J,s2_x,s2_y,s2_z\n" + b"1,2,3,4,5,6,7\n" * 5)
+    argv = ["fit", str(data), "--reference", "s1", "--sensor", "s2", "--quiet"]
+    code, _, err = _run([*argv, "-o", str(tmp_path / "cal.json")], capsys)
+    assert code == 2, err
+    assert len(err.splitlines()) == 1, repr(err)
+    assert "\x1b" not in err
+    assert "\\x1c\\x1e\\x1b[2J" in err, err
 
 
 def test_a_message_of_several_lines_is_printed_as_one(calibration, capsys, monkeypatch):

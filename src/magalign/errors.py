@@ -13,6 +13,7 @@ command line sets with :func:`command_line_vocabulary`; the library never spells
 from __future__ import annotations
 
 import contextlib
+import re
 from collections.abc import Iterator, Mapping
 from contextvars import ContextVar
 
@@ -58,11 +59,23 @@ MESSAGE_CHARACTERS = 2000
 """The longest message :func:`one_line` keeps whole; a longer one loses its middle."""
 
 
-def one_line(message: str, limit: int = MESSAGE_CHARACTERS) -> str:
-    """A message as one line of at most about ``limit`` characters.
+_LINE_BREAK = re.compile("\r\n|\r|\n")
+# C0 and C1 controls (tab included), DEL, and the Unicode line and paragraph separators.
+_CONTROL = re.compile("[\x00-\x1f\x7f-\x9f\u2028\u2029]")
 
-    Line breaks become spaces. A longer message (one that quotes a 2 MB column name, say)
-    keeps its beginning, which names the problem, and its end, which names the fix.
+
+def _escape(match: re.Match[str]) -> str:
+    code = ord(match.group())
+    return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}"
+
+
+def one_line(message: str, limit: int = MESSAGE_CHARACTERS) -> str:
+    r"""A message as one line of at most about ``limit`` characters.
+
+    Line breaks become spaces; any other control character (one quoted from a file's column
+    names, say: a terminal could take it for a line break or an escape sequence) is shown as
+    its escape, ``\x1b``. A longer message (one that quotes a 2 MB column name, say) keeps its
+    beginning, which names the problem, and its end, which names the fix.
 
     Parameters
     ----------
@@ -76,7 +89,7 @@ def one_line(message: str, limit: int = MESSAGE_CHARACTERS) -> str:
     str
         The message without line breaks, cut in the middle (marked ``…``) if too long.
     """
-    text = " ".join(message.split("\n")).replace("\r", " ")
+    text = _CONTROL.sub(_escape, " ".join(_LINE_BREAK.split(message)))
     if len(text) <= limit:
         return text
     head = (limit * 3) // 4
