@@ -32,9 +32,13 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_fit.py
 
 MAGALIGN_FUZZ_EXAMPLES ?= 5000
+FUZZ_SECONDS ?= 600
 fuzz: $(STAMP)
 	MAGALIGN_FUZZ_EXAMPLES=$(MAGALIGN_FUZZ_EXAMPLES) $(BIN)/python -m pytest -p no:cacheprovider \
 		--hypothesis-show-statistics tests/test_fuzz_cli.py
+	if $(BIN)/python -c 'import atheris' 2>/dev/null; then \
+		$(BIN)/python tests/atheris_cli.py -max_total_time=$(FUZZ_SECONDS) -rss_limit_mb=4096; \
+	else echo "atheris is not installed: coverage-guided fuzzing skipped (pip install atheris)"; fi
 
 clean:
 	rm -rf $(VENV) magalign-demo .pytest_cache .ruff_cache .mypy_cache

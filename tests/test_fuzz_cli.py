@@ -324,6 +324,8 @@ def _check_pass_through_csv(data: Path, out: Path, corrected: list[str], about: 
     if written.num_rows != given_table.num_rows:
         _violation("rows changed", f"{given_table.num_rows} -> {written.num_rows}", case)
         return
+    # Sensors are found by name whatever the case (S1_Y is axis y of s1).
+    corrected = [n for n in given_table.column_names if n.lower() in {c.lower() for c in corrected}]
     for name in given_table.column_names:
         if name in corrected:
             continue
