@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from magalign._atomic import check_outputs
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
 from magalign.calibration.document import load
@@ -29,7 +30,9 @@ def add_parser(commands: Any) -> None:
             "Correct every row of the calibrated sensor into the reference sensor's frame, "
             "streaming the file: the sensor's columns are replaced under the same names, all "
             "other columns are written through unchanged, rows keep their count and order. "
-            "The output is complete or absent: it is written to a temporary file and renamed."
+            "The output is complete or absent: it is written to a temporary file and moved into "
+            "place; it is never an input, an existing file is replaced only with --force, and a "
+            "device or named pipe is refused."
         ),
     )
     command.add_argument("data", metavar="DATA", help="recording (.csv or .parquet)")
@@ -71,6 +74,10 @@ def add_parser(commands: Any) -> None:
 
 def run(arguments: argparse.Namespace) -> int:
     """Correct the recording into ``--out``."""
+    # Neither input is ever the output, --force or not (magalign._atomic: the output contract).
+    check_outputs(
+        [arguments.out], inputs=[arguments.data, arguments.calibration], force=arguments.force
+    )
     calibration = load(arguments.calibration)
     if not isinstance(calibration, Alignment | ArrayCalibration):
         raise ValueError(

@@ -10,10 +10,8 @@ sets it, so that a library message read on the command line names the flag
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 from typing import Any, NoReturn
 
-from magalign._atomic import require_folder
 from magalign._validation import as_noise
 from magalign.io.columns import Triplet, parse_sensor_option
 from magalign.progress import ProgressLine
@@ -32,8 +30,6 @@ __all__ = [
     "noise",
     "positive_int",
     "progress_line",
-    "refuse_existing",
-    "refuse_outputs",
     "table_options",
 ]
 
@@ -185,18 +181,3 @@ def table_options(arguments: argparse.Namespace) -> dict[str, Any]:
 def progress_line(label: str, arguments: argparse.Namespace) -> ProgressLine:
     """The progress line of a command, silent with ``--quiet``."""
     return ProgressLine(label, enabled=not arguments.quiet)
-
-
-def refuse_existing(path: str, force: bool) -> None:
-    """Refuse an output that is a folder, or exists without ``--force``."""
-    if Path(path).is_dir():
-        raise ValueError(f"Output {path!r} is a folder; give a file name.")
-    if Path(path).exists() and not force:
-        raise ValueError(f"Output {path!r} exists; pass --force to replace it.")
-
-
-def refuse_outputs(paths: list[Any], force: bool) -> None:
-    """Check every output before anything is written: none left behind by a later refusal."""
-    for path in filter(None, paths):
-        refuse_existing(path, force)
-        require_folder(path)

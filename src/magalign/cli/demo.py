@@ -3,10 +3,22 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
+from magalign import demo
+from magalign._atomic import check_outputs
 from magalign.cli.common import EXIT_OK, noise, positive_int
 from magalign.demo import DEFAULT_NOISE, DEFAULT_SAMPLES, DEFAULT_SEED, run_demo
+
+# The files the demo writes into its folder, replacing earlier ones (there is no --force).
+_FILES = (
+    demo.CSV_NAME,
+    demo.MARKDOWN_NAME,
+    demo.FIGURE_NAME,
+    demo.CALIBRATION_NAME,
+    demo.PAPER_CALIBRATION_NAME,
+)
 
 __all__ = ["add_parser", "run"]
 
@@ -52,5 +64,10 @@ def add_parser(commands: Any) -> None:
 
 def run(arguments: argparse.Namespace) -> int:
     """Run the demo into ``--out``."""
+    folder = Path(arguments.out)
+    if folder.exists() and not folder.is_dir():
+        raise ValueError(f"Cannot write into {arguments.out!r}: it is a file, not a folder.")
+    if folder.is_dir():  # before any work: no device or pipe under a demo file's name
+        check_outputs([folder / name for name in _FILES], force=True)
     run_demo(arguments.out, noise=arguments.noise, samples=arguments.samples, seed=arguments.seed)
     return EXIT_OK

@@ -22,10 +22,10 @@ import json
 import math
 from typing import Any
 
-from magalign._atomic import require_folder
+from magalign._atomic import check_outputs, write_text_atomically
 from magalign._validation import as_unit
 from magalign.calibration.alignment import Alignment
-from magalign.calibration.document import save
+from magalign.calibration.document import CalibrationDocument
 from magalign.cli.common import (
     EXIT_OK,
     add_data_options,
@@ -33,7 +33,6 @@ from magalign.cli.common import (
     columns_of,
     location,
     progress_line,
-    refuse_existing,
     table_options,
 )
 from magalign.estimators.alignment import fit_alignment_robust_source, fit_alignment_source
@@ -304,8 +303,8 @@ def _check_options(arguments: argparse.Namespace) -> None:
 
 def run(arguments: argparse.Namespace) -> int:
     """Fit by the path the options choose, write the calibration, print the summary."""
-    refuse_existing(arguments.out, arguments.force)
-    require_folder(arguments.out)  # before the fit, not after it
+    # Before the fit, not after it; never the recording (magalign._atomic: the output contract).
+    check_outputs([arguments.out], inputs=[arguments.data], force=arguments.force)
     _check_options(arguments)
     unit = as_unit(arguments.unit)
     progress = progress_line("fit", arguments)
@@ -319,6 +318,11 @@ def run(arguments: argparse.Namespace) -> int:
         return _fit_alignment(arguments, unit, progress)
     finally:
         progress.close()
+
+
+def _save(calibration: CalibrationDocument, arguments: argparse.Namespace) -> None:
+    """Write the calibration to ``--out``; an existing one (even new) only with ``--force``."""
+    write_text_atomically(arguments.out, calibration.to_json(), replace=arguments.force)
 
 
 def _print_document(document: dict[str, Any], rows: tuple[int, int, int], **extra: Any) -> None:
@@ -343,7 +347,7 @@ def _fit_alignment(arguments: argparse.Namespace, unit: str, progress: ProgressL
         progress=progress,
         time_ordered=not arguments.unordered,
     )
-    save(alignment, arguments.out)
+    _save(alignment, arguments)
     rows = (report.rows_read, report.rows_used, report.rows_skipped)
     if arguments.output == "json":
         before = report.residual_rms_before.tolist()
@@ -410,7 +414,7 @@ def _fit_streamed(arguments: argparse.Namespace, unit: str, progress: ProgressLi
     outside = 0 if resampled is None else resampled.rows_outside
     skipped = file.rows_skipped + outside
     rows = (file.rows_read, file.rows_used - outside, skipped)
-    save(alignment, arguments.out)
+    _save(alignment, arguments)
     if arguments.output == "json":
         _print_document(alignment.to_dict(), rows, **extra)
     else:
@@ -439,7 +443,7 @@ def _fit_delay(arguments: argparse.Namespace, unit: str, progress: ProgressLine)
             sensor_name=arguments.sensor,
         )
     alignment = delay.alignment
-    save(alignment, arguments.out)
+    _save(alignment, arguments)
     rows = (file.rows_read, file.rows_used, file.rows_skipped)
     if arguments.output == "json":
         _print_document(
@@ -510,7 +514,7 @@ def _fit_array(arguments: argparse.Namespace, unit: str, progress: ProgressLine)
             unit=unit,
             time_ordered=not arguments.unordered,
         )
-    save(calibration, arguments.out)
+    _save(calibration, arguments)
     rows = (file.rows_read, file.rows_used, file.rows_skipped)
     if arguments.output == "json":
         _print_document(calibration.to_dict(), rows)

@@ -10,14 +10,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from magalign._atomic import write_text_atomically
-from magalign.cli.common import (
-    EXIT_OK,
-    euler_triplet,
-    noise,
-    positive_int,
-    refuse_outputs,
-)
+from magalign._atomic import check_outputs, write_text_atomically
+from magalign.cli.common import EXIT_OK, euler_triplet, noise, positive_int
 from magalign.demo import DEFAULT_NOISE, DEFAULT_SAMPLES
 from magalign.io.files import write_sensors
 from magalign.simulation import simulate_sensors, truth_document
@@ -116,8 +110,13 @@ def run(arguments: argparse.Namespace) -> int:
         raise ValueError("`--sensors` must be at least 2: a reference and a sensor to align.")
     if not arguments.rate > 0.0:
         raise ValueError("`--rate` must be positive (samples per second).")
-    # Check both outputs before writing either, so that a bad second one leaves nothing behind.
-    refuse_outputs([arguments.out, arguments.truth], arguments.force)
+    # Check both outputs before writing either, so that a bad second one leaves nothing behind;
+    # they are two files, and neither is the matrix read.
+    check_outputs(
+        [arguments.out, arguments.truth],
+        inputs=[arguments.misalignment_matrix],
+        force=arguments.force,
+    )
     simulation = simulate_sensors(
         arguments.samples,
         count=arguments.sensors,
@@ -133,7 +132,8 @@ def run(arguments: argparse.Namespace) -> int:
     )
     if arguments.truth:
         truth = truth_document(simulation, noise=arguments.noise, seed=arguments.seed)
-        write_text_atomically(arguments.truth, json.dumps(truth, indent=2) + "\n")
+        text = json.dumps(truth, indent=2) + "\n"
+        write_text_atomically(arguments.truth, text, replace=arguments.force)
     print(
         f"wrote {arguments.out}: {arguments.samples} rows, sensors "
         + ", ".join(simulation.readings)

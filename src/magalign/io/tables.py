@@ -50,7 +50,7 @@ from typing import TYPE_CHECKING, Any, Self
 import numpy as np
 from numpy.typing import NDArray
 
-from magalign._atomic import atomic_path
+from magalign._atomic import atomic_path, check_outputs, write_failure
 from magalign.errors import option
 from magalign.io._csvtext import (
     LONGEST_LINE_BYTES,
@@ -859,6 +859,7 @@ class TableWriter:
         self.format = kind
         self.schema = schema
         self.rows_written = 0
+        self.replace = False  # whether closing may replace an existing file
         self._stack = contextlib.ExitStack()
         self._writer: Any = None
         self._pending: list[Any] = []  # Parquet batches gathered into the next row group
@@ -869,7 +870,7 @@ class TableWriter:
         import pyarrow as pa
         import pyarrow.parquet as pq
 
-        temporary = self._stack.enter_context(atomic_path(self.path))
+        temporary = self._stack.enter_context(atomic_path(self.path, replace=self.replace))
         if self.format == "parquet":
             self._writer = pq.ParquetWriter(str(temporary), self.schema)
             return
@@ -937,7 +938,7 @@ class TableWriter:
             getattr(self._writer, method)(data, **options)
         except (pa.ArrowException, OSError) as error:
             self.abort()
-            raise ValueError(f"Cannot write {_quoted(self.path)}: {_one_line(error)}.") from None
+            raise write_failure(self.path, error) from None
 
     def close(self) -> None:
         """Finish the file and rename it onto :attr:`path`."""
@@ -951,7 +952,7 @@ class TableWriter:
             writer.close()
         except (pa.ArrowException, OSError) as error:
             self._stack.__exit__(type(error), error, None)
-            raise ValueError(f"Cannot write {_quoted(self.path)}: {_one_line(error)}.") from None
+            raise write_failure(self.path, error) from None
         self._stack.close()
 
     def abort(self) -> None:
@@ -1021,27 +1022,14 @@ def open_writer(
 
     target = Path(path)
     kind = table_format(target)
-    for source in inputs:
-        if _same_file(target, Path(source)):
-            raise ValueError(
-                f"Output {_quoted(path)} is the input file; write the output to another file "
-                "(the input is never overwritten)."
-            )
-    folder = target.parent
-    if not folder.is_dir():
-        raise ValueError(
-            f"Cannot write {_quoted(path)}: the folder {_quoted(folder)} does not exist."
-        )
-    if target.is_dir():
-        raise ValueError(f"Cannot write {_quoted(path)}: it is a folder.")
-    if target.exists() and not force:
-        raise ValueError(f"Output {_quoted(path)} exists; pass --force to replace it.")
+    check_outputs([path], inputs=inputs, force=force)  # magalign._atomic: the output contract
     writer = TableWriter(target, kind, schema)
+    writer.replace = force
     try:
         writer._start()
     except (pa.ArrowException, OSError) as error:
         writer.abort()
-        raise ValueError(f"Cannot write {_quoted(path)}: {_one_line(error)}.") from None
+        raise write_failure(path, error) from None
     except BaseException:
         writer.abort()
         raise
@@ -1056,16 +1044,6 @@ def _require_unique(names: Sequence[str], path: Path) -> None:
                 f"{_quoted(path)} has two columns named {name!r}; column names must be unique."
             )
         seen.add(name)
-
-
-def _same_file(first: Path, second: Path) -> bool:
-    """Whether two paths name one file (also through links), existing or not."""
-    if first.resolve() == second.resolve():
-        return True
-    try:
-        return os.path.samefile(first, second)
-    except OSError:
-        return False
 
 
 def _csv_field(text: str) -> str:
