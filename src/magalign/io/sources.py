@@ -9,7 +9,7 @@ whoever fits them records it.
 
 A finite value too large for the fits' sums is refused with its line and column: the sums hold
 products of up to four values (the squared rows of the paper's method, the intrinsic fit's
-quadratic terms), so a magnitude above :data:`LARGEST_VALUE` (about 1.2e74, in any unit; no
+quadratic terms), so a magnitude above :data:`LARGEST_VALUE` (about 8e73, in any unit; no
 magnetometer reads anything near it) could overflow them, over up to 2**40 rows.
 """
 
@@ -27,8 +27,9 @@ from magalign.reductions.sources import Chunk
 
 __all__ = ["LARGEST_VALUE", "FileSource"]
 
-LARGEST_VALUE = float((np.finfo(np.float64).max / 2.0**40) ** 0.25)
-"""The largest magnitude read into a fit: the sum of 2**40 fourth powers of it is finite."""
+LARGEST_VALUE = float((np.finfo(np.float64).max / 2.0**42) ** 0.25)
+"""The largest magnitude read into a fit: 2**40 fourth powers of it sum to a finite number
+(with a factor 4 to spare for rounding and products of several columns)."""
 
 Progress = Callable[[int], None]
 """Called with the number of rows read so far in the current pass."""
