@@ -11,6 +11,7 @@ here as Python-only), and the library never spells a flag itself.
 from __future__ import annotations
 
 import ast
+import json
 import os
 import re
 import subprocess
@@ -42,10 +43,7 @@ DYNAMIC_OPTION_NAMES = {
 
 # Library string literals that still spell a flag, to be replaced by option(): module -> flag.
 # Each entry must still be there (so that the list shrinks as they are fixed).
-SPELLED_FLAGS_KNOWN: dict[str, set[str]] = {
-    # "Output … exists; pass --force to replace it.": output safety, being reworked.
-    "_atomic.py": {"--force"},
-}
+SPELLED_FLAGS_KNOWN: dict[str, set[str]] = {}
 
 REPORT = re.compile(
     r"^magalign: internal error: \w+(: .*)?; this is a bug in magalign: please report it, with "
@@ -268,9 +266,7 @@ def test_control_characters_quoted_from_a_file_are_escaped_not_printed():
     """A column name holding \\x1e or \\x85 (line breaks to str.splitlines and some terminals)
     or an escape sequence was printed raw; it is shown escaped, on one line."""
     shown = one_line("columns: t, s1_x, \x1c\x97, \x1b[31mred, a\u2028b, tab\there, é")
-    assert shown == (
-        "columns: t, s1_x, \\x1c\\x97, \\x1b[31mred, a\\u2028b, tab\\x09here, é"
-    )
+    assert shown == ("columns: t, s1_x, \\x1c\\x97, \\x1b[31mred, a\\u2028b, tab\\x09here, é")
     assert len(shown.splitlines()) == 1
 
 
@@ -400,3 +396,29 @@ def test_info_on_json_nested_100000_deep_is_one_line_not_a_crash(tmp_path, capsy
     assert err.startswith("magalign: error: "), err
     assert err.count("\n") == 1, err
     assert out == ""
+
+
+def test_an_integer_of_5000_digits_is_not_answered_with_python_advice(tmp_path, capsys):
+    """Python's own message ("use sys.set_int_max_str_digits() to increase the limit") reached
+    the command line; the field is named instead."""
+    document = json.loads((CORPUS / "good-cal.json").read_text(encoding="utf-8"))
+    huge = "1" + "0" * 5000
+    matrix = json.dumps(document["matrix"])
+    text = json.dumps(document).replace(matrix, matrix.replace("[[", f"[[{huge}, ", 1), 1)
+    cal = tmp_path / "cal.json"
+    cal.write_text(text, encoding="utf-8")
+    code, _, err = _run(["info", str(cal)], capsys)
+    assert code == 2, err
+    assert "sys." not in err
+    assert "set_int_max_str_digits" not in err
+    assert "'matrix'" in err, err
+
+
+def test_a_recording_without_sensors_is_told_the_flag_not_the_keyword(capsys, tmp_path):
+    """The Python-only hint (``sensors={'s1': ...}``, "in Python: ...") is not printed."""
+    argv = ["fit", str(CORPUS / "no-triplet.csv"), "--reference", "s1", "--sensor", "s2"]
+    code, _, err = _run([*argv, "-o", str(tmp_path / "cal.json")], capsys)
+    assert code == 2, err
+    assert "--columns s1=bx,by,bz" in err, err
+    for python in ("sensors=", "columns=", "in Python", "{'s1'"):
+        assert python not in err, err
