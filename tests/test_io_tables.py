@@ -513,7 +513,7 @@ def test_existing_output_is_refused_without_force(tmp_path):
     path = write_csv(tmp_path / "out.csv", "old\n")
     schema = pa.schema([("a", pa.float64())])
     with pytest.raises(
-        ValueError, match=r"^Output '.*out\.csv' exists; pass --force to replace it\.$"
+        ValueError, match=r"^Output '.*out\.csv' exists; pass `force` to replace it\.$"
     ):
         open_writer(path, schema)
     assert path.read_text() == "old\n"

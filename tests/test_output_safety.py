@@ -304,7 +304,7 @@ def test_special_files_replaced_a_link_to_a_regular_file_is_written_through(
     assert first.startswith(b"t,s1_x")
     code, _, err = run(["apply", recording, "-c", calibration, "-o", link], capsys)
     assert code == 2
-    assert "exists; pass --force" in one_line(err)
+    assert "exists; pass `--force`" in one_line(err)
     target.write_text("old\n")
     code, _, err = run(["apply", recording, "-c", calibration, "-o", link, "--force"], capsys)
     assert code == 0, err
@@ -336,7 +336,7 @@ def test_races_the_second_writer_of_a_new_file_is_refused(tmp_path):
     first.write_table(pa.table({"a": [1.0]}))
     second.write_table(pa.table({"a": [2.0]}))
     first.close()
-    with pytest.raises(ValueError, match=r"^Output '.*out\.csv' exists; pass --force to replace"):
+    with pytest.raises(ValueError, match=r"^Output '.*out\.csv' exists; pass `force` to replace"):
         second.close()
     assert out.read_text() == "a\n1\n"  # the first one's, whole
     assert partials(tmp_path) == []
@@ -344,7 +344,7 @@ def test_races_the_second_writer_of_a_new_file_is_refused(tmp_path):
 
 def test_races_a_file_made_during_the_write_is_kept_without_force(tmp_path):
     out = tmp_path / "cal.json"
-    with pytest.raises(ValueError, match=r"^Output '.*cal\.json' exists; pass --force"):
+    with pytest.raises(ValueError, match=r"^Output '.*cal\.json' exists; pass `force`"):
         write_meanwhile(out, replace=False, meanwhile=lambda: out.write_text("theirs\n"))
     assert out.read_text() == "theirs\n"
     assert partials(tmp_path) == []
@@ -367,7 +367,7 @@ def test_races_without_hard_links_a_new_file_is_still_not_replaced(tmp_path, mon
     write_text_atomically(out, "first\n", replace=False)
     assert out.read_text() == "first\n"
     new = tmp_path / "new.txt"
-    with pytest.raises(ValueError, match=r"^Output '.*new\.txt' exists; pass --force"):
+    with pytest.raises(ValueError, match=r"^Output '.*new\.txt' exists; pass `force`"):
         write_meanwhile(new, replace=False, meanwhile=lambda: new.write_text("theirs\n"))
     assert new.read_text() == "theirs\n"
     assert partials(tmp_path) == []
@@ -395,7 +395,7 @@ def test_races_two_concurrent_applies_one_wins_the_other_is_refused(tmp_path, bi
     refused = [
         err for process, (_, err) in zip(processes, results, strict=True) if process.returncode == 2
     ]
-    assert re.search(r"Output '.*out\.csv' exists; pass --force", one_line(refused[0]))
+    assert re.search(r"Output '.*out\.csv' exists; pass `--force`", one_line(refused[0]))
     table = pacsv.read_csv(out)
     assert table.num_rows == BIG_ROWS
     assert partials(tmp_path) == []

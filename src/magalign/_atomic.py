@@ -43,6 +43,8 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from magalign.errors import option
+
 __all__ = [
     "atomic_path",
     "check_outputs",
@@ -85,11 +87,14 @@ _KINDS = (
     (stat.S_ISSOCK, "a socket"),
 )
 
-_EXISTS = "Output {path} exists; pass --force to replace it."
-
 
 def _quoted(path: PathLike) -> str:
     return repr(os.fspath(path))
+
+
+def _exists(path: PathLike) -> str:
+    """The refusal of an existing output: the option that allows replacing it, by its name."""
+    return f"Output {_quoted(path)} exists; pass {option('force')} to replace it."
 
 
 def _cause(error: BaseException) -> str:
@@ -217,7 +222,7 @@ def output_target(path: PathLike, *, replace: bool) -> Path:
             raise ValueError(f"Cannot write {_quoted(path)}: it is a folder.")
         _refuse_special(path, status.st_mode, link=link)
         if not replace:
-            raise ValueError(_EXISTS.format(path=_quoted(path)))
+            raise ValueError(_exists(path))
     final = Path(os.path.realpath(given)) if link else given
     folder = final.parent
     if not folder.is_dir():
@@ -444,7 +449,7 @@ def _move_into_place(temporary: Path, final: Path, shown: PathLike, replace: boo
             raise FileExistsError(errno.EEXIST, os.strerror(errno.EEXIST), os.fspath(final))
         os.replace(temporary, final)
     except FileExistsError:
-        raise ValueError(_EXISTS.format(path=_quoted(shown))) from None
+        raise ValueError(_exists(shown)) from None
     except IsADirectoryError:
         raise ValueError(f"Cannot write {_quoted(shown)}: it is a folder.") from None
     except OSError as error:
