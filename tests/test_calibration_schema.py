@@ -35,12 +35,14 @@ from magalign.calibration.schema import (
     INTRINSIC,
     MAX_GAIN,
     MAX_MATRIX_CONDITION,
+    READING_RANGE,
     ROTATION_TOLERANCE,
     SCHEMAS,
     markdown_rows,
 )
 from magalign.cli import main
 from magalign.estimators.long_run import FEW_BATCHES, UNORDERED
+from magalign.io.sources import LARGEST_VALUE as SOURCE_LARGEST_VALUE
 
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = ROOT / "tests" / "malformed"
@@ -215,7 +217,9 @@ def test_matrix_times_1e308_is_refused(scale, tmp_path, capsys):
 
 def test_matrix_rule_keeps_every_correction_of_the_unit_range_finite(tmp_path):
     # The extreme matrix the rule admits (entries at MAX_GAIN, condition at the limit) and the
-    # extreme offset, applied to the largest reading of the unit range: finite, as documented.
+    # extreme offset, applied to the largest reading of the range: finite, as documented, and
+    # the largest a fit reads lies within that range.
+    assert READING_RANGE > SOURCE_LARGEST_VALUE
     rotation = ma.euler_to_matrix(0.3, -0.2, 0.1)
     gains = np.array([1.0, 1.0, 2.0 / MAX_MATRIX_CONDITION]) * MAX_GAIN / 3.0
     matrix = rotation @ np.diag(gains) @ rotation.T
@@ -228,12 +232,14 @@ def test_matrix_rule_keeps_every_correction_of_the_unit_range_finite(tmp_path):
         covariance=None,
     )
     alignment = load_text(json.dumps(document), tmp_path)
-    readings = np.array([[LARGEST_VALUE, -LARGEST_VALUE, LARGEST_VALUE]])
+    readings = np.array([[1.0, -1.0, 1.0]]) * READING_RANGE
     corrected = alignment.apply(readings)
     assert np.isfinite(corrected).all()
     assert np.isfinite(np.sum(corrected**2))  # its magnitude too
-    # And through an array: alignment times intrinsic matrix, both at the limit.
-    assert np.isfinite(alignment.apply(readings @ (matrix * 1.0).T)).all()
+    # And through an array: an alignment times an intrinsic matrix, both at the limit.
+    twice = alignment.apply(readings @ matrix.T)
+    assert np.isfinite(twice).all()
+    assert np.isfinite(np.sum(twice**2))
 
 
 @pytest.mark.parametrize(
@@ -758,7 +764,7 @@ def test_no_mutated_calibration_crashes_or_corrupts(valid_documents, data, tmp_p
         return
     # Loaded: its corrections of any reading of the unit range are finite.
     readings = np.random.default_rng(63).uniform(-1.0, 1.0, (20, 3)) * np.array(
-        [[1.0], [1e3], [1e30], [LARGEST_VALUE]] * 5
+        [[1.0], [1e3], [1e30], [READING_RANGE]] * 5
     )
     if isinstance(calibration, ma.ArrayCalibration):
         corrected = calibration.apply({name: readings for name in calibration.sensors})

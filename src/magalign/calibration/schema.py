@@ -11,13 +11,14 @@ that the two agree.
 
 What the rules guard against is a file that loads and then corrupts the data it is applied
 to. A calibration's matrices must be of full rank and of sane gain, so that applying it to any
-reading of magnitude up to :data:`~magalign._validation.LARGEST_VALUE` (the largest the fits
-accept, in any unit) gives a finite result that still carries the reading: every entry at most
+reading of magnitude up to :data:`READING_RANGE` (1e74, beyond the largest a fit reads, about
+8e73 in any unit) gives a finite result that still carries the reading: every entry at most
 :data:`MAX_GAIN` in magnitude, the largest singular value at least :data:`MIN_GAIN`, and the
 ratio of the largest singular value to the smallest at most :data:`MAX_MATRIX_CONDITION`.
-Offsets are at most ``LARGEST_VALUE`` in magnitude. Then ``|matrix @ (reading - offset)|``
-stays below ``3 * MAX_GAIN * 2 * LARGEST_VALUE`` (about 1e73), and an array's alignment times
-an intrinsic matrix below about 1e85, far from float64's 1.8e308.
+Offsets are at most :data:`~magalign._validation.LARGEST_VALUE` (1e60) in magnitude. Then
+``|matrix @ (reading - offset)|`` stays below ``3 * MAX_GAIN * 2 * READING_RANGE`` (about
+1e87), and an array's alignment times an intrinsic matrix below about 1e99, far from float64's
+1.8e308 (their squares too).
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ __all__ = [
     "MAX_GAIN",
     "MAX_MATRIX_CONDITION",
     "MIN_GAIN",
+    "READING_RANGE",
     "ROTATION_TOLERANCE",
     "SCHEMAS",
     "DocumentSchema",
@@ -63,6 +65,8 @@ __all__ = [
     "validate",
 ]
 
+# The magnitude of the readings whose corrections the rules keep finite (module notes).
+READING_RANGE = 1e74
 # A sensor's gain between two units spans at most a few decades (counts of 0.1 nT read against
 # tesla: 1e-10); 1e12 and 1e-12 are beyond any, and keep the products finite (module notes).
 MAX_GAIN = 1e12
