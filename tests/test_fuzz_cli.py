@@ -29,6 +29,7 @@ violation as a JSON line instead of failing (a survey: the campaign's figures in
 from __future__ import annotations
 
 import contextlib
+import copy
 import hashlib
 import json
 import os
@@ -251,6 +252,8 @@ def mutated_csv(draw: st.DrawFn) -> tuple[bytes, list[str]]:
             )
         )  # fmt: skip
         done.append(kind)
+        if not lines:
+            lines = [b""]
         last = max(len(lines) - 2, 0)
         row = draw(st.integers(0, last))
         if kind == "delete" and len(lines) > 1:
@@ -317,7 +320,11 @@ def _check_pass_through_csv(data: Path, out: Path, corrected: list[str], about: 
     """Every column but the corrected ones, the input's text; the corrected ones finite."""
     case = {"command": "apply", "about": about}
     try:
-        given_table, written = _text_columns(data), _text_columns(out)
+        given_table = _text_columns(data)
+    except (pa.ArrowInvalid, ValueError):
+        return  # the judge's reader (pyarrow's) cannot compare what magalign's read
+    try:
+        written = _text_columns(out)
     except (pa.ArrowInvalid, ValueError) as error:
         _violation("output unreadable", str(error), case)
         return
@@ -584,15 +591,15 @@ def mutated_calibration(draw: st.DrawFn, kind: str) -> tuple[bytes, list[str]]:
         parent = _at(document, place[:-1]) if place else None
         key = place[-1] if place else None
         if how == "replace" and parent is not None:
-            parent[key] = draw(JSON_VALUES)
+            parent[key] = copy.deepcopy(draw(JSON_VALUES))
         elif how == "delete" and isinstance(parent, (dict, list)):
             del parent[key]
         elif how == "add":
             target = _at(document, place)
             if isinstance(target, dict):
-                target[draw(st.text(max_size=8))] = draw(JSON_VALUES)
+                target[draw(st.text(max_size=8))] = copy.deepcopy(draw(JSON_VALUES))
             elif isinstance(target, list):
-                target.append(draw(JSON_VALUES))
+                target.append(copy.deepcopy(draw(JSON_VALUES)))
         elif how == "wrap" and parent is not None:
             parent[key] = [parent[key]] if draw(st.booleans()) else {"value": parent[key]}
         elif how == "duplicate" and isinstance(parent, dict):
