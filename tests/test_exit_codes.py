@@ -422,3 +422,24 @@ def test_a_recording_without_sensors_is_told_the_flag_not_the_keyword(capsys, tm
     assert "--columns s1=bx,by,bz" in err, err
     for python in ("sensors=", "columns=", "in Python", "{'s1'"):
         assert python not in err, err
+
+
+@pytest.mark.parametrize(
+    ("text", "said"),
+    [
+        ("[" * 100_000, "more than 32 deep"),
+        ("[[1, 0, 0], [0, 1, 0], [0, 0, " + "9" * 400 + "]]", "integer of 400 digits"),
+        ('[[1, 0, 0], [0, 1, 0], [0, 0, "1"]]', "matrix"),
+        ("1,0,0\n0,1,0\n0,0,inf\n", "not finite"),
+    ],
+    ids=["nested", "huge-integer", "text", "infinite-csv"],
+)
+def test_a_malformed_misalignment_matrix_for_simulate_is_bad_input(tmp_path, capsys, text, said):
+    matrix = tmp_path / "matrix.json"
+    matrix.write_text(text)
+    code = main(["simulate", "-o", str(tmp_path / "out.csv"), "--misalignment-matrix", str(matrix)])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert said in err
+    assert len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "out.csv").exists()

@@ -11,6 +11,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from magalign._atomic import check_outputs, write_text_atomically
+from magalign.calibration.document import parse
+from magalign.calibration.schema import numbers
 from magalign.cli.common import EXIT_OK, euler_triplet, noise, positive_int
 from magalign.demo import DEFAULT_NOISE, DEFAULT_SAMPLES
 from magalign.io.files import write_sensors
@@ -92,16 +94,22 @@ def _misalignment(arguments: argparse.Namespace) -> NDArray[np.float64] | None:
         text = path.read_text(encoding="utf-8")
     except OSError as error:
         raise ValueError(f"Cannot read {str(path)!r}: {error.strerror}.") from None
-    try:
-        matrix = np.array(json.loads(text), dtype=float)
-    except (json.JSONDecodeError, TypeError, ValueError):
+    if text.lstrip("\ufeff \t\r\n")[:1] in ("[", "{"):
+        # JSON, read as strictly as a calibration (bounded nesting, no huge integers).
         try:
-            matrix = np.loadtxt(path, delimiter=",", ndmin=2)
-        except ValueError:
-            raise ValueError(f"{str(path)!r} holds no 3x3 matrix (JSON or CSV).") from None
+            value = parse(text)
+        except ValueError as error:
+            raise ValueError(f"{str(path)!r} holds no 3x3 matrix: {error}") from None
+        return numbers(f"the matrix of {str(path)!r}", value, (3, 3))
+    try:
+        matrix = np.loadtxt(path, delimiter=",", ndmin=2)
+    except ValueError:
+        raise ValueError(f"{str(path)!r} holds no 3x3 matrix (JSON or CSV).") from None
     if matrix.shape != (3, 3):
         raise ValueError(f"{str(path)!r} holds a matrix of shape {matrix.shape}, not (3, 3).")
-    return matrix
+    if not np.all(np.isfinite(matrix)):
+        raise ValueError(f"{str(path)!r} holds a matrix with values that are not finite.")
+    return np.asarray(matrix, dtype=np.float64)
 
 
 def run(arguments: argparse.Namespace) -> int:
