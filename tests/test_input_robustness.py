@@ -199,6 +199,22 @@ def test_passed_through_text_keeps_every_byte(tmp_path, capsys):
     ]
 
 
+def test_a_column_name_that_begins_with_u_feff_keeps_it(tmp_path, capsys):
+    # A blank line, then a header whose first name begins with U+FEFF (a byte-order mark that
+    # is not at the start of the file): first in the output it would be read as the output's
+    # byte-order mark, and the name would lose it. Written quoted, it comes back whole.
+    lines = [f"\ufeffnote,{HEADER}"] + [f"{i},{row}" for i, row in enumerate(sensor_rows())]
+    data = tmp_path / "bom-inside.csv"
+    data.write_text("\n" + "\n".join(lines) + "\n", encoding="utf-8")
+    out, _ = fit_and_apply(data, tmp_path, capsys)
+    with open_table(out) as table:
+        assert table.column_names[0] == "\ufeffnote"
+    (tmp_path / "again").mkdir()
+    again, _ = fit_and_apply(out, tmp_path / "again", capsys)
+    with open_table(again) as table:
+        assert table.column_names[0] == "\ufeffnote"
+
+
 def test_cut_last_number_is_reported_with_its_line(tmp_path, capsys):
     rows = sensor_rows()
     rows[-1] = rows[-1][: rows[-1].rindex(".") + 1]  # "...,-15270." : cut after the point

@@ -1047,8 +1047,16 @@ def _require_unique(names: Sequence[str], path: Path) -> None:
 
 
 def _csv_field(text: str) -> str:
-    """``text`` as a CSV field, quoted only where needed."""
-    if any(character in text for character in ',"\r\n') or text != text.strip():
+    """``text`` as a CSV field, quoted only where needed.
+
+    A name that begins with U+FEFF is quoted too: first in a file, it would be read as the
+    file's byte-order mark and lose the character.
+    """
+    if (
+        any(character in text for character in ',"\r\n')
+        or text != text.strip()
+        or text.startswith("\ufeff")
+    ):
         return '"' + text.replace('"', '""') + '"'
     return text
 
