@@ -8,8 +8,8 @@ named pipe): those run as a process with a timeout.
 
 from __future__ import annotations
 
+import json
 import os
-import re
 import subprocess
 import sys
 import warnings
@@ -306,22 +306,29 @@ def test_column_that_changes_type_after_the_first_mebibyte_passes_through(tmp_pa
     assert [line.split(",")[0] for line in written] == [line.split(",")[0] for line in lines]
 
 
-def test_parquet_list_column_written_to_csv_is_refused_in_one_line(tmp_path, capsys):
+def test_parquet_list_column_written_to_csv_is_json_text(tmp_path, capsys):
     table = pacsv.read_csv(write_lines(tmp_path / "rec.csv", [HEADER, *sensor_rows()]))
-    table = table.append_column("tags", pa.array([[i, i + 1] for i in range(ROWS)]))
+    tags = [[i, i + 1] if i % 7 else None for i in range(ROWS)]
+    table = table.append_column("tags", pa.array(tags))
+    table = table.append_column("where", pa.array([{"a": i, "b": "x,y"} for i in range(ROWS)]))
     data = tmp_path / "rec.parquet"
     pq.write_table(table, data)
     cal = good_calibration(tmp_path, capsys)
     out = tmp_path / "out.csv"
-    code, _, err = run(["apply", str(data), "-c", str(cal), "-o", str(out)], capsys)
-    assert code == 2
-    line = one_error_line(err)
-    assert re.search(
-        r"Column 'tags' holds list<\w+: int64> values, which a CSV file cannot hold", line
+    assert main(["apply", str(data), "-c", str(cal), "-o", str(out), "--quiet"]) == 0
+    # Each nested value is its JSON, as text (quoted where it holds a comma); nulls are empty.
+    written = pacsv.read_csv(
+        out,
+        convert_options=pacsv.ConvertOptions(
+            column_types={"tags": pa.string()}, strings_can_be_null=True
+        ),
     )
-    assert "write the output as Parquet" in line
-    assert not out.exists()
-    # Into Parquet it passes through.
+    expected = [None if value is None else json.dumps(value) for value in tags]
+    assert written.column("tags").to_pylist() == expected
+    assert [json.loads(text) for text in written.column("where").to_pylist()] == [
+        {"a": i, "b": "x,y"} for i in range(ROWS)
+    ]
+    # Into Parquet it passes through as it was.
     kept = tmp_path / "out.parquet"
     assert main(["apply", str(data), "-c", str(cal), "-o", str(kept), "--quiet"]) == 0
     assert pq.read_table(kept).column("tags").equals(table.column("tags"))

@@ -100,7 +100,17 @@ def _misalignment(arguments: argparse.Namespace) -> NDArray[np.float64] | None:
             value = parse(text)
         except ValueError as error:
             raise ValueError(f"{str(path)!r} holds no 3x3 matrix: {error}") from None
-        return numbers(f"the matrix of {str(path)!r}", value, (3, 3))
+        try:
+            shape = np.array(value, dtype=float).shape
+        except (TypeError, ValueError, OverflowError):
+            shape = None  # not numbers: said below
+        if shape is not None and shape != (3, 3):
+            raise ValueError(f"{str(path)!r} holds a matrix of shape {shape}, not (3, 3).")
+        try:
+            return numbers("matrix", value, (3, 3))
+        except ValueError as error:
+            detail = str(error).removeprefix("Calibration field 'matrix' ")
+            raise ValueError(f"{str(path)!r} holds no 3x3 matrix of numbers: it {detail}") from None
     try:
         matrix = np.loadtxt(path, delimiter=",", ndmin=2)
     except ValueError:

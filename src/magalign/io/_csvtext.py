@@ -21,6 +21,7 @@ from a CSV file is written back byte for byte.
 from __future__ import annotations
 
 import codecs
+import json
 import os
 import re
 from dataclasses import dataclass
@@ -350,7 +351,8 @@ def csv_lines(batch: Any) -> Any:
     Parameters
     ----------
     batch : pyarrow.RecordBatch
-        Rows to write; no column of a nested type (list, struct, map).
+        Rows to write; a column of a nested type (list, struct, map) is written as JSON text
+        (:func:`_json_text`).
 
     Returns
     -------
@@ -373,7 +375,9 @@ def csv_lines(batch: Any) -> Any:
         kind = field.type
         if pa.types.is_dictionary(kind):
             column, kind = column.cast(kind.value_type), kind.value_type
-        if pa.types.is_string(kind) or pa.types.is_large_string(kind) or pa.types.is_binary(kind):
+        if pa.types.is_nested(kind):
+            fields.append(_text_field(_json_text(column).cast(binary)))
+        elif pa.types.is_string(kind) or pa.types.is_large_string(kind) or pa.types.is_binary(kind):
             fields.append(_text_field(column.cast(binary)))
         elif pa.types.is_large_binary(kind):
             fields.append(_text_field(column))
@@ -388,6 +392,23 @@ def csv_lines(batch: Any) -> Any:
     offsets = np.frombuffer(lines.buffers()[1], dtype=np.int64)
     first, last = offsets[lines.offset], offsets[lines.offset + len(lines)]
     return lines.buffers()[2][first:last]
+
+
+def _json_text(column: Any) -> Any:
+    """A nested column (list, struct, map) as JSON text, one value per row; nulls stay null.
+
+    CSV has no nested values: each is written as the JSON of its Python value (``[1, 2]``,
+    ``{"a": 1}``; a map as a list of ``[key, value]`` pairs, values JSON cannot hold, such as
+    dates, as their text), quoted as any text with a ``,`` or a ``"`` is.
+    """
+    import pyarrow as pa
+
+    def as_json(value: Any) -> str | None:
+        if value is None:
+            return None
+        return json.dumps(value, ensure_ascii=False, separators=(", ", ": "), default=str)
+
+    return pa.array([as_json(value) for value in column.to_pylist()], type=pa.large_string())
 
 
 def _text_field(column: Any) -> Any:
@@ -413,12 +434,3 @@ def unwritable_message(name: str, kind: Any) -> str:
         f"Column {name!r} holds {kind} values, which a CSV file cannot hold; write the output "
         "as Parquet (a .parquet name) to keep it."
     )
-
-
-def csv_writable(kind: Any) -> bool:
-    """Whether a column of this pyarrow type can be written to CSV (not nested)."""
-    import pyarrow as pa
-
-    if pa.types.is_dictionary(kind):
-        kind = kind.value_type
-    return not pa.types.is_nested(kind)

@@ -31,7 +31,6 @@ from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
 from magalign.errors import option
 from magalign.estimators.alignment import difference_rms, reduce_alignment, solve_alignment
-from magalign.io._csvtext import csv_writable, unwritable_message
 from magalign.io.columns import convention_columns, list_columns, sensor_columns
 from magalign.io.sources import FileSource
 from magalign.io.tables import (
@@ -39,7 +38,6 @@ from magalign.io.tables import (
     numeric_columns,
     open_table,
     open_writer,
-    table_format,
 )
 from magalign.models import DEFAULT_ALIGNMENT_MODEL, DEFAULT_METHOD
 from magalign.units import scale_between
@@ -372,10 +370,6 @@ def apply_file(
             else:
                 output_fields.append(field)
         output_schema = pa.schema(output_fields)
-        if table_format(out) == "csv":
-            for field in output_schema:
-                if not csv_writable(field.type):
-                    raise ValueError(unwritable_message(field.name, field.type))
         with open_writer(out, output_schema, force=force, inputs=[path]) as writer:
             for batch in table.batches(float_columns=list(owner), column_types=text):
                 corrected, valid = {}, {}
