@@ -194,3 +194,13 @@ def test_the_one_sensor_fit_on_tumble(data, capsys):
     )  # fmt: skip
     # 1 nT of noise on each component of a 50,000 nT field.
     assert document["magnitude_spread"] < 1e-4
+
+
+def test_help_names_every_file_and_the_seeds_default(capsys):
+    with pytest.raises(SystemExit):
+        main(["example", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for name in example.FILES:
+        assert name in text
+    assert "(default: 0)" in text
+    assert "%%" not in text

@@ -87,7 +87,7 @@ def add_parser(commands: Any) -> None:
             "smoothly: fit --model affine), survey.csv (the array's three sensors, longer: "
             "apply), raw.csv (the three sensors tumbled: fit --array --field 50000), "
             "delayed.csv (a calibrated pair, mag2 0.3 of a sample late: fit --fit-delay "
-            "--rate 100), spiky.csv (a calibrated pair, 5 %% of mag2's rows spiked: fit "
+            "--rate 100), spiky.csv (a calibrated pair, 5 % of mag2's rows spiked: fit "
             "--robust tukey) and tumble.csv (one raw sensor mag tumbled: its own calibration). "
             "Each file written is listed on standard output."
         ),
