@@ -112,6 +112,16 @@ class Alignment(ParameterEstimate, CalibrationDocument):
         Each sensor's own white noise per axis (standard deviation), in :attr:`unit`, from its
         sample-to-sample differences (:mod:`magalign.reductions.noise`); None where the rows
         were not in time order or the differences did not measure it.
+    delay_samples : float or None
+        The sensor's constant delay behind the reference that :attr:`matrix` was fitted at
+        (:func:`magalign.fit_delay`, ``magalign fit --fit-delay``), in sampling intervals: the
+        sensor's row ``i`` was taken that many intervals after the reference's. None where no
+        delay was fitted (and in files written before it was recorded).
+    delay_stderr_samples : float or None
+        Standard error of :attr:`delay_samples`, sampling intervals; None where it is.
+    delay_rate_hz : float or None
+        The sampling rate of the rows the delay was fitted on, Hz; None where no delay was
+        fitted or the rate was not known (then :attr:`delay_seconds` is None too).
     """
 
     TYPE: ClassVar[str] = "alignment"
@@ -140,6 +150,16 @@ class Alignment(ParameterEstimate, CalibrationDocument):
     field_rms: float | None = None
     reference_noise: float | None = None
     sensor_noise: float | None = None
+    delay_samples: float | None = None
+    delay_stderr_samples: float | None = None
+    delay_rate_hz: float | None = None
+
+    @property
+    def delay_seconds(self) -> float | None:
+        """:attr:`delay_samples` in seconds; None without a delay or without its rate."""
+        if self.delay_samples is None or self.delay_rate_hz is None:
+            return None
+        return self.delay_samples / self.delay_rate_hz
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
@@ -235,6 +255,9 @@ class Alignment(ParameterEstimate, CalibrationDocument):
             "field_rms": self.field_rms,
             "reference_noise": self.reference_noise,
             "sensor_noise": self.sensor_noise,
+            "delay_samples": self.delay_samples,
+            "delay_stderr_samples": self.delay_stderr_samples,
+            "delay_rate_hz": self.delay_rate_hz,
             # JSON has no infinity: an exact reference's ratio is written as the string "inf".
             "noise_ratio": (
                 "inf"
@@ -284,4 +307,7 @@ class Alignment(ParameterEstimate, CalibrationDocument):
             field_rms=values["field_rms"],
             reference_noise=values["reference_noise"],
             sensor_noise=values["sensor_noise"],
+            delay_samples=values["delay_samples"],
+            delay_stderr_samples=values["delay_stderr_samples"],
+            delay_rate_hz=values["delay_rate_hz"],
         )

@@ -71,6 +71,8 @@ READING_RANGE = 1e74
 # tesla: 1e-10); 1e12 and 1e-12 are beyond any, and keep the products finite (module notes).
 MAX_GAIN = 1e12
 MIN_GAIN = 1e-12
+# The largest delay a calibration may hold, samples (a day at 10 kHz).
+MAX_DELAY_SAMPLES = 1e9
 # The largest ratio of a matrix's singular values: a sensor whose gain along one direction is
 # a millionth of that along another has no axis left there. The fits refuse far less (an
 # intrinsic axis ratio above 100, an excitation ratio below 0.001).
@@ -520,6 +522,15 @@ def _covariance(covariance: NDArray[np.float64], values: Mapping[str, Any]) -> N
         raise ValueError("Calibration field 'covariance' is not symmetric.")
 
 
+def _with_delay(value: float, values: Mapping[str, Any]) -> None:
+    """A delay's error or rate is given only with the delay itself."""
+    if values["delay_samples"] is None:
+        raise ValueError(
+            "Calibration field 'delay_samples' is null or absent, but the delay's error or "
+            "rate is given; give the delay or none of its fields."
+        )
+
+
 def _at_most_samples(count: int, values: Mapping[str, Any]) -> None:
     if count > values["n_samples"]:
         raise ValueError(
@@ -637,6 +648,33 @@ ALIGNMENT = DocumentSchema(
         Field("field_rms", "number", required=False, null=True, minimum=0.0),
         Field("reference_noise", "number", required=False, null=True, minimum=0.0),
         Field("sensor_noise", "number", required=False, null=True, minimum=0.0),
+        Field(
+            "delay_samples",
+            "number",
+            required=False,
+            null=True,
+            minimum=-MAX_DELAY_SAMPLES,
+            maximum=MAX_DELAY_SAMPLES,
+        ),
+        Field(
+            "delay_stderr_samples",
+            "number",
+            required=False,
+            null=True,
+            minimum=0.0,
+            rule="null where delay_samples is",
+            check=_with_delay,
+        ),
+        Field(
+            "delay_rate_hz",
+            "number",
+            required=False,
+            null=True,
+            minimum=0.0,
+            above=True,
+            rule="null where delay_samples is, or where the rate was not known",
+            check=_with_delay,
+        ),
         *_common_tail(PARAMETER_NAMES),
     ),
 )

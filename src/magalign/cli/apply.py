@@ -68,6 +68,19 @@ def add_parser(commands: Any) -> None:
         help="drop rows whose sensor values are missing or not finite "
         "(default: keep them, with the corrected values left missing)",
     )
+    command.add_argument(
+        "--time",
+        metavar="COL",
+        help="the rows' time column, seconds, for a calibration that holds a delay (default: "
+        "a column named t, time, time_s or timestamp)",
+    )
+    command.add_argument(
+        "--no-delay",
+        action="store_true",
+        help="apply the alignment without shifting the sensor by the calibration's delay "
+        "(default: where the calibration holds one, the sensor is first resampled onto the "
+        "reference's instants by cubic spline, which needs the rows' times)",
+    )
     add_data_options(command)
     command.set_defaults(handler=run)
 
@@ -96,6 +109,8 @@ def run(arguments: argparse.Namespace) -> int:
             drop_invalid=arguments.drop_invalid,
             force=arguments.force,
             progress=progress,
+            time=arguments.time,
+            shift_delay=not arguments.no_delay,
         )
     finally:
         progress.close()
@@ -112,6 +127,16 @@ def run(arguments: argparse.Namespace) -> int:
             f"sensor {calibration.sensor_name!r} corrected into the frame of "
             f"{calibration.reference_name!r}"
         )
+    if isinstance(calibration, Alignment) and calibration.delay_seconds is not None:
+        if arguments.no_delay:
+            what += f", its delay of {calibration.delay_seconds:.6g} s not applied (--no-delay)"
+        else:
+            what += f", shifted by its delay of {calibration.delay_seconds:.6g} s"
+            if report.rows_outside:
+                what += (
+                    f"; {report.rows_outside} rows at the ends, whose shifted instant lies "
+                    "outside the recording, kept with missing corrected values"
+                )
     print(
         f"wrote {arguments.out}: {report.rows_written} of {report.rows_read} rows, {what}{invalid}"
     )

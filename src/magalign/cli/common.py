@@ -52,6 +52,7 @@ FLAGS = {
     "max_delay_samples": "--max-delay",
     "time": "--time",
     "sensor_time": "--sensor-time",
+    "shift_delay": "--no-delay",
     "force": "--force",
     "noise": "--noise",
     "samples": "--samples",

@@ -18,6 +18,7 @@ the ones ``--help`` states.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 from typing import Any
@@ -86,7 +87,6 @@ _LOSS_CHOICES = {
     "huber": "down-weights large residuals",
     "tukey": "gives gross outliers no weight at all",
 }
-_DEFAULT_RATE_HZ = 1.0
 _DEFAULT_MAX_DELAY = 5.0
 
 # Options that only one path of `fit` uses, with the flag that chooses the path.
@@ -207,14 +207,16 @@ def add_parser(commands: Any) -> None:
         "--fit-delay",
         action="store_true",
         help="estimate a constant delay of the sensor behind the reference jointly with the "
-        "alignment (of --model); rows must be evenly sampled at --rate",
+        "alignment (of --model), and store it in the calibration for apply; rows must be "
+        "evenly sampled (their rate from --rate or the time column)",
     )
     command.add_argument(
         "--rate",
         type=float,
         metavar="HZ",
-        help=f"with --fit-delay: the sample rate, to give the delay in seconds "
-        f"(default: {_DEFAULT_RATE_HZ:g})",
+        help="with --fit-delay: the sample rate, to give the delay in seconds (default: from "
+        "the time column, --time or one named t, time, time_s or timestamp: one over the "
+        "median interval; without either the delay is given in samples only)",
     )
     command.add_argument(
         "--max-delay",
@@ -295,7 +297,7 @@ def _check_options(arguments: argparse.Namespace) -> None:
         raise ValueError(
             "`fit` needs --reference and --sensor (or --array to calibrate every sensor)."
         )
-    if (arguments.time is None) != (arguments.sensor_time is None):
+    if not arguments.fit_delay and (arguments.time is None) != (arguments.sensor_time is None):
         raise ValueError("`--time` and `--sensor-time` go together: the two sensors' clocks.")
     if arguments.rate is not None and not arguments.rate > 0.0:
         raise ValueError("`--rate` must be positive (samples per second).")
@@ -427,13 +429,13 @@ def _fit_streamed(arguments: argparse.Namespace, unit: str, progress: ProgressLi
 
 def _fit_delay(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
     """``--fit-delay``: the delay and the alignment at it, from passes over windows of rows."""
-    rate = _DEFAULT_RATE_HZ if arguments.rate is None else arguments.rate
+    rate = _delay_rate(arguments)
     with _pair_source(
         arguments, progress, refuse_missing="`--fit-delay` needs evenly sampled rows"
     ) as file:
         delay = fit_delay_source(
             file,
-            rate_hz=rate,
+            rate_hz=1.0 if rate is None else rate,  # without a rate: samples only, below
             model=arguments.model or DEFAULT_ALIGNMENT_MODEL,
             max_delay_samples=(
                 _DEFAULT_MAX_DELAY if arguments.max_delay is None else arguments.max_delay
@@ -442,27 +444,66 @@ def _fit_delay(arguments: argparse.Namespace, unit: str, progress: ProgressLine)
             reference_name=arguments.reference,
             sensor_name=arguments.sensor,
         )
-    alignment = delay.alignment
+    # The calibration holds the delay, for apply to shift the sensor by (its rate: None unknown).
+    alignment = dataclasses.replace(
+        delay.alignment,
+        delay_samples=delay.delay_samples,
+        delay_stderr_samples=delay.stderr_samples,
+        delay_rate_hz=rate,
+    )
     _save(alignment, arguments)
     rows = (file.rows_read, file.rows_used, file.rows_skipped)
     if arguments.output == "json":
         _print_document(
             alignment.to_dict(),
             rows,
-            delay_samples=delay.delay_samples,
-            delay_seconds=delay.delay_seconds,
-            delay_stderr_samples=delay.stderr_samples,
+            delay_seconds=alignment.delay_seconds,
             delay_stderr_kind=delay.stderr_kind,
-            native_rate_hz=delay.native_rate_hz,
+            native_rate_hz=None if rate is None else delay.native_rate_hz,
             repeated_fraction=delay.repeated_fraction,
             interpolated_fraction=delay.interpolated_fraction,
         )
     else:
         print(alignment_summary(alignment, rows_read=file.rows_read, rows_skipped=0))
-        print(f"  {delay.summary()}")
-        print("  the calibration holds the alignment at that delay (apply does not shift rows)")
+        if rate is None:
+            print(
+                f"  delay of the sensor: {delay.delay_samples:+.4g} ± {delay.stderr_samples:.2g} "
+                f"samples; give --rate HZ (or a time column, --time COL) for seconds "
+                f"({delay.stderr_kind}; stream: {delay.repeated_fraction:.0%} repeated, "
+                f"{delay.interpolated_fraction:.0%} interpolated rows)"
+            )
+            print("  the calibration holds the delay in samples: apply needs it in seconds")
+        else:
+            print(f"  {delay.summary()}")
+            print(
+                "  the calibration holds the alignment at that delay, and the delay: apply "
+                "shifts the sensor by it (--no-delay: not)"
+            )
         print(f"wrote {arguments.out}")
     return EXIT_OK
+
+
+# A rate given and the time column's may differ by this fraction of the latter.
+_RATE_TOLERANCE = 0.01
+
+
+def _delay_rate(arguments: argparse.Namespace) -> float | None:
+    """The rows' sampling rate, Hz: ``--rate``, checked against the time column; None: unknown."""
+    from magalign.io.delayed import find_time_column, sampling_rate
+
+    options = table_options(arguments)
+    with open_table(arguments.data, **options) as table:
+        names = table.column_names
+    column = find_time_column(names, arguments.time, arguments.data)
+    if column is None:
+        return None if arguments.rate is None else float(arguments.rate)
+    measured = sampling_rate(arguments.data, column, **options)
+    if arguments.rate is not None and abs(arguments.rate - measured) > _RATE_TOLERANCE * measured:
+        raise ValueError(
+            f"`--rate` {arguments.rate:g} Hz disagrees with the time column {column!r}, which "
+            f"gives {measured:.6g} Hz; drop --rate, or name another time column with --time."
+        )
+    return measured if arguments.rate is None else float(arguments.rate)
 
 
 def _array_field(arguments: argparse.Namespace, unit: str) -> float | None:

@@ -20,8 +20,9 @@ list, a struct, a map) is refused before anything is written, with the advice to
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,6 +42,9 @@ from magalign.io.tables import (
 )
 from magalign.models import DEFAULT_ALIGNMENT_MODEL, DEFAULT_METHOD
 from magalign.units import scale_between
+
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 __all__ = [
     "ApplyReport",
@@ -95,6 +99,7 @@ class ApplyReport:
     rows_read: int
     rows_written: int
     rows_invalid: int
+    rows_outside: int = 0
 
 
 def fit_file(
@@ -280,6 +285,53 @@ def _correctors(
     return {calibration.sensor_name: lambda values: values @ calibration.matrix.T + offset}
 
 
+def _delay_of(
+    calibration: object, names: Sequence[str], time: str | None, shift_delay: bool, path: str
+) -> tuple[float, str] | None:
+    """The delay to shift the sensor by, seconds, and the time column; None: no shift."""
+    from magalign.io.delayed import find_time_column
+
+    if not isinstance(calibration, Alignment) or calibration.delay_samples is None:
+        return None
+    if not shift_delay:
+        return None
+    no_delay = option("shift_delay", "False", flag_value="").rstrip()
+    seconds = calibration.delay_seconds
+    if seconds is None:
+        raise ValueError(
+            f"The calibration holds a delay of {calibration.delay_samples:.4g} samples but not "
+            "the sampling rate, so it cannot be put in seconds; refit it with "
+            f"{option('rate_hz', 'HZ')} or a time column, or give {no_delay} to apply the "
+            "alignment alone."
+        )
+    column = find_time_column(names, time, path)
+    if column is None:
+        raise ValueError(
+            f"The calibration holds a delay of {seconds:.6g} s, and shifting the sensor by it "
+            f"needs the rows' times, but {path!r} has no time column; name it with "
+            f"{option('time', 'COL')}, or give {no_delay} to apply the alignment alone."
+        )
+    return seconds, column
+
+
+def _delayed(
+    batches: Iterable[pa.RecordBatch],
+    calibration: object,
+    delayed: tuple[float, str] | None,
+    triplets: Mapping[str, Sequence[str]],
+) -> Iterator[tuple[pa.RecordBatch, NDArray[np.float64] | None, NDArray[np.bool_]]]:
+    """The batches, with the sensor shifted by the delay where there is one (else None)."""
+    from magalign.io.delayed import shifted_batches
+
+    if delayed is None or not isinstance(calibration, Alignment):
+        for batch in batches:
+            yield batch, None, np.zeros(batch.num_rows, dtype=bool)
+        return
+    seconds, column = delayed
+    triplet = triplets[str(calibration.sensor_name)]
+    yield from shifted_batches(batches, seconds, column, triplet)
+
+
 def apply_file(
     path: str | os.PathLike[str],
     calibration: Alignment | ArrayCalibration,
@@ -294,6 +346,8 @@ def apply_file(
     progress: Progress | None = None,
     delimiter: str | None = None,
     encoding: str | None = None,
+    time: str | None = None,
+    shift_delay: bool = True,
 ) -> ApplyReport:
     """Correct the calibrated sensors of a file into the reference frame, writing a new file.
 
@@ -330,6 +384,13 @@ def apply_file(
     delimiter, encoding : str, optional
         CSV only: how the text of ``path`` is read (:func:`magalign.io.tables.open_table`).
         A CSV output is UTF-8, ``,``-separated.
+    time : str, optional
+        The rows' time column, seconds (default: the one named as in
+        :data:`magalign.io.delayed.TIME_COLUMNS`). Used for an alignment that holds a delay.
+    shift_delay : bool, optional
+        For an alignment that holds a delay (``delay_samples``): first resample the sensor onto
+        the reference's instants, ``resample(t + delay_seconds, sensor, t)``, streaming
+        (:mod:`magalign.io.delayed`), then correct it (default); False: correct without shifting.
 
     Returns
     -------
@@ -339,15 +400,18 @@ def apply_file(
     ------
     ValueError
         For a problem with the file or the calibration, or a column that the output's format
-        cannot hold (a Parquet list column written to CSV), before anything is written.
+        cannot hold (a Parquet list column written to CSV), before anything is written; for
+        an alignment holding a delay (unless ``shift_delay=False``), a file without a time
+        column or a delay without its rate; times missing or not increasing.
     """
     import pyarrow as pa
 
     data_unit = None if unit is None else as_unit(unit)
     correctors = _correctors(calibration, data_unit)
-    rows_read = rows_written = rows_invalid = 0
+    rows_read = rows_written = rows_invalid = rows_outside = 0
     with open_table(path, skip_rows=skip_rows, delimiter=delimiter, encoding=encoding) as table:
         triplets = {name: sensor_columns(table.column_names, name, columns) for name in correctors}
+        delayed = _delay_of(calibration, table.column_names, time, shift_delay, os.fspath(path))
         owner = {column: name for name, triplet in triplets.items() for column in triplet}
         # A CSV file's other columns as their text: passed through, never converted.
         text = {
@@ -371,17 +435,20 @@ def apply_file(
                 output_fields.append(field)
         output_schema = pa.schema(output_fields)
         with open_writer(out, output_schema, force=force, inputs=[path]) as writer:
-            for batch in table.batches(float_columns=list(owner), column_types=text):
+            batches = table.batches(float_columns=list(owner), column_types=text)
+            for batch, shifted, outside in _delayed(batches, calibration, delayed, triplets):
                 corrected, valid = {}, {}
                 for name, triplet in triplets.items():
-                    values = numeric_columns(batch, triplet)
+                    values = numeric_columns(batch, triplet) if shifted is None else shifted
                     valid[name] = good = np.isfinite(values).all(axis=1)
                     if good.all():
                         corrected[name] = correctors[name](values)
                     else:  # correct the valid rows only: an array calibration refuses NaN
                         corrected[name] = np.full_like(values, np.nan)
                         corrected[name][good] = correctors[name](values[good])
-                every = np.logical_and.reduce(list(valid.values()))
+                # A shifted sensor's rows outside its span are no invalid input: kept, counted.
+                every = np.logical_and.reduce(list(valid.values())) | outside
+                rows_outside += int(np.count_nonzero(outside))
                 rows_read += batch.num_rows
                 rows_invalid += int(np.count_nonzero(~every))
                 arrays = []
@@ -402,7 +469,7 @@ def apply_file(
                 writer.write_batch(output)
                 if progress is not None:
                     progress(rows_read)
-    return ApplyReport(rows_read, rows_written, rows_invalid)
+    return ApplyReport(rows_read, rows_written, rows_invalid, rows_outside)
 
 
 def write_columns(
