@@ -170,7 +170,9 @@ def test_sensor_with_its_own_clock_is_resampled_before_the_fit(tmp_path, capsys)
         == 0
     )
     out = capsys.readouterr().out
-    assert "1 skipped" in out  # the last reference instant lies beyond the sensor's span
+    # The last reference instant lies beyond the sensor's span: counted as such, not as missing.
+    assert "1 outside the sensor's time span" in out
+    assert "missing or non-finite" not in out
     # The lag made the turning pair look misaligned; resampled, the residual is the noise.
     assert ma.load(plain).residual_rms.max() > 10 * ma.load(fixed).residual_rms.max()
     assert ma.load(fixed).residual_rms.max() < 1.0

@@ -64,7 +64,7 @@ def test_array_fit_with_location_and_date(tmp_path, capsys):
         )
         == 0
     )
-    assert "IGRF field magnitude" in capsys.readouterr().out
+    assert "IGRF field magnitude" in capsys.readouterr().err
     from magalign import load
 
     calibration = load(cal)

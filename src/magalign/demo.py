@@ -37,6 +37,10 @@ PAPER_ACCURACY = 1e-4
 DEFAULT_NOISE = 1.0
 DEFAULT_SAMPLES = 2000
 DEFAULT_SEED = 0
+MIN_SAMPLES = 7
+"""The fewest orientations the demo takes: the misalignment matrix has 9 entries, and the
+paper's method (which fits the squared rows) needs one orientation more than its unknowns to
+measure the noise behind its error bars."""
 
 CSV_NAME, MARKDOWN_NAME, FIGURE_NAME = "table1.csv", "table1.md", "figure3.png"
 CALIBRATION_NAME, PAPER_CALIBRATION_NAME = "calibration.json", "calibration-paper-method.json"
@@ -111,6 +115,11 @@ def format_table(result: DemoResult) -> str:
     return "\n".join(lines)
 
 
+def _cell(text: str) -> str:
+    """A Markdown table cell: its pipes escaped, so that ``|error|`` does not split it."""
+    return text.replace("\\", "\\\\").replace("|", "\\|")
+
+
 def _markdown(result: DemoResult, header: str) -> str:
     lines = [
         "# Table 1 reproduced",
@@ -122,7 +131,7 @@ def _markdown(result: DemoResult, header: str) -> str:
     ]
     for label, values in _table_rows(result):
         cells = " | ".join(_format_value(value, label) for value in values)
-        lines.append(f"| {label.strip()} | {cells} |")
+        lines.append(f"| {_cell(label.strip())} | {cells} |")
     lines += ["", result.verdict, ""]
     return "\n".join(lines)
 
@@ -204,6 +213,17 @@ def run_demo(
     DemoResult
     """
     stream = sys.stdout if stream is None else stream
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"{option('seed')} must be a whole number 0 or more, got {seed!r}.")
+    if isinstance(samples, bool) or not isinstance(samples, int | np.integer):
+        raise ValueError(f"{option('samples')} must be a whole number, got {samples!r}.")
+    if samples < MIN_SAMPLES:
+        raise ValueError(
+            f"The demo turns the sensors through at least {MIN_SAMPLES} orientations, got "
+            f"{samples}: the misalignment has 9 entries to find and the paper's method needs "
+            f"orientations to spare to measure the noise; give "
+            f"{option('samples', str(MIN_SAMPLES))} or more (default {DEFAULT_SAMPLES})."
+        )
     simulation = simulate(samples, misalignment=TABLE1_MATRIX, noise=noise, rng=seed)
     paper = fit_alignment(simulation.reference, simulation.sensor, method="quadratic")
     lstsq = fit_alignment(simulation.reference, simulation.sensor, method="lstsq")

@@ -14,9 +14,13 @@ References
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
+import io
 
 import numpy as np
+
+from magalign.errors import option
 
 __all__ = ["field_magnitude"]
 
@@ -43,7 +47,9 @@ def field_magnitude(
     Raises
     ------
     ValueError
-        For coordinates out of range, a malformed date, or the model package missing.
+        For coordinates out of range, a malformed date, a date outside the model's validity
+        (the model's own range, named in the message; no extrapolation), or the model package
+        missing.
     """
     if not (-90.0 <= latitude <= 90.0 and -180.0 <= longitude <= 360.0):
         raise ValueError(
@@ -66,7 +72,22 @@ def field_magnitude(
             "A field from a location and date needs the IGRF model: "
             "pip install 'magalign[igrf]' (or give the field magnitude in nT)."
         ) from None
-    east, north, up = ppigrf.igrf(
-        longitude, latitude, altitude / 1000.0, dt.datetime(date.year, date.month, date.day)
-    )
-    return float(np.sqrt(np.square(east) + np.square(north) + np.square(up)).squeeze())
+    from ppigrf.ppigrf import read_shc
+
+    # The model's own coefficient file states the years it holds; beyond them it extrapolates.
+    coefficients, _ = read_shc()
+    first, last = coefficients.index[0].date(), coefficients.index[-1].date()
+    if not first <= date <= last:
+        raise ValueError(
+            f"The IGRF model holds dates from {first} to {last}; got {date.isoformat()} "
+            f"(give the field magnitude in nT with {option('field')} instead)."
+        )
+    # The package prints its warnings to standard output, which carries only results.
+    with contextlib.redirect_stdout(io.StringIO()):
+        east, north, up = ppigrf.igrf(
+            longitude, latitude, altitude / 1000.0, dt.datetime(date.year, date.month, date.day)
+        )
+    magnitude = float(np.sqrt(np.square(east) + np.square(north) + np.square(up)).squeeze())
+    if not np.isfinite(magnitude):
+        raise ValueError(f"The IGRF model gives no field at {latitude}, {longitude} on {date}.")
+    return magnitude

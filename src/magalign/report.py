@@ -13,10 +13,13 @@ from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
 from magalign.calibration.document import Fields
 from magalign.calibration.intrinsic import Intrinsic
+from magalign.errors import option
 from magalign.estimators.misfit import misfit_ratio, noise_multiple
 from magalign.rotation import matrix_to_euler
 
 __all__ = [
+    "ADVICE_NOISE_MULTIPLE",
+    "advice_lines",
     "alignment_summary",
     "array_summary",
     "intrinsic_summary",
@@ -79,6 +82,44 @@ def _goodness_line(alignment: Alignment) -> str | None:
     return text
 
 
+ADVICE_NOISE_MULTIPLE = 10.0
+"""A residual this many times the sensors' measured noise gets a summary's advice: a good
+fit's residual is about 1× their noise; 10× is more than any noise estimate is off by."""
+
+
+def advice_lines(alignment: Alignment) -> list[str]:
+    """What to try where the residual is far above the sensors' own noise; empty otherwise.
+
+    The rule rests on what the alignment records (its residual, the measured noise, its model
+    and loss), not on per-sample residuals: each suggestion names the option and what in the
+    data it answers.
+    """
+    multiple = noise_multiple(
+        alignment.residual_rms, alignment.reference_noise, alignment.sensor_noise
+    )
+    if multiple is None or multiple < ADVICE_NOISE_MULTIPLE:
+        return []
+    lines = [
+        f"  the residual is {multiple:.3g}× the sensors' noise: the model misses something in "
+        "the data; try"
+    ]
+    if alignment.loss is None:
+        lines.append(
+            f"    {option('loss', repr('tukey'), flag_value='tukey')}: spikes or interference in "
+            "a few rows pull every parameter of a least-squares fit; a robust loss sets them aside"
+        )
+    if alignment.model != "affine":
+        lines.append(
+            f"    {option('model', repr('affine'), flag_value='affine')}: a constant offset "
+            "between the sensors (a bias, hard iron) that the model has no parameter for"
+        )
+    lines.append(
+        f"    {option('fit_delay')}: a lag between the two sensors' samples leaves a residual "
+        "that grows with the turning rate"
+    )
+    return lines
+
+
 def _covariance_line(result: Alignment | Intrinsic) -> str:
     """Which noise model the standard errors rest on, and what the samples are worth."""
     kind = result.covariance_kind
@@ -97,6 +138,7 @@ def alignment_summary(
     rows_read: int | None = None,
     rows_skipped: int | None = None,
     residual_rms_before: NDArray[np.float64] | None = None,
+    rows_outside: int | None = None,
 ) -> str:
     """Human summary of an alignment: matrix, angles, residuals, condition and warnings.
 
@@ -107,7 +149,11 @@ def alignment_summary(
     rows_read, rows_skipped : int, optional
         Row counts of the file it was fitted on.
     residual_rms_before : numpy.ndarray, optional
-        RMS of ``reference - sensor`` per component before correction, in the data's unit.
+        RMS of ``reference - sensor`` per component before correction, ``(3,)``, in the
+        data's unit.
+    rows_outside : int, optional
+        Rows outside the sensor's own time span (resampled onto the reference's instants),
+        counted apart from the missing or non-finite ones.
 
     Returns
     -------
@@ -125,11 +171,21 @@ def alignment_summary(
     noise = _noise_line(alignment)
     if noise is not None:
         lines.append(noise)
+    outliers = alignment.n_outliers if alignment.loss is not None else None
+    aside = "" if outliers is None else f", {outliers} set aside as outliers"
     if rows_read is not None:
         skipped = "" if not rows_skipped else f", {rows_skipped} skipped (missing or non-finite)"
-        lines.append(f"  rows: {rows_read} read, {alignment.n_samples} used{skipped}")
+        if rows_outside:
+            skipped += f", {rows_outside} outside the sensor's time span"
+        # Huber keeps its outliers at a small weight, Tukey at none: the rows used are the
+        # others either way, so that the two losses count alike.
+        used = rows_read - (rows_skipped or 0) - (rows_outside or 0) - (outliers or 0)
+        lines.append(f"  rows: {rows_read} read, {used} used{aside}{skipped}")
     else:
-        lines.append(f"  samples used: {alignment.n_samples}")
+        used = alignment.n_samples
+        if outliers is not None and alignment.loss != "tukey":
+            used -= outliers
+        lines.append(f"  samples used: {used}{aside}")
     stderr = alignment.stderr
     matrix_stderr = stderr if alignment.model in ("linear", "affine") else None
     lines.append("  matrix H" + (" (± standard error)" if matrix_stderr is not None else "") + ":")
@@ -161,6 +217,7 @@ def alignment_summary(
     fit_line = _goodness_line(alignment)
     if fit_line is not None:
         lines.append(fit_line)
+    lines += advice_lines(alignment)
     lines.append(_covariance_line(alignment))
     coverage = ""
     if alignment.excitation_ratio is not None:
@@ -169,9 +226,10 @@ def alignment_summary(
         f"  excitation condition number: {alignment.condition_number:.3g} (1 is ideal){coverage}"
     )
     if alignment.loss is not None:
+        weight = "no weight" if alignment.loss == "tukey" else "a reduced weight"
         lines.append(
             f"  robust {alignment.loss} fit: {alignment.n_outliers} samples judged outliers "
-            "and set aside"
+            f"and set aside (given {weight})"
         )
     for warning in alignment.warnings:
         lines.append(f"  warning: {warning}")
@@ -215,15 +273,31 @@ def array_summary(
     if rows_read is not None:
         skipped = "" if not rows_skipped else f", {rows_skipped} skipped (missing or non-finite)"
         lines.append(f"  rows: {rows_read} read{skipped}")
-    header = (
-        f"  {'sensor':<10} {'model':<9} {'offset (x, y, z)':>30} {'gains (x, y, z)':>24} "
-        f"{'spread':>9} {'cover':>6} {'alignment α, β, γ (°)':>30} {'± (°)':>8}"
-    )
-    lines += [header, "  " + "-" * (len(header) - 2)]
+    gains = {
+        name: np.linalg.svd(calibration.intrinsics[name].matrix)[1] for name in calibration.sensors
+    }
+    unit_magnitude = calibration.intrinsics[calibration.reference].field is None
+    # Calibrated to unit magnitude, M's gains are 1/|B| (2e-5 per nT): shown beside their
+    # median, so that a sensor's difference from the others reads in its leading digits.
+    scale = float(np.median(np.concatenate(list(gains.values())))) if unit_magnitude else 1.0
+    if not scale > 0.0:
+        scale = 1.0
+    rows = [
+        [
+            "sensor",
+            "model",
+            f"offset x, y, z ({calibration.unit})",
+            "gains ÷ median" if unit_magnitude else "gains",
+            "spread",
+            "cover",
+            "alignment α, β, γ (°)",
+            "± (°)",
+        ]
+    ]
     for name in calibration.sensors:
         intrinsic = calibration.intrinsics[name]
         offset = ", ".join(f"{value:+.2f}" for value in intrinsic.offset)
-        gains = ", ".join(f"{value:.5f}" for value in np.linalg.svd(intrinsic.matrix)[1])
+        gain = ", ".join(f"{value / scale:.5f}" for value in gains[name])
         if name == calibration.reference:
             angles, error = "reference", ""
         else:
@@ -234,11 +308,29 @@ def array_summary(
             error = "" if degrees is None else f"{degrees.max():.1e}"
             if alignment.model != "rotation":
                 angles += " *"
-        lines.append(
-            f"  {name:<10} {intrinsic.model:<9} {offset:>30} {gains:>24} "
-            f"{intrinsic.magnitude_spread:>9.2e} {intrinsic.coverage:>6.0%} {angles:>30} "
-            f"{error:>8}"
+        rows.append(
+            [
+                name,
+                intrinsic.model,
+                offset,
+                gain,
+                f"{intrinsic.magnitude_spread:.2e}",
+                f"{intrinsic.coverage:.0%}",
+                angles,
+                error,
+            ]
         )
+    widths = [max(len(row[column]) for row in rows) for column in range(len(rows[0]))]
+    # Names and models to the left, numbers to the right, each column as wide as its widest cell.
+    table = [
+        "  "
+        + "  ".join(
+            cell.ljust(width) if column < 2 else cell.rjust(width)
+            for column, (cell, width) in enumerate(zip(row, widths, strict=True))
+        ).rstrip()
+        for row in rows
+    ]
+    lines += [table[0], "  " + "-" * (sum(widths) + 2 * (len(widths) - 1)), *table[1:]]
     warnings = [
         f"  warning ({name}): {text}"
         for name in calibration.sensors
@@ -273,8 +365,18 @@ def array_summary(
             else ""
         )
     )
+    gain_note = (
+        f"gains are the singular values of M over their median, {scale:.4g} per "
+        f"{calibration.unit} (calibrated to unit magnitude: no field given)"
+        if unit_magnitude
+        else "gains are the singular values of M"
+    )
     lines.append(
-        f"  offsets in {calibration.unit}; gains are the singular values of M"
+        "  spread: relative spread of the calibrated magnitude (0 for readings on a sphere); "
+        "cover: share of the sphere of directions the recording visited"
+    )
+    lines.append(
+        f"  {gain_note}"
         + (
             "; * angles of the rotation nearest to a fitted matrix (its errors are the "
             "matrix entries', shown by `magalign info --output json`)"

@@ -48,6 +48,8 @@ FLAGS = {
     "noise_ratio": "--exact",
     "loss": "--robust",
     "field": "--field",
+    "fit_delay": "--fit-delay",
+    "calibration": "--calibration",
     "rate_hz": "--rate",
     "max_delay_samples": "--max-delay",
     "time": "--time",

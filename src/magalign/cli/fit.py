@@ -21,7 +21,11 @@ import argparse
 import dataclasses
 import json
 import math
+import sys
 from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
 
 from magalign._atomic import check_outputs, write_text_atomically
 from magalign._validation import as_unit
@@ -53,7 +57,7 @@ from magalign.models import (
     ROBUST_LOSSES,
 )
 from magalign.progress import ProgressLine
-from magalign.reductions.sources import ChunkSource
+from magalign.reductions.sources import DEFAULT_CHUNK_ROWS, ChunkSource
 from magalign.report import alignment_summary, array_summary
 from magalign.resample import ResampledSource
 from magalign.units import scale_between
@@ -413,18 +417,42 @@ def _fit_streamed(arguments: argparse.Namespace, unit: str, progress: ProgressLi
             notes.append(f"  {robust.iterations} reweighted passes")
         else:
             alignment = fit_alignment_source(source, **options)
+        before = _difference_rms(source)
     outside = 0 if resampled is None else resampled.rows_outside
     skipped = file.rows_skipped + outside
     rows = (file.rows_read, file.rows_used - outside, skipped)
     _save(alignment, arguments)
     if arguments.output == "json":
-        _print_document(alignment.to_dict(), rows, **extra)
+        if outside:
+            extra["rows_outside_sensor_time"] = outside
+        _print_document(alignment.to_dict(), rows, residual_rms_before=before.tolist(), **extra)
     else:
-        print(alignment_summary(alignment, rows_read=file.rows_read, rows_skipped=skipped))
+        print(
+            alignment_summary(
+                alignment,
+                rows_read=file.rows_read,
+                rows_skipped=file.rows_skipped,
+                rows_outside=outside,
+                residual_rms_before=before,
+            )
+        )
         for note in notes:
             print(note)
         print(f"wrote {arguments.out}")
     return EXIT_OK
+
+
+def _difference_rms(source: ChunkSource) -> NDArray[np.float64]:
+    """RMS of ``reference - sensor`` per component over a source's rows, ``(3,)``.
+
+    The misalignment before the fit, as the plain path reports it; one more pass.
+    """
+    total, count = np.zeros(3), 0
+    for chunk in source.chunks(DEFAULT_CHUNK_ROWS):
+        difference = chunk["reference"] - chunk["sensor"]
+        total += np.sum(np.square(difference), axis=0)
+        count += chunk.rows
+    return np.sqrt(total / max(count, 1))
 
 
 def _fit_delay(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
@@ -520,7 +548,11 @@ def _array_field(arguments: argparse.Namespace, unit: str) -> float | None:
 
         latitude, longitude, altitude = arguments.location
         field = field_magnitude(latitude, longitude, altitude, arguments.date)
-        print(f"IGRF field magnitude at {arguments.location} on {arguments.date}: {field:.1f} nT")
+        # A note, not a result: standard output may be the JSON document (--output json).
+        print(
+            f"IGRF field magnitude at {arguments.location} on {arguments.date}: {field:.1f} nT",
+            file=sys.stderr,
+        )
     if field is None or unit == "counts":
         return None if field is None else float(field)
     return float(field) * scale_between("nT", unit)

@@ -31,7 +31,11 @@ def add_parser(commands: Any) -> None:
             "calibration, or the truth that `magalign simulate --truth` wrote."
         ),
     )
-    command.add_argument("calibration", metavar="CAL.json")
+    command.add_argument(
+        "calibration",
+        metavar="CAL.json",
+        help="a calibration written by `magalign fit`, or a truth file of `magalign simulate`",
+    )
     command.add_argument(
         "--output",
         choices=("text", "json"),

@@ -70,7 +70,14 @@ def add_parser(commands: Any) -> None:
         metavar="NT",
         help="noise per component and sensor, nT (default: %(default)s)",
     )
-    command.add_argument("--seed", type=int, default=0, metavar="S", help="random seed")
+    command.add_argument(
+        "--seed",
+        type=int,
+        default=0,
+        metavar="S",
+        help="random seed, a whole number 0 or more: the same seed gives the same recording "
+        "(default: %(default)s)",
+    )
     command.add_argument(
         "--rate",
         type=float,
@@ -128,6 +135,8 @@ def run(arguments: argparse.Namespace) -> int:
         raise ValueError("`--sensors` must be at least 2: a reference and a sensor to align.")
     if not arguments.rate > 0.0:
         raise ValueError("`--rate` must be positive (samples per second).")
+    if arguments.seed < 0:
+        raise ValueError(f"`--seed` must be a whole number 0 or more, got {arguments.seed}.")
     # Check both outputs before writing either, so that a bad second one leaves nothing behind;
     # they are two files, and neither is the matrix read.
     check_outputs(

@@ -20,6 +20,7 @@ list, a struct, a map) is refused before anything is written, with the advice to
 from __future__ import annotations
 
 import os
+import warnings
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -30,7 +31,8 @@ from numpy.typing import NDArray
 from magalign._validation import as_unit
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
-from magalign.errors import option
+from magalign.calibration.document import load
+from magalign.errors import CalibrationWarning, option
 from magalign.estimators.alignment import difference_rms, reduce_alignment, solve_alignment
 from magalign.io.columns import convention_columns, list_columns, sensor_columns
 from magalign.io.sources import FileSource
@@ -258,6 +260,18 @@ def sensor_source(
     )
 
 
+def _calibration_of(calibration: object) -> Alignment | ArrayCalibration:
+    """A calibration, read from its file where it is given by path."""
+    if isinstance(calibration, str | os.PathLike):
+        calibration = load(calibration)
+    if not isinstance(calibration, Alignment | ArrayCalibration):
+        raise ValueError(
+            f"Expected {option('calibration')} to be an alignment or an array calibration, or "
+            f"the path of its file; got {type(calibration).__name__}."
+        )
+    return calibration
+
+
 def _correctors(
     calibration: Alignment | ArrayCalibration, data_unit: str | None
 ) -> dict[str, Callable[[NDArray[np.float64]], NDArray[np.float64]]]:
@@ -268,6 +282,18 @@ def _correctors(
     if isinstance(calibration, ArrayCalibration):
         if data_unit is not None:
             scale_between(data_unit, calibration.unit)  # refuses counts against nT, at once
+        unit_magnitude = [
+            name for name, part in calibration.intrinsics.items() if part.field is None
+        ]
+        if unit_magnitude and (data_unit or calibration.unit) != "counts":
+            warnings.warn(
+                f"The array calibration was fitted to unit magnitude (no {option('field')}): "
+                f"the corrected columns of {', '.join(map(repr, unit_magnitude))} are in units "
+                f"of the field's magnitude, near 1, not in {data_unit or calibration.unit}; "
+                f"refit with {option('field')} for values in {data_unit or calibration.unit}.",
+                CalibrationWarning,
+                stacklevel=3,
+            )
 
         def corrector(name: str) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
             def correct(values: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -334,7 +360,7 @@ def _delayed(
 
 def apply_file(
     path: str | os.PathLike[str],
-    calibration: Alignment | ArrayCalibration,
+    calibration: Alignment | ArrayCalibration | str | os.PathLike[str],
     out: str | os.PathLike[str],
     *,
     unit: str | None = None,
@@ -361,9 +387,10 @@ def apply_file(
     ----------
     path : str or os.PathLike
         The recording to correct; never modified.
-    calibration : Alignment or ArrayCalibration
+    calibration : Alignment, ArrayCalibration, str or os.PathLike
         An alignment with ``sensor_name`` set (as written by ``magalign fit``), which corrects
-        that sensor; or an array calibration, which corrects every sensor it names.
+        that sensor; or an array calibration, which corrects every sensor it names; or the
+        path of a calibration file holding one (read with :func:`magalign.load`).
     out : str or os.PathLike
         Output file; its extension chooses the format. Written atomically.
     unit : str, optional
@@ -406,6 +433,7 @@ def apply_file(
     """
     import pyarrow as pa
 
+    calibration = _calibration_of(calibration)
     data_unit = None if unit is None else as_unit(unit)
     correctors = _correctors(calibration, data_unit)
     rows_read = rows_written = rows_invalid = rows_outside = 0
