@@ -201,3 +201,54 @@ def test_location_with_json_output_leaves_standard_output_to_the_json(tmp_path, 
     captured = capsys.readouterr()
     json.loads(captured.out)  # nothing before or after the document
     assert "IGRF field magnitude" in captured.err
+
+
+def _info_text(path, capsys):
+    capsys.readouterr()
+    assert main(["info", str(path)]) == 0
+    lines = capsys.readouterr().out.rstrip("\n").splitlines()
+    return "\n".join(lines[1:])  # after the file's name and type
+
+
+def test_results_print_as_one_line_and_summarise_as_the_command_line(spiky, tmp_path, capsys):
+    assert _fit(spiky, tmp_path / "cal.json", "--robust", "tukey") == 0
+    alignment = ma.load(tmp_path / "cal.json")
+    shown = repr(alignment)
+    assert "\n" not in shown
+    assert len(shown) < 200
+    assert shown.startswith("<Alignment 's' to 'r': linear by 'tls', tukey")
+    assert alignment.summary() == _info_text(tmp_path / "cal.json", capsys)
+
+    sim = simulate_array(1500, sensors=3, noise=0.5, rng=3)
+    array = ma.fit_array(sim.readings, reference="s1")
+    ma.save(array, tmp_path / "array.json")
+    assert array.summary() == _info_text(tmp_path / "array.json", capsys)
+    intrinsic = array.intrinsics["s2"]
+    for result in (array, intrinsic):
+        assert "\n" not in repr(result)
+        assert len(repr(result)) < 200
+    assert repr(intrinsic).startswith("<Intrinsic 's2': ellipsoid to unit magnitude")
+    assert intrinsic.summary().startswith("Intrinsic calibration: ellipsoid model")
+
+
+def test_robust_and_delay_fits_print_as_one_line():
+    sim = simulate(400, misalignment=(0.01, 0.02, -0.01), noise=1.0, rng=4)
+    robust = ma.fit_alignment_robust(sim.reference, sim.sensor, loss="huber")
+    assert "\n" not in repr(robust)
+    assert repr(robust).startswith("<RobustFit huber:")
+    assert robust.summary().endswith(f"  {robust.iterations} reweighted passes")
+    assert robust.summary().startswith("Alignment: linear model")
+    rng = np.random.default_rng(4)
+    # A field turning smoothly, the sensor two samples behind.
+    t = np.arange(600) / 10.0
+    field = 50_000.0 * np.stack(
+        [np.cos(0.3 * t) * np.cos(0.11 * t), np.sin(0.3 * t) * np.cos(0.11 * t), np.sin(0.11 * t)],
+        axis=1,
+    )
+    delay = ma.fit_delay(
+        field[2:] + rng.normal(0, 0.5, (598, 3)), field[:-2], rate_hz=10.0, max_delay_samples=5
+    )
+    shown = repr(delay)
+    assert "\n" not in shown
+    assert shown.startswith("<DelayFit: ")
+    assert "samples" in shown

@@ -14,6 +14,7 @@ models, rotation), :mod:`~magalign.reductions`, :mod:`~magalign.calibration`,
 :mod:`~magalign.io`, then the report, figures, demo and :mod:`~magalign.cli`.
 """
 
+import magalign.report  # noqa: F401  (registers the summaries of the results)
 from magalign._version import __version__
 from magalign.calibration import (
     Alignment,

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from magalign.calibration._text import register_summary
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
 from magalign.calibration.document import Fields
@@ -414,3 +415,9 @@ def simulation_truth_summary(document: Mapping[str, Any]) -> str:
         lines += _matrix_lines(matrix, None)
         lines.append("    offset: (" + ", ".join(f"{value:+.4f}" for value in offset) + ") nT")
     return "\n".join(lines)
+
+
+# Each result's summary() is the text above (magalign.calibration._text).
+register_summary("Alignment", alignment_summary)
+register_summary("Intrinsic", intrinsic_summary)
+register_summary("ArrayCalibration", array_summary)

@@ -17,6 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from magalign._validation import as_vector_or_vectors
 from magalign._version import __version__
+from magalign.calibration._text import summary_of
 from magalign.calibration.document import CalibrationDocument, ParameterEstimate, register
 from magalign.calibration.schema import ALIGNMENT, validate
 from magalign.models import PARAMETER_NAMES
@@ -153,6 +154,22 @@ class Alignment(ParameterEstimate, CalibrationDocument):
     delay_samples: float | None = None
     delay_stderr_samples: float | None = None
     delay_rate_hz: float | None = None
+
+    def __repr__(self) -> str:
+        pair = ""
+        if self.sensor_name is not None or self.reference_name is not None:
+            pair = f" {self.sensor_name!r} to {self.reference_name!r}"
+        angles = ", ".join(f"{value:+.4f}" for value in np.rad2deg(self.euler))
+        residual = float(np.sqrt(np.sum(np.square(self.residual_rms))))
+        robust = "" if self.loss is None else f", {self.loss} ({self.n_outliers} outliers)"
+        return (
+            f"<Alignment{pair}: {self.model} by {self.method!r}{robust}, {self.n_samples} "
+            f"samples, residual {residual:.4g} {self.unit}, angles ({angles})°>"
+        )
+
+    def summary(self) -> str:
+        """The summary ``magalign fit`` and ``magalign info`` print (:mod:`magalign.report`)."""
+        return summary_of(self)
 
     @property
     def delay_seconds(self) -> float | None:

@@ -17,6 +17,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from magalign._validation import LARGEST_VALUE
 from magalign._version import __version__
+from magalign.calibration._text import summary_of
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.document import CalibrationDocument, check_header, register
 from magalign.calibration.intrinsic import Intrinsic
@@ -49,6 +50,18 @@ class ArrayCalibration(CalibrationDocument):
     intrinsics: dict[str, Intrinsic]
     alignments: dict[str, Alignment]
     positions: dict[str, NDArray[np.float64]] = field(default_factory=dict)
+
+    def __repr__(self) -> str:
+        intrinsic = self.intrinsics[self.reference]
+        target = "unit magnitude" if intrinsic.field is None else f"{intrinsic.field:g}"
+        return (
+            f"<ArrayCalibration: {len(self.sensors)} sensors ({', '.join(self.sensors)}), "
+            f"reference {self.reference!r}, {intrinsic.model} to {target}, in {self.unit}>"
+        )
+
+    def summary(self) -> str:
+        """The table ``magalign fit --array`` and ``magalign info`` print."""
+        return summary_of(self)
 
     @property
     def sensors(self) -> list[str]:

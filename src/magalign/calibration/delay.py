@@ -107,6 +107,13 @@ class DelayFit(ParameterEstimate):
     interpolated_fraction: float = 0.0
     native_rate_hz: float | None = None
 
+    def __repr__(self) -> str:
+        return (
+            f"<DelayFit: {self.delay_samples:+.4g} ± {self.stderr_samples:.2g} samples "
+            f"({self.delay_seconds:+.4g} s at {self.rate_hz:g} Hz), {self.alignment.model} "
+            f"alignment, {'converged' if self.converged else 'not converged'}>"
+        )
+
     @property
     def upsampled(self) -> bool:
         """Whether under 90% of the sensor's rows are new: its stream repeats or interpolates."""

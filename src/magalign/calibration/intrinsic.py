@@ -15,6 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from magalign._validation import as_vector_or_vectors
 from magalign._version import __version__
+from magalign.calibration._text import summary_of
 from magalign.calibration.document import CalibrationDocument, ParameterEstimate, register
 from magalign.calibration.schema import INTRINSIC, validate
 from magalign.models import INTRINSIC_PARAMETER_NAMES, intrinsic_parameters
@@ -125,6 +126,18 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
     n_outliers: int | None = None
     covariance_kind: str = "independent"
     effective_samples: float | None = None
+
+    def __repr__(self) -> str:
+        name = "" if self.sensor_name is None else f" {self.sensor_name!r}"
+        target = "unit magnitude" if self.field is None else f"{self.field:g} {self.unit}"
+        return (
+            f"<Intrinsic{name}: {self.model} to {target}, {self.n_samples} samples, "
+            f"magnitude spread {self.magnitude_spread:.3g}, coverage {self.coverage:.0%}>"
+        )
+
+    def summary(self) -> str:
+        """The summary ``magalign info`` prints (:mod:`magalign.report`)."""
+        return summary_of(self)
 
     @property
     def parameter_names(self) -> tuple[str, ...]:

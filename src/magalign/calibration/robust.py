@@ -8,6 +8,7 @@ from typing import Generic, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from magalign.calibration._text import summary_of
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.intrinsic import Intrinsic
 
@@ -50,6 +51,17 @@ class RobustFit(Generic[ResultT]):
     iterations: int
     converged: bool
     n_outliers: int
+
+    def __repr__(self) -> str:
+        state = "converged" if self.converged else "not converged"
+        return (
+            f"<RobustFit {self.loss}: {self.n_outliers} outliers, {self.iterations} passes "
+            f"({state}); {self.result!r}>"
+        )
+
+    def summary(self) -> str:
+        """The fit's summary, as ``magalign fit --robust`` prints it, and its passes."""
+        return f"{summary_of(self.result)}\n  {self.iterations} reweighted passes"
 
     @property
     def warnings(self) -> tuple[str, ...]:
