@@ -87,6 +87,9 @@ def test_a_residual_far_above_the_noise_says_what_to_try(tmp_path, capsys):
     text = alignment_summary(robust)
     assert "loss=" not in text
     assert "model='affine'" not in text
+    # Nor a fit that already holds a delay to fit one.
+    delayed = dataclasses.replace(poor, delay_samples=2.0, delay_rate_hz=10.0)
+    assert "fit_delay" not in alignment_summary(delayed)
 
 
 def test_the_advice_names_the_flags_on_the_command_line(tmp_path, capsys):

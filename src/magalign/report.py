@@ -114,10 +114,11 @@ def advice_lines(alignment: Alignment) -> list[str]:
             f"    {option('model', repr('affine'), flag_value='affine')}: a constant offset "
             "between the sensors (a bias, hard iron) that the model has no parameter for"
         )
-    lines.append(
-        f"    {option('fit_delay')}: a lag between the two sensors' samples leaves a residual "
-        "that grows with the turning rate"
-    )
+    if alignment.delay_samples is None:
+        lines.append(
+            f"    {option('fit_delay')}: a lag between the two sensors' samples leaves a "
+            "residual that grows with the turning rate"
+        )
     return lines
 
 
