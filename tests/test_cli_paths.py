@@ -118,7 +118,7 @@ def test_the_array_fit_streams_and_records_the_unit(tmp_path, capsys):
     ("options", "message"),
     [
         (["--rate", "100"], r"`--rate` and `--max-delay` go with --fit-delay"),
-        (["--intrinsic", "sphere"], r"`--intrinsic` go with --array"),
+        (["--intrinsic", "sphere"], r"`--intrinsic` without --array .*: drop --reference"),
         (["--fit-delay", "--method", "tls"], r"`--fit-delay` refits by least squares"),
         (["--robust", "tukey", "--method", "quadratic"], r"`--robust` reweights least squares"),
     ],

@@ -9,6 +9,7 @@ from magalign._atomic import check_outputs
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
 from magalign.calibration.document import load
+from magalign.calibration.intrinsic import Intrinsic
 from magalign.cli.common import (
     EXIT_OK,
     add_data_options,
@@ -41,7 +42,8 @@ def add_parser(commands: Any) -> None:
         "--calibration",
         required=True,
         metavar="CAL.json",
-        help="an alignment or an array calibration, as magalign fit writes it",
+        help="an alignment, an intrinsic (one sensor's own) or an array calibration, as "
+        "magalign fit writes it",
     )
     command.add_argument(
         "-o",
@@ -92,7 +94,7 @@ def run(arguments: argparse.Namespace) -> int:
         [arguments.out], inputs=[arguments.data, arguments.calibration], force=arguments.force
     )
     calibration = load(arguments.calibration)
-    if not isinstance(calibration, Alignment | ArrayCalibration):
+    if not isinstance(calibration, Alignment | ArrayCalibration | Intrinsic):
         raise ValueError(
             f"{arguments.calibration!r} holds a {calibration.TYPE!r}, which apply cannot use."
         )
@@ -122,6 +124,8 @@ def run(arguments: argparse.Namespace) -> int:
         what = f"sensors {', '.join(calibration.sensors)} corrected into the frame of " + repr(
             calibration.reference
         )
+    elif isinstance(calibration, Intrinsic):
+        what = f"sensor {calibration.sensor_name!r} calibrated on its own"
     else:
         what = (
             f"sensor {calibration.sensor_name!r} corrected into the frame of "

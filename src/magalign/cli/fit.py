@@ -1,13 +1,14 @@
 """``magalign fit``: a calibration from a recording, streamed in constant memory on every path.
 
-One command, five ways to fit, each streaming the file through the same estimators as the
+One command, six ways to fit, each streaming the file through the same estimators as the
 Python API:
 
 - the alignment of ``--sensor`` to ``--reference`` (the default): one pass;
 - ``--robust LOSS``: reweighted passes that set spikes aside;
 - ``--time T --sensor-time T``: the sensor resampled onto the reference's instants on the fly;
 - ``--fit-delay``: a constant delay of the sensor, jointly with the alignment;
-- ``--array``: every sensor's intrinsic calibration, and its alignment to the reference.
+- ``--array``: every sensor's intrinsic calibration, and its alignment to the reference;
+- ``--sensor NAME --intrinsic MODEL`` (no ``--reference``): one sensor's own calibration.
 
 Which options go with which path is declared once (:data:`_OWNED`, :data:`_CONFLICTS`), and
 checked before the file is read. Every path fits in the unit of the data (``--unit``) and
@@ -43,6 +44,7 @@ from magalign.cli.common import (
 from magalign.estimators.alignment import fit_alignment_robust_source, fit_alignment_source
 from magalign.estimators.array import DEFAULT_ARRAY_ALIGNMENT_MODEL, fit_array_source
 from magalign.estimators.delay import fit_delay_source
+from magalign.estimators.intrinsic import fit_intrinsic_robust_source, fit_intrinsic_source
 from magalign.io.columns import find_sensors, list_columns
 from magalign.io.files import fit_file, sensor_source
 from magalign.io.sources import FileSource
@@ -58,7 +60,7 @@ from magalign.models import (
 )
 from magalign.progress import ProgressLine
 from magalign.reductions.sources import DEFAULT_CHUNK_ROWS, ChunkSource
-from magalign.report import alignment_summary, array_summary
+from magalign.report import alignment_summary, array_summary, intrinsic_summary
 from magalign.resample import ResampledSource
 from magalign.units import scale_between
 
@@ -93,11 +95,13 @@ _LOSS_CHOICES = {
 }
 _DEFAULT_MAX_DELAY = 5.0
 
-# Options that only one path of `fit` uses, with the flag that chooses the path.
+# Options that only one path of `fit` uses, with the flag that chooses the path. `one_sensor`
+# (see _DERIVED) is --intrinsic without --array: one sensor's own calibration.
 _OWNED = (
-    (("field", "location", "date", "intrinsic"), "array"),
-    (("rate", "max_delay"), "fit_delay"),
+    (("field", "location", "date"), ("array", "intrinsic")),
+    (("rate", "max_delay"), ("fit_delay",)),
 )
+_ONE_SENSOR = "`--intrinsic` without --array calibrates --sensor on its own"
 # Pairs of options that exclude each other, and why, in the order they are checked.
 _CONFLICTS = (
     ("array", "sensor", "`--sensor` does not go with --array, which calibrates every sensor."),
@@ -122,9 +126,23 @@ _CONFLICTS = (
         "unordered",
         "`--sensor-time` resamples rows in time order; drop --unordered.",
     ),
+    (
+        "one_sensor",
+        "reference",
+        f"{_ONE_SENSOR}: drop --reference (or give --array to calibrate every sensor and "
+        "align it to the reference).",
+    ),
+    ("one_sensor", "model", f"{_ONE_SENSOR}; --model is an alignment's: drop it."),
+    ("one_sensor", "method", f"{_ONE_SENSOR}; --method is an alignment's: drop it."),
+    ("one_sensor", "exact", f"{_ONE_SENSOR}; --exact is an alignment's: drop it."),
+    ("one_sensor", "fit_delay", f"{_ONE_SENSOR}; `--fit-delay` needs a reference: drop it."),
+    ("one_sensor", "time", f"{_ONE_SENSOR}; `--time` needs a reference: drop it."),
+    ("one_sensor", "sensor_time", f"{_ONE_SENSOR}; `--sensor-time` needs a reference: drop it."),
 )
 # An option counts as given when it differs from this (None or False otherwise).
 _UNSET = {"method": DEFAULT_METHOD}
+# Options that no flag sets, given by the flags that choose a path.
+_DERIVED = {"one_sensor": lambda arguments: bool(arguments.intrinsic and not arguments.array)}
 
 
 def _flag(name: str) -> str:
@@ -148,7 +166,12 @@ def add_parser(commands: Any) -> None:
     command.add_argument(
         "--reference", metavar="NAME", help="reference sensor (with --array: the first found)"
     )
-    command.add_argument("--sensor", metavar="NAME", help="sensor to align (not with --array)")
+    command.add_argument(
+        "--sensor",
+        metavar="NAME",
+        help="sensor to align (or, with --intrinsic and no --reference, to calibrate on its own; "
+        "not with --array)",
+    )
     command.add_argument(
         "--model",
         choices=ALIGNMENT_MODELS,
@@ -239,7 +262,8 @@ def add_parser(commands: Any) -> None:
         "--intrinsic",
         choices=INTRINSIC_MODELS,
         help=choices_help(
-            "with --array: model of each sensor's own errors",
+            "model of each sensor's own errors, with --array; without it, --sensor's own "
+            "calibration, no reference",
             _INTRINSIC_CHOICES,
             DEFAULT_INTRINSIC_MODEL,
         ),
@@ -248,15 +272,15 @@ def add_parser(commands: Any) -> None:
         "--field",
         type=float,
         metavar="NT",
-        help="with --array: the local field magnitude in nT (in counts for --unit counts); "
-        "default: calibrate to unit magnitude",
+        help="with --array or --intrinsic: the local field magnitude in nT (in counts for "
+        "--unit counts); default: calibrate to unit magnitude",
     )
     command.add_argument(
         "--location",
         type=location,
         metavar="LAT,LON,ALT",
-        help="with --array, instead of --field: the IGRF field magnitude at this place "
-        "(degrees, degrees, metres) on --date; needs magalign[igrf]",
+        help="with --array or --intrinsic, instead of --field: the IGRF field magnitude at this "
+        "place (degrees, degrees, metres) on --date; needs magalign[igrf]",
     )
     command.add_argument("--date", metavar="YYYY-MM-DD", help="the date for --location")
     command.add_argument(
@@ -280,6 +304,8 @@ def _noise_ratio(arguments: argparse.Namespace) -> float | None:
 
 
 def _given(arguments: argparse.Namespace, name: str) -> bool:
+    if name in _DERIVED:
+        return _DERIVED[name](arguments)
     value = getattr(arguments, name)
     return value not in (None, False, _UNSET.get(name))
 
@@ -292,12 +318,20 @@ def _check_options(arguments: argparse.Namespace) -> None:
     for first, second, message in _CONFLICTS:
         if _given(arguments, first) and _given(arguments, second):
             raise ValueError(message)
-    for names, owner in _OWNED:
-        if not _given(arguments, owner) and any(_given(arguments, name) for name in names):
+    for names, owners in _OWNED:
+        if not any(_given(arguments, owner) for owner in owners) and any(
+            _given(arguments, name) for name in names
+        ):
             flags = [f"`{_flag(name)}`" for name in names]
             listed = ", ".join(flags[:-1]) + f" and {flags[-1]}"
-            raise ValueError(f"{listed} go with {_flag(owner)}.")
-    if not arguments.array and (arguments.sensor is None or arguments.reference is None):
+            raise ValueError(f"{listed} go with {' or '.join(map(_flag, owners))}.")
+    if _given(arguments, "one_sensor") and arguments.sensor is None:
+        raise ValueError(f"{_ONE_SENSOR}: name it with --sensor NAME.")
+    if (
+        not arguments.array
+        and not arguments.intrinsic
+        and (arguments.sensor is None or arguments.reference is None)
+    ):
         raise ValueError(
             "`fit` needs --reference and --sensor (or --array to calibrate every sensor)."
         )
@@ -317,6 +351,8 @@ def run(arguments: argparse.Namespace) -> int:
     try:
         if arguments.array:
             return _fit_array(arguments, unit, progress)
+        if arguments.intrinsic:
+            return _fit_intrinsic(arguments, unit, progress)
         if arguments.fit_delay:
             return _fit_delay(arguments, unit, progress)
         if arguments.robust or arguments.sensor_time:
@@ -558,11 +594,60 @@ def _array_field(arguments: argparse.Namespace, unit: str) -> float | None:
     return float(field) * scale_between("nT", unit)
 
 
+def _fit_intrinsic(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
+    """``--sensor NAME --intrinsic MODEL``: one sensor's own calibration, no reference."""
+    field = _array_field(arguments, unit)
+    options: dict[str, Any] = {
+        "field": field,
+        "model": arguments.intrinsic,
+        "unit": unit,
+        "sensor_name": arguments.sensor,
+        "time_ordered": not arguments.unordered,
+    }
+    extra: dict[str, Any] = {}
+    with sensor_source(
+        arguments.data,
+        {"readings": arguments.sensor},
+        columns=columns_of(arguments),
+        **table_options(arguments),
+        progress=progress,
+    ) as file:
+        if arguments.robust:
+            robust = fit_intrinsic_robust_source(file, loss=arguments.robust, **options)
+            intrinsic = robust.result
+            extra = {"outliers": robust.n_outliers, "robust_iterations": robust.iterations}
+        else:
+            intrinsic = fit_intrinsic_source(file, **options)
+    _save(intrinsic, arguments)
+    rows = (file.rows_read, file.rows_used, file.rows_skipped)
+    if arguments.output == "json":
+        _print_document(intrinsic.to_dict(), rows, **extra)
+    else:
+        print(intrinsic_summary(intrinsic))
+        print(f"  rows: {file.rows_read} read, {file.rows_skipped} skipped (missing or non-finite)")
+        if extra:
+            print(f"  {extra['robust_iterations']} reweighted passes")
+        if field is None:
+            print(
+                "  calibrated to unit magnitude (no --field): apply writes the sensor's columns "
+                f"in units of the field's magnitude, not {unit}"
+            )
+        print(f"wrote {arguments.out}")
+    return EXIT_OK
+
+
 def _fit_array(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
     """``--array``: every sensor calibrated and aligned, each part from passes of its own."""
     with open_table(arguments.data, **table_options(arguments)) as table:
         names = table.column_names
     triplets = find_sensors(names, columns_of(arguments))
+    if len(triplets) == 1:
+        only = next(iter(triplets))
+        raise ValueError(
+            f"`--array` needs two or more sensors; found only {only}: to calibrate it on its own, "
+            f"use --sensor {only} --intrinsic MODEL (ellipsoid, diagonal or sphere) without "
+            "--array."
+        )
     if len(triplets) < 2:
         raise ValueError(
             f"`--array` needs two or more sensors; found {', '.join(triplets) or 'none'} "

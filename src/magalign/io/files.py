@@ -32,6 +32,7 @@ from magalign._validation import as_unit
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
 from magalign.calibration.document import load
+from magalign.calibration.intrinsic import Intrinsic
 from magalign.errors import CalibrationWarning, option
 from magalign.estimators.alignment import difference_rms, reduce_alignment, solve_alignment
 from magalign.io.columns import convention_columns, list_columns, sensor_columns
@@ -260,20 +261,20 @@ def sensor_source(
     )
 
 
-def _calibration_of(calibration: object) -> Alignment | ArrayCalibration:
+def _calibration_of(calibration: object) -> Alignment | ArrayCalibration | Intrinsic:
     """A calibration, read from its file where it is given by path."""
     if isinstance(calibration, str | os.PathLike):
         calibration = load(calibration)
-    if not isinstance(calibration, Alignment | ArrayCalibration):
+    if not isinstance(calibration, Alignment | ArrayCalibration | Intrinsic):
         raise ValueError(
-            f"Expected {option('calibration')} to be an alignment or an array calibration, or "
-            f"the path of its file; got {type(calibration).__name__}."
+            f"Expected {option('calibration')} to be an alignment, an intrinsic or an array "
+            f"calibration, or the path of its file; got {type(calibration).__name__}."
         )
     return calibration
 
 
 def _correctors(
-    calibration: Alignment | ArrayCalibration, data_unit: str | None
+    calibration: Alignment | ArrayCalibration | Intrinsic, data_unit: str | None
 ) -> dict[str, Callable[[NDArray[np.float64]], NDArray[np.float64]]]:
     """For each sensor the calibration corrects, a map from its raw values to corrected ones.
 
@@ -307,6 +308,19 @@ def _correctors(
             "The calibration names no sensor (it was not fitted on a file); "
             "fit it with `magalign fit` to record the sensor's name."
         )
+    if isinstance(calibration, Intrinsic):
+        intrinsic, name = calibration, calibration.sensor_name
+        intrinsic.in_unit(data_unit)  # refuses counts against nT, at once
+        if intrinsic.field is None:
+            warnings.warn(
+                f"The calibration of {name!r} was fitted to unit magnitude "
+                f"(no {option('field')}): its corrected columns are in units of the field's "
+                f"magnitude, near 1, not in {data_unit or intrinsic.unit}; refit with "
+                f"{option('field')} for values in {data_unit or intrinsic.unit}.",
+                CalibrationWarning,
+                stacklevel=3,
+            )
+        return {name: lambda values: intrinsic.apply(values, unit=data_unit)}
     offset = calibration.offset_in(data_unit)
     return {calibration.sensor_name: lambda values: values @ calibration.matrix.T + offset}
 
@@ -360,7 +374,7 @@ def _delayed(
 
 def apply_file(
     path: str | os.PathLike[str],
-    calibration: Alignment | ArrayCalibration | str | os.PathLike[str],
+    calibration: Alignment | ArrayCalibration | Intrinsic | str | os.PathLike[str],
     out: str | os.PathLike[str],
     *,
     unit: str | None = None,
@@ -387,9 +401,10 @@ def apply_file(
     ----------
     path : str or os.PathLike
         The recording to correct; never modified.
-    calibration : Alignment, ArrayCalibration, str or os.PathLike
-        An alignment with ``sensor_name`` set (as written by ``magalign fit``), which corrects
-        that sensor; or an array calibration, which corrects every sensor it names; or the
+    calibration : Alignment, ArrayCalibration, Intrinsic, str or os.PathLike
+        An alignment or an intrinsic calibration with ``sensor_name`` set (as written by
+        ``magalign fit``), which corrects that sensor (``matrix @ (raw - offset)`` for an
+        intrinsic one); or an array calibration, which corrects every sensor it names; or the
         path of a calibration file holding one (read with :func:`magalign.load`).
     out : str or os.PathLike
         Output file; its extension chooses the format. Written atomically.
@@ -430,6 +445,12 @@ def apply_file(
         cannot hold (a Parquet list column written to CSV), before anything is written; for
         an alignment holding a delay (unless ``shift_delay=False``), a file without a time
         column or a delay without its rate; times missing or not increasing.
+
+    Warns
+    -----
+    CalibrationWarning
+        For an intrinsic calibration fitted to unit magnitude (no field): the corrected columns
+        are then in units of the field's magnitude, not in the unit of the data.
     """
     import pyarrow as pa
 
