@@ -97,6 +97,10 @@ class ApplyReport:
     rows_invalid : int
         Rows whose sensor values were missing or non-finite: left missing in the output, or
         dropped with ``drop_invalid``.
+    rows_outside : int
+        Rows where a sensor shifted by its calibration's delay has no value: their instant lies
+        outside the span of its shifted samples (at the recording's ends). Left missing in the
+        output, never dropped.
     """
 
     rows_read: int
