@@ -13,6 +13,10 @@ Before a CSV file is parsed, a few things are read from its text, each in bounde
 - on demand, its longest line (:func:`longest_line`), to grow pyarrow's block for a field of
   many megabytes, and its number of lines (:func:`count_lines`), for messages.
 
+A file named ``.csv.gz``, ``.csv.bz2`` or ``.csv.zst`` is compressed (:data:`COMPRESSIONS`):
+each of these reads its text through a decompressing stream (:func:`open_bytes`), in bounded
+memory; its end is found by reading it through.
+
 :func:`csv_lines` renders a record batch as CSV lines, each field as pyarrow's CSV writer
 renders it but quoted only where it must be (a ``"``, ``,`` or line break inside): text read
 from a CSV file is written back byte for byte.
@@ -21,18 +25,20 @@ from a CSV file is written back byte for byte.
 from __future__ import annotations
 
 import codecs
+import io
 import json
 import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 
 from magalign.errors import option
 
 __all__ = [
+    "COMPRESSIONS",
     "DELIMITERS",
     "LONGEST_LINE_BYTES",
     "InputWarning",
@@ -40,9 +46,13 @@ __all__ = [
     "detect_delimiter",
     "encoding_problem",
     "looks_cut",
+    "open_bytes",
     "read_end",
     "read_head",
 ]
+
+COMPRESSIONS: dict[str, str] = {".gz": "gzip", ".bz2": "bz2", ".zst": "zstd"}
+"""Extension (lower case, after ``.csv``) of a compressed CSV file to pyarrow's codec."""
 
 DELIMITERS = (",", ";", "\t", "|")
 """The delimiters found without being given, in order of preference on a tie."""
@@ -138,6 +148,25 @@ def ascii_compatible(encoding: str | None) -> bool:
         return '\n\r,;\t|"'.encode(encoding) == b'\n\r,;\t|"'
     except (LookupError, UnicodeError):
         return False
+
+
+def compression(path: str | os.PathLike[str]) -> str | None:
+    """The codec of a compressed file by its extension (``"gzip"``, ...), or None."""
+    return COMPRESSIONS.get(Path(path).suffix.lower())
+
+
+def open_bytes(path: Path) -> IO[bytes]:
+    """A file's bytes for reading in order, decompressed where its name says it is compressed.
+
+    A damaged or truncated compressed file raises ``OSError`` where reading meets the damage.
+    """
+    codec = compression(path)
+    if codec is None:
+        return path.open("rb")
+    import pyarrow as pa
+
+    stream: IO[bytes] = pa.input_stream(str(path), compression=codec)
+    return stream
 
 
 def _line_of(sample: bytes, offset: int) -> int:
@@ -239,7 +268,10 @@ def read_head(path: Path, skip_rows: int, encoding: str | None) -> Head:
     """
     total = 0
     header = None
-    with path.open(encoding=encoding or "utf-8-sig", errors="replace", newline="") as handle:
+    text = io.TextIOWrapper(
+        open_bytes(path), encoding=encoding or "utf-8-sig", errors="replace", newline=""
+    )
+    with text as handle:
         index = 0
         while True:
             line = handle.readline(LONGEST_LINE_BYTES + 1)
@@ -276,22 +308,37 @@ class End:
 def read_end(path: Path, encoding: str | None) -> End | None:
     """The last two lines of a file whose last byte is not a line break; None otherwise.
 
-    Only the last :data:`_END_BYTES` are read. Files in an encoding whose line breaks are not
-    their ASCII bytes (UTF-16, UTF-32) are not judged: None.
+    Only the last :data:`_END_BYTES` are read (of a compressed file, the whole is read through
+    and its last bytes kept). Files in an encoding whose line breaks are not their ASCII bytes
+    (UTF-16, UTF-32) are not judged: None.
     """
     if not ascii_compatible(encoding):
         return None
-    with path.open("rb") as handle:
-        size = handle.seek(0, os.SEEK_END)
-        start = max(0, size - _END_BYTES)
-        handle.seek(start)
-        tail = handle.read()
+    if compression(path) is not None:
+        start, tail = _streamed_tail(path)
+    else:
+        with path.open("rb") as handle:
+            size = handle.seek(0, os.SEEK_END)
+            start = max(0, size - _END_BYTES)
+            handle.seek(start)
+            tail = handle.read()
     if not tail or tail.endswith((b"\n", b"\r")):
         return None
     lines = tail.split(b"\n")
     text = [line.rstrip(b"\r").decode(encoding or "utf-8", errors="replace") for line in lines]
     whole = len(lines) >= 3 or (start == 0 and len(lines) >= 2)
     return End(text[-1], text[-2] if whole else "")
+
+
+def _streamed_tail(path: Path) -> tuple[int, bytes]:
+    """The offset and bytes of the last :data:`_END_BYTES` of a file read through."""
+    tail = b""
+    offset = 0
+    with open_bytes(path) as handle:
+        while chunk := handle.read(_SCAN_BYTES):
+            offset += len(chunk)
+            tail = (tail + chunk)[-_END_BYTES:]
+    return offset - len(tail), tail
 
 
 def looks_cut(value: str, above: str) -> bool:
@@ -317,7 +364,7 @@ def count_lines(path: Path) -> int:
     """Lines in a file: its line breaks, plus one for a last line without one."""
     count = 0
     last = b"\n"
-    with path.open("rb") as handle:
+    with open_bytes(path) as handle:
         while chunk := handle.read(_SCAN_BYTES):
             count += chunk.count(b"\n")
             last = chunk[-1:]
@@ -329,7 +376,7 @@ def longest_line(path: Path) -> int:
     longest = 0
     start = 0  # offset of the current line's first byte
     offset = 0
-    with path.open("rb") as handle:
+    with open_bytes(path) as handle:
         while chunk := handle.read(_SCAN_BYTES):
             breaks = np.flatnonzero(np.frombuffer(chunk, dtype=np.uint8) == 10) + offset
             if len(breaks):

@@ -7,7 +7,9 @@ speed are best); :func:`open_writer` writes batches to a temporary file beside t
 and renames it into place only when every batch is written, so that an interrupted run leaves
 nothing under the output's name (DESIGN.md §5).
 
-The format follows the extension (:data:`TABLE_FORMATS`). CSV files are text with one row of
+The format follows the extension (:data:`TABLE_FORMATS`); a CSV file may be compressed,
+named ``.csv.gz``, ``.csv.bz2`` or ``.csv.zst`` (:data:`~magalign.io._csvtext.COMPRESSIONS`),
+read and written through a (de)compressing stream. CSV files are text with one row of
 column names, optionally after ``skip_rows`` lines of other text (a logger's header: sample
 rate, start time). Their fields are separated by ``delimiter``, by default the commonest of
 ``,`` ``;`` tab ``|`` in the column names (a warning says which when it is not ``,``); their
@@ -53,11 +55,13 @@ from numpy.typing import NDArray
 from magalign._atomic import atomic_path, check_outputs, write_failure
 from magalign.errors import option
 from magalign.io._csvtext import (
+    COMPRESSIONS,
     LONGEST_LINE_BYTES,
     End,
     InputWarning,
     as_delimiter,
     as_encoding,
+    compression,
     count_lines,
     csv_lines,
     delimiter_option,
@@ -66,6 +70,7 @@ from magalign.io._csvtext import (
     encoding_problem,
     longest_line,
     looks_cut,
+    open_bytes,
     read_end,
     read_head,
 )
@@ -80,6 +85,7 @@ __all__ = [
     "InputWarning",
     "TableReader",
     "TableWriter",
+    "is_table_name",
     "numeric_columns",
     "open_table",
     "open_writer",
@@ -120,6 +126,9 @@ _NOT_UTF8 = re.compile(r"In CSV column #(\d+): (?:Row #(\d+): )?.*invalid UTF8",
 _DECIMAL_COMMA = re.compile(r"[+-]?\d*,\d+([eE][+-]?\d+)?")
 # pyarrow's complaint about a row longer than its block.
 _STRADDLING = "straddl"
+# The first bytes of a compressed file, and the name that reads it.
+_MAGIC = ((b"\x1f\x8b", "gzip", ".csv.gz"), (b"\x28\xb5\x2f\xfd", "zstd", ".csv.zst"))
+_BZIP2 = re.compile(rb"BZh[1-9]1AY&SY")
 # What a file that is not a regular file is, by its mode.
 _SPECIAL_FILES = (
     (stat.S_ISFIFO, "a named pipe"),
@@ -132,11 +141,30 @@ _SPECIAL_FILES = (
 def table_format(path: str | os.PathLike[str]) -> str:
     """The format of a table file, from its extension: ``"csv"`` or ``"parquet"``.
 
+    A compressed CSV file (``.csv.gz``, ``.csv.bz2``, ``.csv.zst``) is ``"csv"``.
+
     Raises
     ------
     ValueError
-        For an extension not in :data:`TABLE_FORMATS`.
+        For an extension not in :data:`TABLE_FORMATS`, another compressed file, or a codec
+        this pyarrow lacks.
     """
+    codec = compression(path)
+    if codec is not None:
+        import pyarrow as pa
+
+        if Path(path).with_suffix("").suffix.lower() != ".csv":
+            known = ", ".join(".csv" + suffix for suffix in COMPRESSIONS)
+            raise ValueError(
+                f"{_quoted(path)} is compressed; magalign reads compressed CSV files ({known}): "
+                "decompress it, or name a compressed CSV file so."
+            )
+        if not pa.Codec.is_available(codec):
+            raise ValueError(
+                f"{_quoted(path)} is {codec}-compressed, which this installation of pyarrow "
+                "cannot read: decompress it first (or save it as .csv.gz)."
+            )
+        return "csv"
     suffix = Path(path).suffix.lower()
     if suffix not in TABLE_FORMATS:
         known = ", ".join(TABLE_FORMATS)
@@ -145,6 +173,14 @@ def table_format(path: str | os.PathLike[str]) -> str:
             f"{_quoted(path)} has {found}; magalign reads and writes tables named {known}."
         )
     return TABLE_FORMATS[suffix]
+
+
+def is_table_name(path: str | os.PathLike[str]) -> bool:
+    """Whether ``path`` is named as a table: ``.csv``, ``.parquet``, ``.pq``, ``.csv.gz``, ..."""
+    name = Path(path)
+    if compression(name) is not None:
+        return name.with_suffix("").suffix.lower() == ".csv"
+    return name.suffix.lower() in TABLE_FORMATS
 
 
 def numeric_columns(batch: pa.RecordBatch | pa.Table, names: Sequence[str]) -> NDArray[np.float64]:
@@ -386,7 +422,7 @@ class TableReader:
         except pa.ArrowInvalid as error:
             raise self._csv_error(error, floats, rows) from None
         except (pa.ArrowException, OSError) as error:
-            raise ValueError(f"Cannot read {_quoted(self.path)}: {_one_line(error)}.") from None
+            raise ValueError(_unreadable(self.path, error)) from None
 
     def _csv_stream(self, convert: Any, limit: int | None = None) -> Iterator[pa.RecordBatch]:
         """The file's non-empty batches of at most :attr:`batch_rows` rows, in order.
@@ -591,7 +627,8 @@ def open_table(
     Parameters
     ----------
     path : str or os.PathLike
-        A ``.csv``, ``.parquet`` or ``.pq`` file.
+        A ``.csv``, ``.parquet`` or ``.pq`` file, or a compressed CSV file (``.csv.gz``,
+        ``.csv.bz2``, ``.csv.zst``), decompressed as it streams.
     skip_rows : int, optional
         CSV only: lines before the column names to skip (e.g. 2 for a logger that writes
         ``Fs,50.00`` and ``Initialization time,60`` above ``mx,my,mz``).
@@ -710,19 +747,21 @@ def _open_csv(
     import pyarrow as pa
 
     try:
-        with path.open("rb") as handle:
+        with open_bytes(path) as handle:
             sample = handle.read(_SAMPLE_BYTES)
         if not sample:
             raise ValueError(f"{_quoted(path)} is empty: no column names.")
         if sample.startswith(b"PAR1"):
             raise ValueError(f"{_quoted(path)} is a Parquet file, not CSV; name it .parquet.")
+        if compression(path) is None:
+            _refuse_compressed(sample, path)
         problem = encoding_problem(sample, path, encoding)
         if problem:
             raise ValueError(problem)
         head = read_head(path, skip_rows, encoding)
         end = read_end(path, encoding)
     except OSError as error:
-        raise ValueError(f"Cannot read {_quoted(path)}: {error.strerror}.") from None
+        raise ValueError(_unreadable(path, error)) from None
     if delimiter is None:
         delimiter = "," if head.header is None else detect_delimiter(head.header)
         if delimiter != ",":
@@ -766,6 +805,29 @@ def _open_csv(
     return reader
 
 
+def _refuse_compressed(sample: bytes, path: Path) -> None:
+    """Refuse a compressed file whose name does not say so, naming the name that reads it."""
+    found = [(codec, name) for magic, codec, name in _MAGIC if sample.startswith(magic)]
+    if _BZIP2.match(sample):
+        found.append(("bz2", ".csv.bz2"))
+    for codec, name in found:
+        raise ValueError(
+            f"{_quoted(path)} is {codec}-compressed, not CSV text; name it {name} to read it."
+        )
+
+
+def _unreadable(path: Path, error: Exception) -> str:
+    """A one-line message for a file that cannot be read (or decompressed)."""
+    codec = compression(path)
+    reason = getattr(error, "strerror", None)
+    if reason or codec is None:
+        return f"Cannot read {_quoted(path)}: {reason or _one_line(error)}."
+    return (
+        f"Cannot read {_quoted(path)}: it is not {codec}-compressed, or is damaged or truncated "
+        f"({_one_line(error)})."
+    )
+
+
 def _first_block(reader: TableReader) -> tuple[pa.Schema, bool]:
     """The schema pyarrow infers from the first block, and whether the file has a data row.
 
@@ -791,7 +853,7 @@ def _first_block(reader: TableReader) -> tuple[pa.Schema, bool]:
                 continue
             raise reader._csv_error(error, [], 0) from None
         except (pa.ArrowException, OSError) as error:
-            raise ValueError(f"Cannot read {_quoted(reader.path)}: {_one_line(error)}.") from None
+            raise ValueError(_unreadable(reader.path, error)) from None
 
 
 def _first_batches(streaming: Any) -> Iterator[Any]:
@@ -875,6 +937,9 @@ class TableWriter:
             self._writer = pq.ParquetWriter(str(temporary), self.schema)
             return
         sink = self._stack.enter_context(pa.OSFile(str(temporary), "wb"))
+        codec = compression(self.path)
+        if codec is not None:  # .csv.gz, ...: closed (and finished) before the file itself
+            sink = self._stack.enter_context(pa.CompressedOutputStream(sink, codec))
         # The column names as a person writes them (pyarrow would quote every one).
         sink.write((",".join(_csv_field(name) for name in self.schema.names) + "\n").encode())
         self._writer = _CsvLines(sink)
