@@ -1,15 +1,18 @@
-"""``magalign info``: a calibration file summarised."""
+"""``magalign info``: a calibration file, or a recording, summarised."""
 
 from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 from typing import Any
 
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
 from magalign.calibration.document import load, read_json
-from magalign.cli.common import EXIT_OK
+from magalign.cli.common import EXIT_OK, add_data_options, columns_of, table_options
+from magalign.errors import option
+from magalign.io.tables import TABLE_FORMATS, table_format
 from magalign.report import (
     alignment_summary,
     array_summary,
@@ -25,17 +28,33 @@ def add_parser(commands: Any) -> None:
     """Add the ``info`` command."""
     command = commands.add_parser(
         "info",
-        help="summarise a calibration file (or the truth file of magalign simulate)",
+        help="summarise a calibration file or a recording (CSV or Parquet)",
         description=(
             "Print a calibration file's contents: an alignment, an intrinsic or an array "
-            "calibration, or the truth that `magalign simulate --truth` wrote."
+            "calibration, or the truth that `magalign simulate --truth` wrote. Given a "
+            "recording (.csv, .parquet), print its sensors, rows, time column and rate, and per "
+            "sensor the field's magnitude and how much of the sphere of directions it covers "
+            "(one pass over the file)."
         ),
     )
     command.add_argument(
         "calibration",
-        metavar="CAL.json",
-        help="a calibration written by `magalign fit`, or a truth file of `magalign simulate`",
+        metavar="FILE",
+        help="a calibration written by `magalign fit`, a truth file of `magalign simulate`, "
+        "or a recording",
     )
+    command.add_argument(
+        "--time",
+        metavar="COL",
+        help="recording: its time column, seconds (default: a column named t, time, time_s "
+        "or timestamp)",
+    )
+    command.add_argument(
+        "--unit",
+        metavar="UNIT",
+        help="recording: unit of the sensor columns, for the magnitudes (default: nT)",
+    )
+    add_data_options(command)
     command.add_argument(
         "--output",
         choices=("text", "json"),
@@ -56,8 +75,51 @@ def _simulation_truth(path: str) -> dict[str, Any] | None:
     return None
 
 
+def _is_recording(path: str) -> bool:
+    """Whether ``path`` is named as a table (``.csv``, ``.parquet``, ``.pq``, ...)."""
+    try:
+        table_format(path)
+    except ValueError:
+        return False
+    return True
+
+
+def _recording(arguments: argparse.Namespace) -> int:
+    """Print the summary of a recording."""
+    from magalign.io.survey import survey
+
+    summary = survey(
+        arguments.calibration,
+        time=arguments.time,
+        unit="nT" if arguments.unit is None else arguments.unit,
+        columns=columns_of(arguments),
+        **table_options(arguments),
+    )
+    if arguments.output == "json":
+        print(json.dumps(summary.to_dict(), indent=2))
+    else:
+        print(summary.summary())
+    return EXIT_OK
+
+
 def run(arguments: argparse.Namespace) -> int:
     """Print the summary."""
+    if _is_recording(arguments.calibration):
+        return _recording(arguments)
+    given = {
+        "time": arguments.time is not None,
+        "unit": arguments.unit is not None,
+        "columns": bool(arguments.columns),
+        "skip_rows": arguments.skip_rows != 0,
+        "delimiter": arguments.delimiter is not None,
+        "encoding": arguments.encoding is not None,
+    }
+    for name, present in given.items():
+        if present:
+            raise ValueError(
+                f"{option(name)} applies to recordings (.csv, .parquet) only; "
+                f"{arguments.calibration!r} is read as a calibration file."
+            )
     truth = _simulation_truth(arguments.calibration)
     if truth is not None:
         if arguments.output == "json":
@@ -66,7 +128,19 @@ def run(arguments: argparse.Namespace) -> int:
             print(f"{arguments.calibration}: {SIMULATION_TRUTH_TYPE}")
             print(simulation_truth_summary(truth))
         return EXIT_OK
-    calibration = load(arguments.calibration)
+    try:
+        calibration = load(arguments.calibration)
+    except ValueError as error:
+        if Path(arguments.calibration).suffix.lower() == ".json" or "not valid JSON" not in str(
+            error
+        ):
+            raise
+        known = ", ".join(TABLE_FORMATS)
+        raise ValueError(
+            f"{arguments.calibration!r} is neither a calibration file (not valid JSON) nor a "
+            f"recording (magalign reads tables named {known}); give a calibration written by "
+            "`magalign fit` or a recording."
+        ) from None
     if arguments.output == "json":
         print(json.dumps(calibration.to_dict(), indent=2))
         return EXIT_OK
