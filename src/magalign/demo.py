@@ -12,6 +12,7 @@ import csv
 import io
 import os
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
@@ -27,7 +28,14 @@ from magalign.estimators.alignment import fit_alignment
 from magalign.models import MATRIX_NAMES
 from magalign.simulation import TABLE1_MATRIX, Simulation, simulate
 
-__all__ = ["DEFAULT_NOISE", "DEFAULT_SAMPLES", "PAPER_ACCURACY", "DemoResult", "run_demo"]
+__all__ = [
+    "DEFAULT_NOISE",
+    "DEFAULT_SAMPLES",
+    "DEMO_STEPS",
+    "PAPER_ACCURACY",
+    "DemoResult",
+    "run_demo",
+]
 
 PAPER_ACCURACY = 1e-4
 """The accuracy the paper states for its estimate of each element of H (§4)."""
@@ -184,6 +192,16 @@ def _verdict(paper_errors: np.ndarray, lstsq_errors: np.ndarray) -> str:
     )
 
 
+# Steps of the demo reported to a progress callback once its report is printed (a line drawn
+# before would be interleaved with it): the tables and calibrations written, the figure drawn.
+DEMO_STEPS = 2
+
+
+def _step(progress: Callable[[int], None] | None, done: int) -> None:
+    if progress is not None:
+        progress(done)
+
+
 def run_demo(
     out_dir: str | os.PathLike[str] = "magalign-demo",
     *,
@@ -191,6 +209,7 @@ def run_demo(
     samples: int = DEFAULT_SAMPLES,
     seed: int = DEFAULT_SEED,
     stream: TextIO | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> DemoResult:
     """Reproduce the paper's Table 1 and Figure 3, and write them into ``out_dir``.
 
@@ -207,6 +226,8 @@ def run_demo(
         Seed of the simulation.
     stream : file-like, optional
         Where the report is printed (default standard output).
+    progress : callable, optional
+        Called with the steps done so far, out of `DEMO_STEPS`.
 
     Returns
     -------
@@ -264,6 +285,7 @@ def run_demo(
     write_text_atomically(files["table (Markdown)"], _markdown(result, header))
     save(lstsq, files["calibration (least squares)"])
     save(paper, files["calibration (paper's method)"])
+    _step(progress, 1)
     from magalign.figures import plot_differences
 
     before = simulation.reference - simulation.sensor
@@ -274,6 +296,7 @@ def run_demo(
         files["Figure 3"],
         title="Figure 3 reproduced: reference − sensor before and after alignment (least squares)",
     )
+    _step(progress, DEMO_STEPS)
     print(file=stream)
     for role, path in files.items():
         print(f"wrote {path}  ({role})", file=stream)

@@ -18,6 +18,7 @@ from magalign.cli.common import (
     table_options,
 )
 from magalign.io.files import apply_file
+from magalign.progress import expected_rows
 
 __all__ = ["add_parser", "run"]
 
@@ -99,6 +100,7 @@ def run(arguments: argparse.Namespace) -> int:
             f"{arguments.calibration!r} holds a {calibration.TYPE!r}, which apply cannot use."
         )
     progress = progress_line("apply", arguments)
+    progress.expect(expected_rows(arguments.data))
     try:
         report = apply_file(
             arguments.data,

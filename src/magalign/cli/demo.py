@@ -9,7 +9,8 @@ from typing import Any
 from magalign import demo
 from magalign._atomic import check_outputs
 from magalign.cli.common import EXIT_OK, noise, positive_int
-from magalign.demo import DEFAULT_NOISE, DEFAULT_SAMPLES, DEFAULT_SEED, run_demo
+from magalign.demo import DEFAULT_NOISE, DEFAULT_SAMPLES, DEFAULT_SEED, DEMO_STEPS, run_demo
+from magalign.progress import ProgressLine
 
 # The files the demo writes into its folder, replacing earlier ones (there is no --force).
 _FILES = (
@@ -59,6 +60,7 @@ def add_parser(commands: Any) -> None:
         metavar="S",
         help="random seed (default: %(default)s)",
     )
+    command.add_argument("--quiet", action="store_true", help="no progress line on standard error")
     command.set_defaults(handler=run)
 
 
@@ -69,5 +71,21 @@ def run(arguments: argparse.Namespace) -> int:
         raise ValueError(f"Cannot write into {arguments.out!r}: it is a file, not a folder.")
     if folder.is_dir():  # before any work: no device or pipe under a demo file's name
         check_outputs([folder / name for name in _FILES], force=True)
-    run_demo(arguments.out, noise=arguments.noise, samples=arguments.samples, seed=arguments.seed)
+    progress = ProgressLine("demo", enabled=not arguments.quiet, total=DEMO_STEPS, unit="steps")
+
+    def report(done: int) -> None:
+        progress(done)
+        if done == DEMO_STEPS:  # cleared before the demo's last lines on standard output
+            progress.close()
+
+    try:
+        run_demo(
+            arguments.out,
+            noise=arguments.noise,
+            samples=arguments.samples,
+            seed=arguments.seed,
+            progress=report,
+        )
+    finally:
+        progress.close()
     return EXIT_OK

@@ -58,7 +58,7 @@ from magalign.models import (
     METHODS,
     ROBUST_LOSSES,
 )
-from magalign.progress import ProgressLine
+from magalign.progress import ProgressLine, expected_rows
 from magalign.reductions.sources import DEFAULT_CHUNK_ROWS, ChunkSource
 from magalign.report import alignment_summary, array_summary, intrinsic_summary
 from magalign.resample import ResampledSource
@@ -348,6 +348,7 @@ def run(arguments: argparse.Namespace) -> int:
     _check_options(arguments)
     unit = as_unit(arguments.unit)
     progress = progress_line("fit", arguments)
+    progress.expect(expected_rows(arguments.data))
     try:
         if arguments.array:
             return _fit_array(arguments, unit, progress)

@@ -16,6 +16,7 @@ from magalign.calibration.schema import numbers
 from magalign.cli.common import EXIT_OK, euler_triplet, noise, positive_int
 from magalign.demo import DEFAULT_NOISE, DEFAULT_SAMPLES
 from magalign.io.files import write_sensors
+from magalign.progress import ProgressLine
 from magalign.simulation import simulate_sensors, truth_document
 
 __all__ = ["add_parser", "run"]
@@ -86,6 +87,7 @@ def add_parser(commands: Any) -> None:
         help="sample rate of the time column t (default: %(default)s Hz)",
     )
     command.add_argument("--force", action="store_true", help="replace existing output files")
+    command.add_argument("--quiet", action="store_true", help="no progress line on standard error")
     command.set_defaults(handler=run)
 
 
@@ -144,6 +146,17 @@ def run(arguments: argparse.Namespace) -> int:
         inputs=[arguments.misalignment_matrix],
         force=arguments.force,
     )
+    # Steps: simulate, write the recording, write the truth.
+    progress = ProgressLine("simulate", enabled=not arguments.quiet, total=3, unit="steps")
+    try:
+        _simulate(arguments, progress)
+    finally:
+        progress.close()
+    return EXIT_OK
+
+
+def _simulate(arguments: argparse.Namespace, progress: ProgressLine) -> None:
+    """Simulate and write, reporting each step done to ``progress``."""
     simulation = simulate_sensors(
         arguments.samples,
         count=arguments.sensors,
@@ -151,20 +164,23 @@ def run(arguments: argparse.Namespace) -> int:
         noise=arguments.noise,
         rng=arguments.seed,
     )
+    progress(1)
     write_sensors(
         arguments.out,
         simulation.readings,
         extra={"t": np.arange(arguments.samples) / arguments.rate},
         force=arguments.force,
     )
+    progress(2)
     if arguments.truth:
         truth = truth_document(simulation, noise=arguments.noise, seed=arguments.seed)
         text = json.dumps(truth, indent=2) + "\n"
         write_text_atomically(arguments.truth, text, replace=arguments.force)
+    progress(3)
+    progress.close()  # before the result on standard output
     print(
         f"wrote {arguments.out}: {arguments.samples} rows, sensors "
         + ", ".join(simulation.readings)
         + f" (reference {simulation.reference}), noise {arguments.noise:g} nT"
         + (f"; truth in {arguments.truth}" if arguments.truth else "")
     )
-    return EXIT_OK
