@@ -265,8 +265,8 @@ def add_parser(commands: Any) -> None:
             "model of each sensor's own errors, with --array; without it, --sensor's own "
             "calibration, no reference",
             _INTRINSIC_CHOICES,
-            DEFAULT_INTRINSIC_MODEL,
-        ),
+        )
+        + f" (with --array, default: {DEFAULT_INTRINSIC_MODEL}; without it, required)",
     )
     command.add_argument(
         "--field",
