@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from magalign._atomic import check_outputs
-from magalign.cli.common import EXIT_OK
+from magalign.cli.common import EXIT_OK, non_negative_int
 from magalign.io.files import write_sensors
 from magalign.simulation import simulate_array, simulate_turning
 
@@ -95,7 +95,7 @@ def add_parser(commands: Any) -> None:
     command.add_argument("dir", metavar="DIR", help="folder to write into (created if missing)")
     command.add_argument(
         "--seed",
-        type=_seed,
+        type=non_negative_int,
         default=DEFAULT_SEED,
         metavar="S",
         help="random seed of the noise and the sensors' errors, a whole number >= 0 "
@@ -103,16 +103,6 @@ def add_parser(commands: Any) -> None:
     )
     command.add_argument("--force", action="store_true", help="replace existing example files")
     command.set_defaults(handler=run)
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {value}")
-    return value
 
 
 def _smooth(
