@@ -36,9 +36,14 @@ __all__ = ["MISFIT_FRACTION", "misfit_message", "misfit_ratio", "noise_multiple"
 MISFIT_FRACTION = 0.1
 
 
+def _magnitude(residual_rms: NDArray[np.float64]) -> float:
+    """RMS magnitude of the residual vector from its per-component RMS ``(3,)``."""
+    return float(np.sqrt(np.sum(np.square(residual_rms))))
+
+
 def misfit_ratio(residual_rms: NDArray[np.float64], field_rms: float) -> float:
     """The residual's RMS magnitude over the field's, dimensionless (NaN for no field)."""
-    residual = float(np.sqrt(np.sum(np.square(residual_rms))))
+    residual = _magnitude(residual_rms)
     return residual / field_rms if field_rms > 0.0 else math.nan
 
 
@@ -53,7 +58,7 @@ def noise_multiple(
     if reference_noise is None or sensor_noise is None:
         return None
     noise = math.sqrt(3.0 * (reference_noise**2 + sensor_noise**2))
-    residual = float(np.sqrt(np.sum(np.square(residual_rms))))
+    residual = _magnitude(residual_rms)
     return residual / noise if noise > 0.0 else None
 
 
@@ -82,7 +87,7 @@ def misfit_message(
     ratio = misfit_ratio(residual_rms, field_rms)
     if not ratio > MISFIT_FRACTION:
         return None
-    residual = float(np.sqrt(np.sum(np.square(residual_rms))))
+    residual = _magnitude(residual_rms)
     noise = "" if multiple is None else f", {multiple:.0f} times the sensors' own noise"
     affine = option("model", "'affine'", flag_value="affine")
     advice = {
