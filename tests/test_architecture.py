@@ -44,6 +44,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
             "magalign.geomagnetic",
         ),
     ),
+    ("autopilots", ("magalign.autopilots",)),
     ("io", ("magalign.io",)),
     ("presentation", ("magalign.report", "magalign.figures", "magalign.progress", "magalign.demo")),
     ("cli", ("magalign.cli", "magalign.__main__")),
