@@ -30,6 +30,12 @@ then its rows; some fits make several passes), so they are refused at once. A fi
 not end with a line break, and whose last value looks cut short beside the one above it, is read
 as it stands with an :class:`InputWarning` that names the line.
 
+A drone log, an ArduPilot DataFlash log (``.bin``) or a PX4 ULog (``.ulg``), is a table too
+(format ``"log"``): found from its extension and checked from its first bytes, read whole into
+memory once by :func:`magalign.io.logs.read_log` (raw readings by default, in nT; ``log``, a
+:class:`~magalign.io.logs.LogReading`, says otherwise) and given in batches of that table.
+The CSV options are refused with a log, as with Parquet.
+
 Every problem with a file is a one-line :class:`ValueError` that names the file and, where it
 can, the line and column: missing or unreadable file, unknown extension, a file that is not CSV
 or Parquet, a ragged CSV row, a value that is not a number in a sensor column, an empty or
@@ -79,8 +85,11 @@ from magalign.io.columns import list_columns
 if TYPE_CHECKING:
     import pyarrow as pa
 
+    from magalign.io.logs.table import LogReading
+
 __all__ = [
     "DEFAULT_BATCH_ROWS",
+    "LOG_EXTENSIONS",
     "TABLE_FORMATS",
     "InputWarning",
     "TableReader",
@@ -94,6 +103,9 @@ __all__ = [
 
 TABLE_FORMATS: dict[str, str] = {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}
 """File extension (lower case) to table format."""
+
+LOG_EXTENSIONS = (".bin", ".ulg")
+"""Extensions (lower case) of the drone logs read as tables of format ``"log"`` (never written)."""
 
 DEFAULT_BATCH_ROWS = 65_536
 """Rows per batch: large enough that per-batch Python work is negligible beside the data's,
@@ -139,9 +151,10 @@ _SPECIAL_FILES = (
 
 
 def table_format(path: str | os.PathLike[str]) -> str:
-    """The format of a table file, from its extension: ``"csv"`` or ``"parquet"``.
+    """The format of a table file, from its extension: ``"csv"``, ``"parquet"`` or ``"log"``.
 
-    A compressed CSV file (``.csv.gz``, ``.csv.bz2``, ``.csv.zst``) is ``"csv"``.
+    A compressed CSV file (``.csv.gz``, ``.csv.bz2``, ``.csv.zst``) is ``"csv"``; a drone log
+    (``.bin``, ``.ulg``: :data:`LOG_EXTENSIONS`) is ``"log"``, read only.
 
     Raises
     ------
@@ -166,11 +179,14 @@ def table_format(path: str | os.PathLike[str]) -> str:
             )
         return "csv"
     suffix = Path(path).suffix.lower()
+    if suffix in LOG_EXTENSIONS:
+        return "log"
     if suffix not in TABLE_FORMATS:
         known = ", ".join(TABLE_FORMATS)
         found = f"extension {suffix!r}" if suffix else "no extension"
         raise ValueError(
-            f"{_quoted(path)} has {found}; magalign reads and writes tables named {known}."
+            f"{_quoted(path)} has {found}; magalign reads and writes tables named {known} "
+            f"(and reads drone logs named {', '.join(LOG_EXTENSIONS)})."
         )
     return TABLE_FORMATS[suffix]
 
@@ -241,7 +257,7 @@ class TableReader:
     path : pathlib.Path
         The file.
     format : str
-        ``"csv"`` or ``"parquet"``.
+        ``"csv"``, ``"parquet"`` or ``"log"``.
     column_names : list of str
         The columns, in the file's order.
     schema : pyarrow.Schema
@@ -271,6 +287,7 @@ class TableReader:
         parquet: Any = None,
         delimiter: str = ",",
         encoding: str | None = None,
+        log: Any = None,
     ):
         self.path = path
         self.format = kind
@@ -282,6 +299,7 @@ class TableReader:
         self.encoding = encoding
         self._block_bytes = block_bytes
         self._parquet = parquet
+        self.log = log  # a drone log's magalign.io.logs.LogTable (format "log")
         self._end: End | None = None  # the last lines of a CSV file without a final line break
 
     def __enter__(self) -> Self:
@@ -301,6 +319,7 @@ class TableReader:
         if self._parquet is not None:
             self._parquet.close()
             self._parquet = None
+        self.log = None
 
     def batches(
         self,
@@ -351,6 +370,8 @@ class TableReader:
             )
         if self.format == "parquet":
             return self._parquet_batches(wanted, floats, overrides)
+        if self.format == "log":
+            return self._log_batches(wanted, overrides)
         return self._csv_batches(wanted, floats, overrides)
 
     numeric_columns = staticmethod(numeric_columns)
@@ -402,6 +423,27 @@ class TableReader:
                 yield batch
         except (pa.ArrowException, OSError) as error:
             raise ValueError(f"Cannot read {_quoted(self.path)}: {_one_line(error)}.") from None
+
+    def _log_batches(
+        self, wanted: list[str], overrides: dict[str, Any]
+    ) -> Iterator[pa.RecordBatch]:
+        """Batches of a drone log's table, already in memory; every column is float64."""
+        import pyarrow as pa
+        import pyarrow.compute as pc
+
+        if self.log is None:
+            raise ValueError(f"{_quoted(self.path)} is closed.")
+        table = self.log.table.select(wanted)
+        for batch in table.to_batches(max_chunksize=self.batch_rows):
+            if batch.num_rows == 0:
+                continue
+            if overrides:
+                arrays = [
+                    pc.cast(column, overrides[name]) if name in overrides else column
+                    for name, column in zip(wanted, batch.columns, strict=True)
+                ]
+                batch = pa.RecordBatch.from_arrays(arrays, names=wanted)
+            yield batch
 
     def _csv_batches(
         self, wanted: list[str], floats: list[str], overrides: dict[str, Any]
@@ -506,6 +548,9 @@ class TableReader:
         """
         if self.format == "csv":
             return f"line {self.skip_rows + 2 + row}"
+        if self.format == "log" and self.log is not None and row < self.log.table.num_rows:
+            time = self.log.table.column("time")[row].as_py()
+            return f"row {row + 1} (time {time:.6f} s)"
         return f"row {row + 1}"
 
     def _csv_error(self, error: Exception, floats: list[str], rows_before: int) -> ValueError:
@@ -618,8 +663,9 @@ def open_table(
     batch_rows: int = DEFAULT_BATCH_ROWS,
     delimiter: str | None = None,
     encoding: str | None = None,
+    log: LogReading | None = None,
 ) -> TableReader:
-    """Open a CSV or Parquet table for reading in batches.
+    """Open a CSV or Parquet table, or a drone log, for reading in batches.
 
     Reads only the start of the file (CSV: the lines up to the column names and the first block
     of rows, for the column types, and the last 64 KiB; Parquet: the footer).
@@ -628,7 +674,9 @@ def open_table(
     ----------
     path : str or os.PathLike
         A ``.csv``, ``.parquet`` or ``.pq`` file, or a compressed CSV file (``.csv.gz``,
-        ``.csv.bz2``, ``.csv.zst``), decompressed as it streams.
+        ``.csv.bz2``, ``.csv.zst``), decompressed as it streams; or a drone log, ArduPilot
+        DataFlash (``.bin``) or PX4 ULog (``.ulg``), read whole by
+        :func:`magalign.io.logs.read_log` (kept in memory for the next opening).
     skip_rows : int, optional
         CSV only: lines before the column names to skip (e.g. 2 for a logger that writes
         ``Fs,50.00`` and ``Initialization time,60`` above ``mx,my,mz``).
@@ -642,6 +690,9 @@ def open_table(
         CSV only: the file's text encoding, any Python codec (``"cp1252"``, ``"latin-1"``,
         ``"utf-16"``), decoded as the file streams. By default UTF-8, with or without a
         byte-order mark.
+    log : LogReading, optional
+        Drone logs only: raw readings or as logged, and their unit (default:
+        ``LogReading()``, raw, nT). Ignored for a CSV or Parquet file.
 
     Returns
     -------
@@ -687,6 +738,17 @@ def open_table(
                 "Parquet file."
             )
         return _open_parquet(file_path, int(batch_rows))
+    if kind == "log":
+        for name, value in (("skip_rows", skip_rows), ("delimiter", delimiter)):
+            if value:
+                raise ValueError(
+                    f"{option(name)} applies to CSV files only; {_quoted(path)} is a drone log."
+                )
+        if encoding is not None:
+            raise ValueError(
+                f"{option('encoding')} applies to CSV files only; {_quoted(path)} is a drone log."
+            )
+        return _open_log(file_path, int(batch_rows), log)
     return _open_csv(file_path, int(skip_rows), int(batch_rows), given_delimiter, codec)
 
 
@@ -709,6 +771,21 @@ def _require_regular_file(path: Path) -> None:
                 "once (its columns, then its rows; some fits make several passes), which a "
                 "stream cannot be. Save the stream to a .csv or .parquet file and give that file."
             )
+
+
+def _open_log(path: Path, batch_rows: int, log: LogReading | None) -> TableReader:
+    from magalign.io.logs.table import read_log
+
+    content = read_log(path, log)
+    return TableReader(
+        path,
+        "log",
+        content.table.schema,
+        skip_rows=0,
+        batch_rows=batch_rows,
+        block_bytes=0,
+        log=content,
+    )
 
 
 def _open_parquet(path: Path, batch_rows: int) -> TableReader:
@@ -1087,6 +1164,11 @@ def open_writer(
 
     target = Path(path)
     kind = table_format(target)
+    if kind == "log":
+        raise ValueError(
+            f"{_quoted(path)} is named as a drone log, which magalign reads but does not "
+            f"write; name the output {', '.join(TABLE_FORMATS)}."
+        )
     check_outputs([path], inputs=inputs, force=force)  # magalign._atomic: the output contract
     writer = TableWriter(target, kind, schema)
     writer.replace = force

@@ -1,0 +1,108 @@
+"""The sensor's raw readings from the logged ones: the onboard correction undone.
+
+ArduPilot logs its compasses after its correction (``MAG.MagX`` is the corrected field), with
+the offsets and motor offsets it applied (``OfsX``, ``MOX``); the parameters in force at each
+sample (``PARM``, changes during the log included) give the rest. The correction is undone by
+:meth:`magalign.autopilots.ardupilot.ArduPilotCompass.raw_from`, in the firmware's order, one
+stretch of samples per set of parameters in force. PX4 logs ``sensor_mag`` before its
+calibration from v1.11 (:func:`magalign.autopilots.px4.sensor_mag_is_raw`): nothing to undo.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from magalign.io.logs.content import Compass, LogContent, Series
+
+__all__ = ["raw_readings"]
+
+# The parameters of ArduPilot's compass correction (AP_Compass, AP_AHRS board orientation).
+ARDUPILOT_PREFIXES = ("COMPASS_", "AHRS_ORIENTATION")
+# MAG.OfsX is the offset cast to int16 mGauss (truncated toward zero, AP_Compass's Log_Write):
+# under a unit from the parameter, with a little to spare for its float32 storage.
+OFFSET_ROUNDING = 1.0 + 1e-3
+
+
+def _at(series: Series | None, times: NDArray[np.float64]) -> NDArray[np.float64] | None:
+    """A scalar stream at a compass's instants, by straight lines; NaN outside its span."""
+    if series is None or not series.times.size:
+        return None
+    values = np.interp(times, series.times, series.values)
+    values[(times < series.times[0]) | (times > series.times[-1])] = np.nan
+    return values
+
+
+def _ardupilot(content: LogContent, compass: Compass) -> tuple[NDArray[np.float64], list[str]]:
+    from magalign.autopilots.ardupilot import ArduPilotCompass
+
+    parameters = content.parameters
+    names = [name for name in parameters.names if name.startswith(ARDUPILOT_PREFIXES)]
+    changes = parameters.change_times(names)
+    # Stretches of samples with the same parameters in force: [start, next change).
+    stretch = np.searchsorted(changes, compass.times, side="right")
+    current = _at(content.current, compass.times)
+    throttle = _at(content.throttle, compass.times)
+    raw = np.empty_like(compass.values)
+    differ = 0
+    for index in np.unique(stretch):
+        rows = stretch == index
+        first = float(compass.times[rows][0])
+        # ArduPilot numbers its compasses' parameters from 1: MAG.I 0 is COMPASS_OFS_X's.
+        model = ArduPilotCompass.from_parameters(
+            parameters.in_force(ARDUPILOT_PREFIXES, first), compass.instance + 1
+        )
+        logged_offsets = compass.logged.get("ofs")
+        if logged_offsets is not None:
+            # MAG.OfsX holds the offsets applied, cast to whole mGauss.
+            apart = np.abs(logged_offsets[rows] - model.offsets).max(initial=0.0)
+            if apart > OFFSET_ROUNDING:
+                differ += int(np.count_nonzero(rows))
+        raw[rows] = model.raw_from(
+            compass.values[rows],
+            motor_offsets=compass.logged.get("motor", np.zeros_like(compass.values))[rows],
+            current=None if current is None else current[rows],
+            throttle=None if throttle is None else throttle[rows],
+        )
+    notes = []
+    if differ:
+        notes.append(
+            f"{compass.name}: at {differ} samples the logged offsets (MAG.OfsX..Z) differ from "
+            "the COMPASS_OFS parameters in force by over 1 mGauss (offsets learned in flight, "
+            "COMPASS_LEARN?); the parameters were used"
+        )
+    if changes.size and np.unique(stretch).size > 1:
+        notes.append(
+            f"{compass.name}: parameters changed during the log; each stretch undone with the "
+            f"values in force ({np.unique(stretch).size} stretches)"
+        )
+    return raw, notes
+
+
+def raw_readings(content: LogContent) -> tuple[list[NDArray[np.float64]], list[str]]:
+    """Each compass's raw readings ``(N, 3)``, in its logged unit, and notes on the way.
+
+    Raises
+    ------
+    ValueError
+        For parameters the firmware's model refuses (:mod:`magalign.autopilots`).
+    """
+    if content.sensor_raw:
+        return [compass.values for compass in content.compasses], []
+    readings: list[NDArray[np.float64]] = []
+    notes: list[str] = []
+    for compass in content.compasses:
+        if content.firmware == "ArduPilot":
+            raw, said = _ardupilot(content, compass)
+        else:
+            raw, said = _px4(content, compass)
+        readings.append(raw)
+        notes += said
+    return readings, notes
+
+
+def _px4(content: LogContent, compass: Compass) -> tuple[NDArray[np.float64], list[str]]:
+    raise ValueError(
+        f"{content.path!r} is from {content.version}, which logs sensor_mag after its "
+        "calibration; undoing it is not supported yet: read it as logged."
+    )
