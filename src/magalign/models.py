@@ -9,6 +9,9 @@ Alignment, ``reference ≈ H @ sensor (+ offset)`` (the paper's Eq. 2):
 - ``"affine"``: the same, then the offset ``o1 o2 o3``;
 - ``"rotation"``: the Euler angles ``alpha, beta, gamma`` of Eq. 1.
 
+A fit with a current (``reference ≈ H @ sensor + offset + k · current``, linear and affine
+models) appends the interference ``k1 k2 k3`` (:data:`INTERFERENCE_NAMES`) after them.
+
 Intrinsic calibration, ``calibrated = M @ (raw - offset)``: the offset ``o1 o2 o3``, then the
 independent entries of :math:`M`: the upper triangle row by row (``"ellipsoid"``), the diagonal
 (``"diagonal"``), or the one gain (``"sphere"``).
@@ -24,6 +27,8 @@ __all__ = [
     "DEFAULT_ALIGNMENT_MODEL",
     "DEFAULT_INTRINSIC_MODEL",
     "DEFAULT_METHOD",
+    "INTERFERENCE_MODELS",
+    "INTERFERENCE_NAMES",
     "INTRINSIC_MODELS",
     "INTRINSIC_PARAMETER_NAMES",
     "MATRIX_NAMES",
@@ -31,6 +36,7 @@ __all__ = [
     "NOISE_MODELS",
     "PARAMETER_NAMES",
     "ROBUST_LOSSES",
+    "alignment_parameter_names",
     "by_row_order",
     "intrinsic_matrix",
     "intrinsic_parameters",
@@ -46,6 +52,19 @@ PARAMETER_NAMES: dict[str, tuple[str, ...]] = {
 
 ALIGNMENT_MODELS = tuple(PARAMETER_NAMES)
 """Alignment models: a general matrix (9 parameters), plus an offset (12), a rotation (3)."""
+
+INTERFERENCE_NAMES = ("k1", "k2", "k3")
+"""The current interference ``k`` per reference axis, after the model's own parameters."""
+
+INTERFERENCE_MODELS = ("linear", "affine")
+"""The alignment models that fit a current's interference (a regression on the sensor)."""
+
+
+def alignment_parameter_names(model: str, current: bool = False) -> tuple[str, ...]:
+    """The parameter names of an alignment model, with ``k1 k2 k3`` where a current is fitted."""
+    names = PARAMETER_NAMES[model]
+    return (*names, *INTERFERENCE_NAMES) if current else names
+
 
 DEFAULT_ALIGNMENT_MODEL = "linear"
 """The alignment model every estimator assumes unless told: the paper's (Table 1's ``H`` is
@@ -88,28 +107,36 @@ DEFAULT_INTRINSIC_MODEL = "ellipsoid"
 _UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 
-def by_row_order(model: str) -> list[int]:
-    """Indices that put coefficients held row by row, ``[H | o]``, into parameter order.
+def by_row_order(model: str, current: bool = False) -> list[int]:
+    """Indices that put coefficients held row by row, ``[H | o | k]``, into parameter order.
 
     Solvers hold the affine model's coefficients as ``C = [H, o]`` (3 × 4), flattened row by
-    row: ``h11 h12 h13 o1 h21 …``. :data:`PARAMETER_NAMES` lists the matrix first, then the
-    offset. For the linear model the two agree.
+    row: ``h11 h12 h13 o1 h21 …``, and with a current ``C = [H, o, k]`` (3 × 5) or
+    ``[H, k]`` (3 × 4). :func:`alignment_parameter_names` lists the matrix first, then the
+    offset, then the interference. For the linear model without a current the two agree.
 
     Parameters
     ----------
     model : {"linear", "affine"}
         The model whose coefficients are reordered.
+    current : bool, optional
+        Whether the coefficients end with the interference ``k``.
 
     Returns
     -------
     list of int
         ``order`` such that ``flat[order]`` (or ``covariance[np.ix_(order, order)]``) is in
-        the order of ``PARAMETER_NAMES[model]``.
+        the order of ``alignment_parameter_names(model, current)``.
     """
-    if model != "affine":
+    if model != "affine" and not current:
         return list(range(9))
-    order = [row * 4 + column for row in range(3) for column in range(3)]
-    return order + [row * 4 + 3 for row in range(3)]
+    width = 3 + (model == "affine") + current
+    order = [row * width + column for row in range(3) for column in range(3)]
+    if model == "affine":
+        order += [row * width + 3 for row in range(3)]
+    if current:
+        order += [row * width + width - 1 for row in range(3)]
+    return order
 
 
 def intrinsic_matrix(model: str, gains: ArrayLike) -> NDArray[np.float64]:

@@ -122,6 +122,32 @@ def advice_lines(alignment: Alignment) -> list[str]:
     return lines
 
 
+def _interference_lines(alignment: Alignment, stderr: NDArray[np.float64] | None) -> list[str]:
+    """The current's interference per axis with its standard error, and its largest effect."""
+    if alignment.current_name is None:
+        return []
+    unit = alignment.unit
+    k = alignment.interference
+    errors = None if stderr is None else stderr[-3:]
+    axes = []
+    for axis, value in enumerate(k):
+        error = "" if errors is None else f" ± {errors[axis]:.2g}"
+        axes.append(f"k{axis + 1} {value:+.4g}{error}")
+    lines = [
+        f"  current interference ({alignment.current_name!r}, {unit} per unit of it): "
+        + ", ".join(axes)
+    ]
+    peak = alignment.current_peak
+    if peak is not None and peak > 0.0:
+        change = k * peak
+        lines.append(
+            f"  at the largest current seen ({peak:.4g}) it adds ("
+            + ", ".join(f"{value:+.4g}" for value in change)
+            + f") {unit}, {float(np.linalg.norm(change)):.4g} {unit} in all"
+        )
+    return lines
+
+
 def _covariance_line(result: Alignment | Intrinsic) -> str:
     """Which noise model the standard errors rest on, and what the samples are worth."""
     kind = result.covariance_kind
@@ -196,8 +222,9 @@ def alignment_summary(
         offset = ", ".join(f"{value:+.4f}" for value in alignment.offset)
         offset_error = ""
         if stderr is not None:
-            offset_error = " ± (" + ", ".join(f"{value:.2g}" for value in stderr[9:]) + ")"
+            offset_error = " ± (" + ", ".join(f"{value:.2g}" for value in stderr[9:12]) + ")"
         lines.append(f"  offset: ({offset}){offset_error} {unit}")
+    lines += _interference_lines(alignment, stderr)
     angles = np.rad2deg(alignment.euler)
     names = ("alpha", "beta", "gamma")
     angle_text = ", ".join(

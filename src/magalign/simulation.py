@@ -17,6 +17,7 @@ the paper's Eq. 2 with an optional offset. Independent Gaussian noise of standar
 from __future__ import annotations
 
 from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from typing import Any
 
 import numpy as np
@@ -27,6 +28,7 @@ from magalign.rotation import euler_to_matrix, matrix_to_euler
 
 __all__ = [
     "CONFIGURATIONS",
+    "DEFAULT_CURRENT_RANGE",
     "SIMULATION_TRUTH_TYPE",
     "TABLE1_MATRIX",
     "ArraySimulation",
@@ -64,12 +66,18 @@ class SimulationTruth:
         The uniform field in the earth frame (north, east, down), shape ``(3,)``, nT.
     noise : float
         Standard deviation of the noise added to each component of each sensor, nT.
+    interference : numpy.ndarray
+        ``k``, shape ``(3,)``, nT per unit of the current: what an alignment fit with the
+        current recovers, ``reference = H @ sensor + offset + k · current`` before noise
+        (:func:`simulate`'s ``reference_interference - H @ interference``). Zeros without a
+        current.
     """
 
     matrix: NDArray[np.float64]
     offset: NDArray[np.float64]
     field: NDArray[np.float64]
     noise: float
+    interference: NDArray[np.float64] = dataclass_field(default_factory=lambda: np.zeros(3))
 
 
 @dataclass(frozen=True, eq=False)
@@ -84,11 +92,14 @@ class Simulation:
         Readings of the misaligned sensor, shape ``(n, 3)``, nT.
     truth : SimulationTruth
         The parameters the readings were made with.
+    current : numpy.ndarray or None
+        The current at each sample, shape ``(n,)``, where one was simulated; else None.
     """
 
     reference: NDArray[np.float64]
     sensor: NDArray[np.float64]
     truth: SimulationTruth
+    current: NDArray[np.float64] | None = None
 
 
 def _field_vector(field: ArrayLike) -> NDArray[np.float64]:
@@ -147,6 +158,9 @@ def simulate(
     noise: float = 0.0,
     field: ArrayLike = 50_000.0,
     rng: int | np.random.Generator | None = None,
+    current: ArrayLike | None = None,
+    interference: ArrayLike | None = None,
+    reference_interference: ArrayLike | None = None,
 ) -> Simulation:
     """Simulate a sensor pair turned through ``n`` orientations in a uniform field (§3).
 
@@ -167,11 +181,26 @@ def simulate(
         ``(3,)`` vector in nT. Default 50,000 nT.
     rng : int or numpy.random.Generator, optional
         Seed or generator (anything :func:`numpy.random.default_rng` accepts).
+    current : array_like, optional
+        A motor current at each sample, shape ``(n,)``, finite, in any unit (amperes, say).
+        Default: none, unless an interference is given, then
+        :data:`DEFAULT_CURRENT_RANGE` drawn uniformly and independently of the orientation
+        (after every other draw, so that the readings of a seed are those without a current
+        plus the interference).
+    interference : array_like, optional
+        The field the current adds to the *sensor*'s readings, in the sensor's own axes,
+        shape ``(3,)``, nT per unit of the current (the wires near a drone's compass).
+        Default 0.
+    reference_interference : array_like, optional
+        The same for the reference's readings, in its axes. Default 0. The alignment's
+        interference is then ``reference_interference - H @ interference``
+        (``truth.interference``).
 
     Returns
     -------
     Simulation
-        ``reference`` and ``sensor`` of shape ``(n, 3)`` in nT, and the ``truth``.
+        ``reference`` and ``sensor`` of shape ``(n, 3)`` in nT, the ``truth``, and the
+        ``current`` where one was simulated.
 
     Examples
     --------
@@ -195,8 +224,43 @@ def simulate(
     if noise > 0.0:
         sensor = sensor + generator.normal(0.0, noise, size=sensor.shape)
         reference = reference + generator.normal(0.0, noise, size=reference.shape)
-    truth = SimulationTruth(matrix, offset_vector, field_vector, float(noise))
-    return Simulation(reference, sensor, truth)
+    sensor_k = _interference_vector(interference, "interference")
+    reference_k = _interference_vector(reference_interference, "reference_interference")
+    if current is None and sensor_k is None and reference_k is None:
+        truth = SimulationTruth(matrix, offset_vector, field_vector, float(noise))
+        return Simulation(reference, sensor, truth)
+    if current is None:
+        low, high = DEFAULT_CURRENT_RANGE
+        profile = generator.uniform(low, high, size=n)
+    else:
+        profile = np.array(current, dtype=np.float64)
+        if profile.shape != (n,):
+            raise ValueError(f"Expected `current` to have shape ({n},), got {profile.shape}.")
+        require_finite(profile, "current")
+    sensor_k = np.zeros(3) if sensor_k is None else sensor_k
+    reference_k = np.zeros(3) if reference_k is None else reference_k
+    # Added after the noise: the interference is a field the sensors read like any other.
+    sensor = sensor + np.multiply.outer(profile, sensor_k)
+    reference = reference + np.multiply.outer(profile, reference_k)
+    truth = SimulationTruth(
+        matrix, offset_vector, field_vector, float(noise), reference_k - matrix @ sensor_k
+    )
+    return Simulation(reference, sensor, truth, profile)
+
+
+# The current drawn where an interference is simulated without a profile: a multicopter's
+# battery current from idle to a hard climb, amperes.
+DEFAULT_CURRENT_RANGE = (0.0, 40.0)
+
+
+def _interference_vector(value: ArrayLike | None, name: str) -> NDArray[np.float64] | None:
+    if value is None:
+        return None
+    vector = np.asarray(value, dtype=np.float64)
+    if vector.shape != (3,):
+        raise ValueError(f"Expected `{name}` to have shape (3,), got {vector.shape}.")
+    require_finite(vector, name)
+    return vector
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,7 +1,8 @@
 """The alignment of one sensor to a reference: ``reference ≈ matrix @ sensor + offset``.
 
 An :class:`Alignment` maps one sensor's readings into a reference sensor's frame (the paper's
-Eq. 2, plus an offset for the affine model). It is made by :func:`magalign.fit_alignment`, not
+Eq. 2, plus an offset for the affine model, plus ``interference · current`` for a fit with a
+motor current). It is made by :func:`magalign.fit_alignment`, not
 by hand, and carries what the fit knows of its own quality: residuals, parameter covariance,
 excitation condition, warnings.
 """
@@ -9,7 +10,7 @@ excitation condition, warnings.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
@@ -20,7 +21,8 @@ from magalign._version import __version__
 from magalign.calibration._text import summary_of
 from magalign.calibration.document import CalibrationDocument, ParameterEstimate, register
 from magalign.calibration.schema import ALIGNMENT, validate
-from magalign.models import PARAMETER_NAMES
+from magalign.errors import option
+from magalign.models import alignment_parameter_names
 from magalign.rotation import matrix_to_euler
 from magalign.units import normalise_unit, scale_between
 
@@ -123,6 +125,16 @@ class Alignment(ParameterEstimate, CalibrationDocument):
     delay_rate_hz : float or None
         The sampling rate of the rows the delay was fitted on, Hz; None where no delay was
         fitted or the rate was not known (then :attr:`delay_seconds` is None too).
+    interference : numpy.ndarray
+        ``k``, shape ``(3,)``, in :attr:`unit` per unit of the current: the field a current
+        adds to the reference frame, ``reference ≈ matrix @ sensor + offset + k · current``
+        (ArduPilot's compassmot, PX4's ``CAL_MAGn_XCOMP``). Zeros where no current was fitted.
+    current_name : str or None
+        The current (a column of the data) whose interference was fitted; None where none was,
+        which is how a calibration without a current is told apart.
+    current_peak : float or None
+        The largest magnitude of the current in the fitted data, in its unit; None where no
+        current was fitted.
     """
 
     TYPE: ClassVar[str] = "alignment"
@@ -154,6 +166,9 @@ class Alignment(ParameterEstimate, CalibrationDocument):
     delay_samples: float | None = None
     delay_stderr_samples: float | None = None
     delay_rate_hz: float | None = None
+    interference: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
+    current_name: str | None = None
+    current_peak: float | None = None
 
     def __repr__(self) -> str:
         pair = ""
@@ -180,17 +195,36 @@ class Alignment(ParameterEstimate, CalibrationDocument):
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
-        """Names of the estimated parameters, in the order of :attr:`covariance`."""
-        return PARAMETER_NAMES[self.model]
+        """Names of the estimated parameters, in the order of :attr:`covariance`.
+
+        The model's (``PARAMETER_NAMES[model]``), then ``k1 k2 k3`` where a current's
+        interference was fitted.
+        """
+        return alignment_parameter_names(self.model, self.current_name is not None)
 
     @property
     def parameters(self) -> NDArray[np.float64]:
         """Estimated parameter values, in the order of :attr:`parameter_names`."""
         if self.model == "rotation":
             return self.euler
+        values = self.matrix.ravel()
         if self.model == "affine":
-            return np.concatenate([self.matrix.ravel(), self.offset])
-        return self.matrix.ravel()
+            values = np.concatenate([values, self.offset])
+        if self.current_name is not None:
+            values = np.concatenate([values, self.interference])
+        return values
+
+    def interference_in(self, unit: str | None) -> NDArray[np.float64]:
+        """:attr:`interference` in ``unit`` per unit of the current (default :attr:`unit`).
+
+        Raises
+        ------
+        ValueError
+            As for :meth:`offset_in`.
+        """
+        if unit is None:
+            return self.interference
+        return self.interference * scale_between(self.unit, normalise_unit(unit))
 
     @property
     def euler(self) -> NDArray[np.float64]:
@@ -218,8 +252,12 @@ class Alignment(ParameterEstimate, CalibrationDocument):
             return self.offset
         return self.offset * scale_between(self.unit, normalise_unit(unit))
 
-    def apply(self, sensor: ArrayLike, *, unit: str | None = None) -> NDArray[np.float64]:
+    def apply(
+        self, sensor: ArrayLike, *, unit: str | None = None, current: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
         """Carry sensor readings into the reference frame: ``matrix @ sensor + offset``.
+
+        With a current's interference fitted, ``+ interference · current`` as well.
 
         Parameters
         ----------
@@ -227,7 +265,12 @@ class Alignment(ParameterEstimate, CalibrationDocument):
             Readings of the sensor, shape ``(N, 3)`` or ``(3,)``, in ``unit``.
         unit : str, optional
             Unit of ``sensor`` (default :attr:`unit`). Another physical unit converts the
-            offset; ``counts`` against a physical unit (either way) is refused.
+            offset and the interference; ``counts`` against a physical unit (either way) is
+            refused.
+        current : array_like, optional
+            The current at each reading, shape ``(N,)`` (or a number for one ``(3,)``
+            reading), in the unit of the fitted current: required by a calibration with an
+            interference (:attr:`current_name`), refused by one without.
 
         Returns
         -------
@@ -237,12 +280,33 @@ class Alignment(ParameterEstimate, CalibrationDocument):
         Raises
         ------
         ValueError
-            For readings of the wrong shape or not finite, an unknown unit, or counts against
-            a physical unit.
+            For readings of the wrong shape or not finite, an unknown unit, counts against
+            a physical unit, a current missing or not wanted, or of the wrong shape.
         """
         offset = self.offset_in(unit)
         readings = as_vector_or_vectors(sensor, "sensor")
-        return readings @ self.matrix.T + offset
+        corrected = readings @ self.matrix.T + offset
+        if self.current_name is None:
+            if current is not None:
+                raise ValueError(
+                    f"This alignment was fitted without a current, so {option('current')} "
+                    "has nothing to correct; leave it out, or refit with the current."
+                )
+            return corrected
+        if current is None:
+            raise ValueError(
+                f"This alignment corrects the interference of the current "
+                f"{self.current_name!r}; give it as {option('current')}, one value per reading."
+            )
+        values = np.asarray(current, dtype=np.float64)
+        if values.shape != readings.shape[:-1]:
+            raise ValueError(
+                f"Expected {option('current')} to have shape {readings.shape[:-1]}, one value "
+                f"per reading, got {values.shape}."
+            )
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"{option('current')} holds NaN or inf values.")
+        return corrected + np.multiply.outer(values, self.interference_in(unit))
 
     def to_dict(self) -> dict[str, Any]:
         """The fields as plain JSON-ready values, with ``type`` and ``format_version``."""
@@ -282,7 +346,18 @@ class Alignment(ParameterEstimate, CalibrationDocument):
                 else self.noise_ratio
             ),
             "noise_model": self.noise_model,
+            **self._current_fields(),
             "warnings": list(self.warnings),
+        }
+
+    def _current_fields(self) -> dict[str, Any]:
+        """The interference's fields: null where no current was fitted."""
+        if self.current_name is None:
+            return {"current_name": None, "interference": None, "current_peak": None}
+        return {
+            "current_name": self.current_name,
+            "interference": self.interference.tolist(),
+            "current_peak": self.current_peak,
         }
 
     @classmethod
@@ -299,6 +374,11 @@ class Alignment(ParameterEstimate, CalibrationDocument):
             For the first field that the schema refuses; the message names it.
         """
         values = validate(document, ALIGNMENT)
+        if values["current_name"] is not None and values["interference"] is None:
+            raise ValueError(
+                "Calibration field 'interference' is missing, but 'current_name' is given: a "
+                "fit with a current records its interference."
+            )
         return cls(
             matrix=values["matrix"],
             offset=values["offset"],
@@ -327,4 +407,10 @@ class Alignment(ParameterEstimate, CalibrationDocument):
             delay_samples=values["delay_samples"],
             delay_stderr_samples=values["delay_stderr_samples"],
             delay_rate_hz=values["delay_rate_hz"],
+            # Zeros and None in files written before, or fitted without a current.
+            interference=(
+                np.zeros(3) if values["interference"] is None else values["interference"]
+            ),
+            current_name=values["current_name"],
+            current_peak=values["current_peak"],
         )

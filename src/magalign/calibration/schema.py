@@ -23,6 +23,7 @@ Offsets are at most :data:`~magalign._validation.LARGEST_VALUE` (1e60) in magnit
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from collections.abc import Callable, Mapping
@@ -34,6 +35,8 @@ from numpy.typing import NDArray
 
 from magalign._validation import LARGEST_VALUE, SMALLEST_VALUE
 from magalign.models import (
+    INTERFERENCE_MODELS,
+    INTERFERENCE_NAMES,
     INTRINSIC_MODELS,
     INTRINSIC_PARAMETER_NAMES,
     METHODS,
@@ -188,12 +191,24 @@ class DocumentSchema:
     parameters : mapping of str to tuple of str
         The parameter names of each model (the order of ``covariance``); empty for a type
         without models.
+    appended : mapping of str to tuple of str
+        Parameter names appended after the model's where the field of that name is present
+        and not null (an alignment's ``current_name``: the interference ``k1 k2 k3``).
     """
 
     type: str
     version: int
     fields: tuple[Field, ...]
     parameters: Mapping[str, tuple[str, ...]]
+    appended: Mapping[str, tuple[str, ...]] = dataclasses.field(default_factory=dict)
+
+    def parameter_names(self, values: Mapping[str, Any]) -> tuple[str, ...]:
+        """The parameter names of a document from the fields validated so far."""
+        names = tuple(self.parameters.get(values.get("model", ""), ()))
+        for name, extra in self.appended.items():
+            if values.get(name) is not None:
+                names += extra
+        return names
 
 
 # --- Reading values -----------------------------------------------------------------------
@@ -408,7 +423,7 @@ def validate(document: Mapping[str, Any], schema: DocumentSchema) -> dict[str, A
                 )
             values[field.name] = None
             continue
-        size = len(schema.parameters.get(values.get("model", ""), ()))
+        size = len(schema.parameter_names(values))
         shape = tuple(size if length == "P" else int(length) for length in field.shape)
         converted = _convert(field, value, shape)
         if field.check is not None:
@@ -495,16 +510,41 @@ def _intrinsic_matrix(matrix: NDArray[np.float64], values: Mapping[str, Any]) ->
         )
 
 
-def _parameter_names(schema_parameters: Mapping[str, tuple[str, ...]]) -> Check:
+def _parameter_names(
+    schema_parameters: Mapping[str, tuple[str, ...]],
+    appended: Mapping[str, tuple[str, ...]] | None = None,
+) -> Check:
     def check(names: tuple[str, ...], values: Mapping[str, Any]) -> None:
         expected = schema_parameters[values["model"]]
+        with_fields = ""
+        for name, extra in (appended or {}).items():
+            if values.get(name) is not None:
+                expected = (*expected, *extra)
+                with_fields += f" with {name}"
         if names != expected:
             raise ValueError(
                 f"Calibration field 'parameter_names' is {list(names)}; model "
-                f"{values['model']!r} has {list(expected)}."
+                f"{values['model']!r}{with_fields} has {list(expected)}."
             )
 
     return check
+
+
+def _current_model(name: str, values: Mapping[str, Any]) -> None:
+    if values["model"] not in INTERFERENCE_MODELS:
+        raise ValueError(
+            f"Calibration field 'current_name' is given, but model {values['model']!r} fits no "
+            "current's interference; only models 'linear' and 'affine' do."
+        )
+
+
+def _with_current(value: Any, values: Mapping[str, Any]) -> None:
+    """The interference and its current's peak are given only with the current's name."""
+    if values["current_name"] is None:
+        raise ValueError(
+            "Calibration field 'current_name' is null or absent, but the interference or the "
+            "current's peak is given; give the current's name or none of its fields."
+        )
 
 
 def _covariance(covariance: NDArray[np.float64], values: Mapping[str, Any]) -> None:
@@ -572,14 +612,18 @@ def _header(kind: str, version: int, direction: str) -> tuple[Field, ...]:
     )
 
 
-def _common_tail(parameters: Mapping[str, tuple[str, ...]]) -> tuple[Field, ...]:
+def _common_tail(
+    parameters: Mapping[str, tuple[str, ...]],
+    appended: Mapping[str, tuple[str, ...]] | None = None,
+    names_rule: str = "the model's parameter names, in order",
+) -> tuple[Field, ...]:
     """The fields every fitted result has at its end: parameters, covariance, warnings."""
     return (
         Field(
             "parameter_names",
             "strings",
-            rule="the model's parameter names, in order",
-            check=_parameter_names(parameters),
+            rule=names_rule,
+            check=_parameter_names(parameters, appended),
         ),
         Field(
             "covariance",
@@ -602,10 +646,13 @@ def _common_tail(parameters: Mapping[str, tuple[str, ...]]) -> tuple[Field, ...]
     )
 
 
+_APPENDED = {"current_name": INTERFERENCE_NAMES}
+
 ALIGNMENT = DocumentSchema(
     type="alignment",
     version=1,
     parameters=PARAMETER_NAMES,
+    appended=_APPENDED,
     fields=(
         *_header("alignment", 1, "reference = matrix @ sensor + offset"),
         Field("model", "string", values=tuple(PARAMETER_NAMES)),
@@ -675,7 +722,41 @@ ALIGNMENT = DocumentSchema(
             rule="null where delay_samples is, or where the rate was not known",
             check=_with_delay,
         ),
-        *_common_tail(PARAMETER_NAMES),
+        Field(
+            "current_name",
+            "string",
+            required=False,
+            null=True,
+            nonempty=True,
+            rule="not empty; model `linear` or `affine`",
+            check=_current_model,
+        ),
+        Field(
+            "interference",
+            "numbers",
+            required=False,
+            null=True,
+            shape=(3,),
+            minimum=-LARGEST_VALUE,
+            maximum=LARGEST_VALUE,
+            rule="null where current_name is",
+            check=_with_current,
+        ),
+        Field(
+            "current_peak",
+            "number",
+            required=False,
+            null=True,
+            minimum=0.0,
+            rule="null where current_name is",
+            check=_with_current,
+        ),
+        *_common_tail(
+            PARAMETER_NAMES,
+            _APPENDED,
+            "the model's parameter names, in order, then `k1`, `k2`, `k3` where current_name "
+            "is given",
+        ),
     ),
 )
 """The ``"alignment"`` document (:class:`magalign.Alignment`)."""

@@ -32,6 +32,27 @@ And three methods:
 The result records the noise model the fit assumed (``Alignment.noise_ratio`` and
 ``noise_model``).
 
+Current interference. Motors draw current through wires near a drone's compasses, and the
+field the wires add grows with the current; the autopilots correct it per axis, ArduPilot by
+``COMPASS_MOT`` times the throttle or current, added to the corrected field
+(``libraries/AP_Compass/AP_Compass_Backend.cpp``, ``AP_Compass_Backend::correct_field``; the
+"Advanced Compass Setup" page of ardupilot.org, section CompassMot) and PX4 by
+``CAL_MAGn_XCOMP`` times the battery current or throttle, added to the raw reading
+(``src/lib/sensor_calibration/Magnetometer.hpp``, ``Magnetometer::Correct``; the "Compass
+Power Compensation" page of docs.px4.io). With a current :math:`c` given
+(``current=...``, linear and affine models, least squares and total least squares) the fit is
+
+.. math::
+
+    r \approx H s + o + k c, \qquad k \in \mathbb{R}^3 \ \text{(field unit per current unit)},
+
+one more exact regressor after the constant's column of ones: the same one-pass moments
+(:class:`~magalign.reductions.linear.LinearMoments` with ``x = [s, 1, c]``), the same
+covariance ``Σ ⊗ G⁻¹`` (or jackknife) with ``k1 k2 k3`` appended, and for ``"tls"`` total
+least squares with the exact columns partialled out (:mod:`magalign.estimators.tls`). A
+current that does not vary, or that varies in step with the field the sensor reads, cannot be
+told from an offset or a scale and is refused (:func:`require_current_excitation`).
+
 Every fit is a reduction (:mod:`magalign.reductions`): one pass over a source of chunks into
 fixed-size moments (:class:`~magalign.reductions.alignment.AlignmentMoments`), then a small
 solve in :func:`solve_alignment`. In-memory arrays (:func:`fit_alignment`) and files
@@ -118,9 +139,10 @@ from magalign.models import (
     ALIGNMENT_MODELS,
     DEFAULT_ALIGNMENT_MODEL,
     DEFAULT_METHOD,
+    INTERFERENCE_MODELS,
     METHODS,
-    PARAMETER_NAMES,
     ROBUST_LOSSES,
+    alignment_parameter_names,
     by_row_order,
 )
 from magalign.reductions.alignment import AlignmentMoments
@@ -130,6 +152,7 @@ from magalign.reductions.sources import DEFAULT_CHUNK_ROWS, ArraySource, Chunk, 
 from magalign.rotation import matrix_to_euler, turn_information, turn_to_euler
 
 __all__ = [
+    "CURRENT_EXCITATION_RATIO",
     "alignment_moments",
     "alignment_residuals",
     "difference_rms",
@@ -138,6 +161,7 @@ __all__ = [
     "fit_alignment_robust_source",
     "fit_alignment_source",
     "reduce_alignment",
+    "require_current_excitation",
     "solve_alignment",
 ]
 
@@ -156,14 +180,42 @@ _MINIMUM_SAMPLES = {key: max(unknowns, 2) for key, unknowns in _UNKNOWNS_PER_ROW
 # A residual covariance whose smallest eigenvalue is below this fraction of its largest is
 # singular: float64 rounding of exact residuals leaves about 1e-16 of the largest.
 SINGULAR_NOISE_RATIO = 1e-12
+# A current whose spread (RMS about its mean) is below this fraction of its RMS does not vary,
+# and one whose part not explained by the sensor's readings (and the constant) is below this
+# fraction of its spread varies in step with the field: its interference cannot be told from
+# an offset or a gain. The same floor as the excitation's refusal of a direction barely seen
+# (:mod:`magalign.estimators.excitation`): the coefficient's standard error grows as its
+# inverse, a thousand times that of a current spread independently of the field.
+CURRENT_EXCITATION_RATIO = 1e-3
+_CURRENT_NAME = "current"
+
+
+def _check_current(model: str, method: str) -> None:
+    """Refuse a current for the models and methods that do not fit its interference."""
+    if model not in INTERFERENCE_MODELS:
+        raise ValueError(
+            f"A current's interference is fitted by model='linear' or 'affine', not "
+            f"model={model!r}; use {option('model', repr('affine'), flag_value='affine')}."
+        )
+    if method == "quadratic":
+        raise ValueError(
+            "A current's interference is fitted by least squares or errors in variables, not "
+            f"the paper's method; use {option('method', repr('tls'), flag_value='tls')}."
+        )
 
 
 def _check_options(
-    model: str, method: str, noise_ratio: float | None, loss: str | None = None
+    model: str,
+    method: str,
+    noise_ratio: float | None,
+    loss: str | None = None,
+    current: bool = False,
 ) -> float | None:
     """Refuse an unknown or impossible combination; the declared noise ratio (None: measured)."""
     as_choice(model, "model", ALIGNMENT_MODELS)
     as_choice(method, "method", METHODS)
+    if current:
+        _check_current(model, method)
     if method == "quadratic" and model != "linear":
         raise ValueError(
             f"method='quadratic' (the paper's Eq. 5-8) estimates the linear model only, not "
@@ -240,6 +292,8 @@ def fit_alignment(
     sensor_name: str | None = None,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     time_ordered: bool = True,
+    current: ArrayLike | None = None,
+    current_name: str | None = None,
 ) -> Alignment:
     r"""Estimate the map from ``sensor`` readings to ``reference`` readings.
 
@@ -288,6 +342,15 @@ def fit_alignment(
         residuals correlated in time and, where they are, is the jackknife over batches of
         rows (:mod:`magalign.estimators.long_run`), and each sensor's noise is measured from
         its differences. Say False for rows gathered from several recordings or shuffled.
+    current : array_like, optional
+        A motor current (or throttle) at each sample, shape ``(N,)``, finite, in any unit:
+        fits ``reference ≈ H @ sensor + offset + k · current`` with the interference ``k``
+        (shape ``(3,)``, field unit per current unit) as one more exact regressor (module
+        notes), for models ``"linear"`` and ``"affine"`` and methods ``"lstsq"`` and
+        ``"tls"``. Default: no current, ``k`` not fitted.
+    current_name : str, optional
+        The current's name (a column of the data), recorded in the result; default
+        ``"current"`` where a current is given.
 
     Returns
     -------
@@ -298,10 +361,11 @@ def fit_alignment(
     ------
     ValueError
         For arrays of the wrong shape or length, NaN or inf, too few samples, or an unknown
-        model, method, loss or unit.
+        model, method, loss or unit; for a current with the rotation model or the paper's
+        method.
     DegenerateDataError
         If the readings do not excite every parameter; the message says which and the motion
-        that would.
+        that would. Also for a current that does not vary, or varies in step with the field.
 
     Warns
     -----
@@ -330,6 +394,8 @@ def fit_alignment(
             sensor_name=sensor_name,
             chunk_rows=chunk_rows,
             time_ordered=time_ordered,
+            current=current,
+            current_name=current_name,
         ).result
     source, options = _array_source(
         reference,
@@ -344,13 +410,17 @@ def fit_alignment(
         sensor_name,
         chunk_rows,
         check_finite=False,
+        current=current,
+        current_name=current_name,
     )
     with np.errstate(over="ignore", invalid="ignore"):  # non-finite data: reported below
-        moments = _reduce(source, model, method, chunk_rows)
+        moments = _reduce(source, model, method, chunk_rows, current is not None)
     if not moments.is_finite():
         # A NaN or inf in the data makes the moments non-finite: find it for the message.
         require_finite(source.arrays["reference"], "reference")
         require_finite(source.arrays["sensor"], "sensor")
+        if current is not None:
+            require_finite(source.arrays["current"], "current")
         raise ValueError(
             "The readings are too large for their squares to be summed in float64; "
             "express them in a larger unit."
@@ -372,10 +442,12 @@ def _array_source(
     chunk_rows: int,
     *,
     check_finite: bool,
+    current: ArrayLike | None = None,
+    current_name: str | None = None,
 ) -> tuple[ArraySource, dict[str, Any]]:
     """Every option and array checked, as a source and the keywords of :func:`solve_alignment`."""
-    _check_options(model, method, noise_ratio, loss)
-    options = {
+    _check_options(model, method, noise_ratio, loss, current is not None)
+    options: dict[str, Any] = {
         "model": model,
         "method": method,
         "noise_ratio": noise_ratio,
@@ -389,19 +461,52 @@ def _array_source(
     require_same_rows(reference_array, sensor_array, ("reference", "sensor"))
     weight_array = as_weights(weights, sensor_array.shape[0])
     _require_samples(sensor_array.shape[0], model, method)
-    source = ArraySource({"reference": reference_array, "sensor": sensor_array}, weight_array)
-    return source, options
+    if current is None:
+        source = ArraySource({"reference": reference_array, "sensor": sensor_array}, weight_array)
+        return source, options
+    current_array = _as_current(current, sensor_array.shape[0], check_finite=check_finite)
+    options["current_name"] = as_name(current_name, "current_name") or _CURRENT_NAME
+    arrays = {"reference": reference_array, "sensor": sensor_array, "current": current_array}
+    return ArraySource(arrays, weight_array), options
 
 
-def _reduce(source: ChunkSource, model: str, method: str, chunk_rows: int) -> AlignmentMoments:
+def _as_current(value: ArrayLike, n: int, *, check_finite: bool) -> NDArray[np.float64]:
+    """``value`` as a float64 current of shape ``(n,)``."""
+    array = np.asarray(value, dtype=np.float64)
+    if array.shape != (n,):
+        raise ValueError(
+            f"Expected {option('current')} to have shape ({n},), one value per row of "
+            f"`sensor`, got {array.shape}."
+        )
+    if check_finite:
+        require_finite(array, "current")
+    return array
+
+
+def _reduce(
+    source: ChunkSource, model: str, method: str, chunk_rows: int, current: bool = False
+) -> AlignmentMoments:
     """One pass of the alignment moments over chunks holding ``reference`` and ``sensor``.
 
+    With ``current``, the chunks' ``"current"`` arrays ``(m,)`` are one more regressor.
     Unchecked: the moments may be non-finite (:func:`reduce_alignment` checks them).
     """
     from_chunk = alignment_moments(model, method)
 
     def of_chunk(chunk: Chunk, **hints: Any) -> AlignmentMoments:
         return from_chunk(chunk["reference"], chunk["sensor"], chunk.weights, **hints)
+
+    if current:
+        _check_current(model, method)
+
+        def of_chunk(chunk: Chunk, **hints: Any) -> AlignmentMoments:
+            return from_chunk(
+                chunk["reference"],
+                chunk["sensor"],
+                chunk.weights,
+                current=chunk["current"],
+                **hints,
+            )
 
     moments = reduce(of_chunk, source, chunk_rows=chunk_rows)
     if moments is None:
@@ -415,6 +520,7 @@ def reduce_alignment(
     model: str = DEFAULT_ALIGNMENT_MODEL,
     method: str = DEFAULT_METHOD,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
+    current: bool = False,
 ) -> AlignmentMoments:
     """The moments of an alignment fit from one pass over a source, checked.
 
@@ -422,9 +528,11 @@ def reduce_alignment(
     ----------
     source : ChunkSource
         Chunks holding ``"reference"`` and ``"sensor"`` arrays ``(m, 3)``, finite, with
-        optional weights.
+        optional weights (and ``"current"`` ``(m,)`` with ``current``).
     model, method, chunk_rows
         As for :func:`fit_alignment`.
+    current : bool, optional
+        Whether to read the chunks' ``"current"`` arrays as one more regressor.
 
     Returns
     -------
@@ -436,9 +544,9 @@ def reduce_alignment(
     ValueError
         For no rows with a positive weight, or readings too large to be summed in float64.
     """
-    _check_options(model, method, None)
+    _check_options(model, method, None, current=current)
     with np.errstate(over="ignore", invalid="ignore"):  # non-finite sums: reported below
-        moments = _reduce(source, model, method, chunk_rows)
+        moments = _reduce(source, model, method, chunk_rows, current)
     if moments.linear.count == 0:
         raise ValueError("No rows with a positive weight to fit.")
     if not moments.is_finite():
@@ -461,6 +569,8 @@ def fit_alignment_source(
     sensor_name: str | None = None,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     time_ordered: bool = True,
+    current: bool = False,
+    current_name: str | None = None,
 ) -> Alignment:
     """:func:`fit_alignment` of the rows of any source of chunks: one pass, or reweighted ones.
 
@@ -468,9 +578,14 @@ def fit_alignment_source(
     ----------
     source : ChunkSource
         Chunks holding ``"reference"`` and ``"sensor"`` arrays ``(m, 3)``, finite, in ``unit``,
-        with optional weights.
+        with optional weights; and with ``current``, a ``"current"`` array ``(m,)``, finite.
     model, method, noise_ratio, loss, unit, reference_name, sensor_name, chunk_rows, time_ordered
         As for :func:`fit_alignment`.
+    current : bool, optional
+        Fit the interference of the chunks' ``"current"`` arrays (as ``current=`` of
+        :func:`fit_alignment`). Default False.
+    current_name : str, optional
+        The current's name, recorded in the result (default ``"current"``).
 
     Returns
     -------
@@ -493,9 +608,24 @@ def fit_alignment_source(
             sensor_name=sensor_name,
             chunk_rows=chunk_rows,
             time_ordered=time_ordered,
+            current=current,
+            current_name=current_name,
         ).result
-    _check_options(model, method, noise_ratio)
-    moments = reduce_alignment(source, model=model, method=method, chunk_rows=chunk_rows)
+    _check_options(model, method, noise_ratio, current=current)
+    moments = reduce_alignment(
+        source, model=model, method=method, chunk_rows=chunk_rows, current=current
+    )
+    if not current:
+        return solve_alignment(
+            moments,
+            model=model,
+            method=method,
+            noise_ratio=noise_ratio,
+            unit=unit,
+            reference_name=reference_name,
+            sensor_name=sensor_name,
+            time_ordered=time_ordered,
+        )
     return solve_alignment(
         moments,
         model=model,
@@ -505,6 +635,7 @@ def fit_alignment_source(
         reference_name=reference_name,
         sensor_name=sensor_name,
         time_ordered=time_ordered,
+        current_name=as_name(current_name, "current_name") or _CURRENT_NAME,
     )
 
 
@@ -522,8 +653,14 @@ def difference_rms(moments: AlignmentMoments) -> NDArray[np.float64]:
 
 
 def alignment_residuals(alignment: Alignment, chunk: Chunk) -> NDArray[np.float64]:
-    """``reference - apply(sensor)`` of each row of a chunk, ``(m, 3)``, in its unit."""
-    return chunk["reference"] - (chunk["sensor"] @ alignment.matrix.T + alignment.offset)
+    """``reference - apply(sensor)`` of each row of a chunk, ``(m, 3)``, in its unit.
+
+    For a fit with a current, the chunk's ``"current"`` interference is taken off as well.
+    """
+    fitted = chunk["sensor"] @ alignment.matrix.T + alignment.offset
+    if alignment.current_name is not None:
+        fitted += np.multiply.outer(chunk["current"], alignment.interference)
+    return chunk["reference"] - fitted
 
 
 def fit_alignment_robust(
@@ -540,6 +677,8 @@ def fit_alignment_robust(
     sensor_name: str | None = None,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     time_ordered: bool = True,
+    current: ArrayLike | None = None,
+    current_name: str | None = None,
 ) -> RobustFit[Alignment]:
     """Fit ``reference ≈ H @ sensor (+ offset)`` with a robust loss; say which samples it set aside.
 
@@ -551,6 +690,8 @@ def fit_alignment_robust(
         Readings ``(N, 3)`` in ``unit``, row for row.
     model, method, noise_ratio, unit, reference_name, sensor_name, chunk_rows, time_ordered
         As for :func:`fit_alignment` (not the paper's method): the losses reweight it.
+    current, current_name
+        As for :func:`fit_alignment`: the interference of a current, fitted at every pass.
     weights : array_like, optional
         Prior weights ``(N,)``, multiplied by the robust ones.
     loss : {"huber", "tukey"}, optional
@@ -575,6 +716,8 @@ def fit_alignment_robust(
         sensor_name,
         chunk_rows,
         check_finite=True,
+        current=current,
+        current_name=current_name,
     )
     return fit_alignment_robust_source(
         source,
@@ -582,6 +725,7 @@ def fit_alignment_robust(
         chunk_rows=chunk_rows,
         rows=source.rows,
         time_ordered=time_ordered,
+        current=current is not None,
         **options,
     )
 
@@ -599,6 +743,8 @@ def fit_alignment_robust_source(
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     rows: int | None = None,
     time_ordered: bool = True,
+    current: bool = False,
+    current_name: str | None = None,
 ) -> RobustFit[Alignment]:
     """:func:`fit_alignment_robust` of the rows of any source of chunks.
 
@@ -608,6 +754,8 @@ def fit_alignment_robust_source(
         As for :func:`fit_alignment_source`.
     model, method, noise_ratio, loss, unit, reference_name, sensor_name, chunk_rows, time_ordered
         As for :func:`fit_alignment_robust`.
+    current, current_name
+        As for :func:`fit_alignment_source`.
     rows : int, optional
         The source's number of rows where it is held in memory: the weights and outlier flags
         are then returned as arrays (None: only counted, as for a file).
@@ -616,7 +764,7 @@ def fit_alignment_robust_source(
     -------
     RobustFit
     """
-    _check_options(model, method, noise_ratio, loss)
+    _check_options(model, method, noise_ratio, loss, current)
 
     def fit_weighted(weighted: ChunkSource) -> Alignment:
         return fit_alignment_source(
@@ -629,6 +777,8 @@ def fit_alignment_robust_source(
             sensor_name=sensor_name,
             chunk_rows=chunk_rows,
             time_ordered=time_ordered,
+            current=current,
+            current_name=current_name,
         )
 
     return reweight(
@@ -641,12 +791,70 @@ def fit_alignment_robust_source(
     )
 
 
-def _require_samples(count: int, model: str, method: str) -> None:
-    minimum = _MINIMUM_SAMPLES[(model, method)]
+def _require_samples(count: int, model: str, method: str, current: bool = False) -> None:
+    minimum = _MINIMUM_SAMPLES[(model, method)] + current
     if count < minimum:
+        names = alignment_parameter_names(model, current)
         raise DegenerateDataError(
             f"The {model} model by method={method!r} needs at least {minimum} samples "
-            f"({len(PARAMETER_NAMES[model])} parameters), got {count}."
+            f"({len(names)} parameters), got {count}."
+        )
+
+
+def require_current_excitation(linear: LinearMoments, name: str | None = None) -> None:
+    """Refuse a current whose interference the data cannot separate from the rest of the map.
+
+    Two figures of the current ``c`` from the moments, each against
+    :data:`CURRENT_EXCITATION_RATIO`: its spread about its mean over its RMS (a current that
+    does not vary is an offset), and the RMS of the part of ``c`` that the sensor's readings
+    (and the constant, for the affine model) do not explain over its spread: the partial
+    variance ``G_cc - g_cxᵀ G_xx⁻¹ g_cx``, a Schur complement of the fit's own Gram matrix (a
+    current in step with the field is a gain).
+
+    Parameters
+    ----------
+    linear : LinearMoments
+        Moments gathered with a current.
+    name : str, optional
+        The current's name, for the message.
+
+    Raises
+    ------
+    DegenerateDataError
+        For a current that does not vary, or varies in step with the field.
+    """
+    if not linear.current:
+        return
+    label = repr(name or _CURRENT_NAME)
+    gram, weight = linear.gram, linear.weight
+    last = gram.shape[0] - 1
+    mean_square = gram[last, last] / weight
+    mean = linear.current_sum / weight
+    spread = max(mean_square - mean * mean, 0.0)
+    floor = CURRENT_EXCITATION_RATIO**2
+    if not spread > floor * mean_square:
+        relative = math.sqrt(spread / mean_square) if mean_square > 0.0 else 0.0
+        raise DegenerateDataError(
+            f"The current {label} does not vary (its spread is {relative:.2g} of its RMS, "
+            f"below {CURRENT_EXCITATION_RATIO:g}): its interference cannot be told from an "
+            "offset; record while the motors run through a range of currents, or fit without "
+            f"{option('current')}."
+        )
+    rest = gram[:last, :last]
+    mixed = gram[:last, last]
+    scale = 1.0 / np.sqrt(np.diag(rest))
+    explained = float(
+        mixed @ (scale * np.linalg.solve(rest * np.outer(scale, scale), scale * mixed))
+    )
+    unexplained = max(gram[last, last] - explained, 0.0) / weight
+    if not unexplained > floor * spread:
+        relative = math.sqrt(unexplained / spread)
+        raise DegenerateDataError(
+            f"The current {label} varies in step with the field the sensor reads (the part "
+            f"the readings do not explain is {relative:.2g} of its spread, below "
+            f"{CURRENT_EXCITATION_RATIO:g}): its interference cannot be told from the matrix; "
+            "record with the current changing while the sensor turns, or fit without "
+            f"{option('current')}."
         )
 
 
@@ -660,6 +868,7 @@ def solve_alignment(
     sensor_name: str | None = None,
     noise_ratio: float | None = None,
     time_ordered: bool = True,
+    current_name: str | None = None,
 ) -> Alignment:
     """Solve the alignment from reduced moments (the last step of :func:`fit_alignment`).
 
@@ -680,12 +889,22 @@ def solve_alignment(
         Whether the rows were reduced in time order (default): the covariance then holds for
         residuals correlated in time (:mod:`magalign.estimators.long_run`). False reports the
         covariance of independent residuals.
+    current_name : str, optional
+        For moments gathered with a current: its name, recorded in the result (default
+        ``"current"``).
 
     Returns
     -------
     Alignment
+
+    Raises
+    ------
+    DegenerateDataError
+        For too few samples, readings that do not excite the model, or a current that does
+        not vary or varies in step with the field (:func:`require_current_excitation`).
     """
-    declared = _check_options(model, method, noise_ratio)
+    current = moments.linear.current
+    declared = _check_options(model, method, noise_ratio, current=current)
     ratio, noise_model = _noise_model(method, declared, moments, time_ordered)
     unit = as_unit(unit)
     linear = moments.linear
@@ -693,20 +912,25 @@ def solve_alignment(
         method != "quadratic"
     ):
         raise ValueError(f"These moments were not gathered for model={model!r}, method={method!r}.")
-    _require_samples(linear.count, model, method)
-    dof = linear.count - _UNKNOWNS_PER_ROW[(model, method)]
+    _require_samples(linear.count, model, method, current)
+    dof = linear.count - _UNKNOWNS_PER_ROW[(model, method)] - current
     if dof <= 0:
         raise DegenerateDataError(
             f"The {model} model by method={method!r} needs at least "
             f"{linear.count - dof + 1} samples to estimate its noise "
-            f"({len(PARAMETER_NAMES[model])} parameters), got {linear.count}: with no degree "
-            "of freedom left its uncertainty is unknown; record more samples."
+            f"({len(alignment_parameter_names(model, current))} parameters), got "
+            f"{linear.count}: with no degree of freedom left its uncertainty is unknown; "
+            "record more samples."
         )
     mean = linear.gram[:3, 3] / linear.weight if linear.intercept else np.zeros(3)
     excitation = assess(linear.gram[:3, :3] / linear.weight, mean, model, unit=unit)
     notes = list(excitation.warnings)
+    if current:
+        current_name = current_name or _CURRENT_NAME
+        require_current_excitation(linear, current_name)
 
     offset = np.zeros(3)
+    interference = np.zeros(3)
     covariance: NDArray[np.float64] | None = None
     if moments.quadratic is not None:
         matrix = solve_squared_rows(moments.quadratic, linear.cross[:, :3])
@@ -741,6 +965,8 @@ def solve_alignment(
         matrix = coefficients[:, :3].copy()
         if model == "affine":
             offset = coefficients[:, 3].copy()
+        if current:
+            interference = coefficients[:, -1].copy()
         residual = linear.residual_at(coefficients)
         long_run = _regression_long_run(linear, coefficients, residual / dof, time_ordered)
         covariance = _regression_covariance(linear, residual / dof, model, long_run)
@@ -762,6 +988,13 @@ def solve_alignment(
     if misfit is not None:
         warnings.warn(misfit, MisfitWarning, stacklevel=3)
         notes.append(misfit)
+    fitted_current: dict[str, Any] = {}
+    if current:
+        fitted_current = {
+            "interference": interference,
+            "current_name": current_name,
+            "current_peak": linear.current_peak,
+        }
     return Alignment(
         matrix=matrix,
         offset=offset,
@@ -784,6 +1017,7 @@ def solve_alignment(
         field_rms=field_rms,
         reference_noise=reference_noise,
         sensor_noise=sensor_noise,
+        **fitted_current,
     )
 
 
@@ -846,7 +1080,7 @@ def _regression_covariance(
     else:
         inverse = inverse_scaled(linear.gram)
         by_row = np.asarray(np.kron(noise, inverse), dtype=np.float64)  # row * k + regressor
-    order = by_row_order(model)
+    order = by_row_order(model, linear.current)
     return np.asarray(by_row[np.ix_(order, order)], dtype=np.float64)
 
 

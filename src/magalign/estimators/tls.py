@@ -56,6 +56,17 @@ formed, and the estimate keeps every digit at any signal-to-noise ratio.
 means (the Schur complement of the constant regressor), and then
 :math:`o = o_0 + \bar e - \Delta \bar s`.
 
+**Current.** A fit with a current :math:`c` (``reference ≈ H s + o + k c``,
+:mod:`magalign.estimators.alignment`) has one more exact regressor, known without noise like
+the constant: total least squares with some columns known exactly [3]_ (the mixed LS-TLS
+problem). For a given :math:`H` the likelihood's exact coefficients
+:math:`b = [o, k]` are the least squares of :math:`r - H s` on the exact regressors
+:math:`x = [1, c]`; put back, the problem is the same on the moments of :math:`s` and
+:math:`e` with :math:`x` partialled out (the Schur complement of the exact block
+:math:`G_{xx}`: :math:`G - G_{sx} G_{xx}^{-1} G_{xs}`, likewise for :math:`P` and :math:`E`),
+and then :math:`b = b_0 + (P_x - G_{xs} \Delta^T)^T G_{xx}^{-1}`. The offset alone is the
+case :math:`x = 1`.
+
 **Rotation model.** :math:`\Sigma(R) = (\sigma_r^2 + \sigma_s^2) I` for every rotation, so
 :math:`L \propto \operatorname{tr} S(R)`: Wahba's least squares is already the maximum
 likelihood with isotropic noise on both sensors, for any noise ratio, and ``method="tls"``
@@ -119,6 +130,8 @@ def _centred(
     ``P`` and ``E`` with ``Σ w e``.
     """
     gram, cross, residual = linear.gram, linear.residual_regressor, linear.residual
+    if linear.current:
+        return _partialled(linear)
     if not linear.intercept:
         return gram, cross, residual
     total = linear.weight
@@ -127,6 +140,26 @@ def _centred(
         gram[:3, :3] - np.outer(sensor_sum, sensor_sum) / total,
         cross[:3] - np.outer(sensor_sum, residual_sum) / total,
         residual - np.outer(residual_sum, residual_sum) / total,
+    )
+
+
+def _partialled(
+    linear: LinearMoments,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """``(G, P, E)`` of the sensor block with the exact regressors ``[1, c]`` partialled out.
+
+    The Schur complement of the exact block ``G_xx`` (the constant and the current, after
+    ``s`` in ``x = [s, 1, c]``), in its unit-diagonal scaling: the current's unit is free.
+    """
+    gram, cross, residual = linear.gram, linear.residual_regressor, linear.residual
+    mixed, exact = gram[:3, 3:], gram[3:, 3:]
+    cross_s, cross_x = cross[:3], cross[3:]
+    scale = 1.0 / np.sqrt(np.diag(exact))
+    inverse = np.linalg.inv(exact * np.outer(scale, scale)) * np.outer(scale, scale)
+    return (
+        gram[:3, :3] - mixed @ inverse @ mixed.T,
+        cross_s - mixed @ inverse @ cross_x,
+        residual - cross_x.T @ inverse @ cross_x,
     )
 
 
@@ -234,6 +267,14 @@ def _with_offset(linear: LinearMoments, delta: NDArray[np.float64]) -> NDArray[n
     """``C = C_0 + Δ``, and for the affine model the likelihood's offset at that ``H``."""
     coefficients = linear.anchor.copy()
     coefficients[:, :3] += delta
+    if linear.current:
+        # b = b0 + (P_x - G_xs Δᵀ)ᵀ G_xx⁻¹: the exact regressors' least squares at that H.
+        exact = linear.gram[3:, 3:]
+        scale = 1.0 / np.sqrt(np.diag(exact))
+        right = linear.residual_regressor[3:] - linear.gram[3:, :3] @ delta.T
+        change = np.linalg.solve(exact * np.outer(scale, scale), right * scale[:, None])
+        coefficients[:, 3:] += (change * scale[:, None]).T
+        return coefficients
     if linear.intercept:
         # o = o0 + ē - Δ s̄ (the offset of the likelihood for the estimated H).
         coefficients[:, 3] += (linear.residual_regressor[3] - delta @ linear.gram[:3, 3]) / (

@@ -62,10 +62,12 @@ class AlignmentMoments:
         anchor: NDArray[np.float64] | None = None,
         residual_level: float | None = None,
         noise: bool = True,
+        current: NDArray[np.float64] | None = None,
     ) -> AlignmentMoments:
         """Statistic of one chunk (options as for :meth:`LinearMoments.from_chunk`).
 
-        ``noise`` gathers :attr:`noise` from the chunk's rows, taken to be in time order.
+        ``noise`` gathers :attr:`noise` from the chunk's rows, taken to be in time order;
+        ``current`` ``(m,)`` adds the current as a regressor of the linear moments only.
         """
         return cls(
             LinearMoments.from_chunk(
@@ -75,6 +77,7 @@ class AlignmentMoments:
                 intercept=intercept,
                 anchor=anchor,
                 residual_level=residual_level,
+                current=current,
             ),
             QuadraticMoments.from_chunk(reference, sensor, weights) if quadratic else None,
             DifferenceNoise.from_chunk(reference, sensor, weights) if noise else None,

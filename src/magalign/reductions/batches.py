@@ -81,30 +81,45 @@ class RegressionBlocks:
         rows: NDArray[np.int64],
         weight: NDArray[np.float64],
         first: int,
+        *,
+        current: int = 0,
     ) -> RegressionBlocks:
-        """From stacked block sums ``Σ w z [s, e]ᵀ`` with ``z = [1, s]`` or ``s``.
+        """From stacked block sums ``Σ w z [c, s, e]ᵀ`` with ``z = [1, c, s]`` (where fitted).
 
         Parameters
         ----------
         sums : numpy.ndarray
-            Shape ``(M, k, 6)``: the regressor rows of each block's products (``k = first +
-            3``); the constant regressor's row first where ``first`` is 1.
+            Shape ``(M, k, 6 + current)``: the regressor rows of each block's products
+            (``k = first + current + 3``); the constant regressor's row first where ``first``
+            is 1, then the current's row (and its column first) where ``current`` is 1.
         rows, weight : numpy.ndarray
             Rows and ``Σ w`` per block, shape ``(M,)``.
         first : int
             1 for the affine regressor ``[s, 1]`` (with the constant's row first in ``sums``),
             else 0.
+        current : int, optional
+            1 for a current regressor after the others (``x = [s, 1, c]``), else 0.
         """
+        intercept = first
+        first = intercept + current
+        lead = current
         k = first + 3
         m = sums.shape[0]
         gram = np.empty((m, k, k))
-        gram[:, :3, :3] = sums[:, first:k, :3]
+        gram[:, :3, :3] = sums[:, first:k, lead : lead + 3]
         residual_regressor = np.empty((m, k, 3))
-        residual_regressor[:, :3] = sums[:, first:k, 3:]
-        if first:
-            gram[:, :3, 3] = gram[:, 3, :3] = sums[:, 0, :3]
+        residual_regressor[:, :3] = sums[:, first:k, lead + 3 :]
+        if intercept:
+            gram[:, :3, 3] = gram[:, 3, :3] = sums[:, 0, lead : lead + 3]
             gram[:, 3, 3] = weight
-            residual_regressor[:, 3] = sums[:, 0, 3:]
+            residual_regressor[:, 3] = sums[:, 0, lead + 3 :]
+        if current:
+            last = k - 1
+            gram[:, :3, last] = gram[:, last, :3] = sums[:, intercept, 1:4]
+            gram[:, last, last] = sums[:, intercept, 0]
+            if intercept:
+                gram[:, 3, last] = gram[:, last, 3] = sums[:, 0, 0]
+            residual_regressor[:, last] = sums[:, intercept, 4:]
         gram = 0.5 * (gram + np.swapaxes(gram, 1, 2))
         return cls(
             np.asarray(rows, dtype=np.int64), np.asarray(weight, float), gram, residual_regressor

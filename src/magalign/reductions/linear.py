@@ -53,28 +53,43 @@ __all__ = ["POOR_ANCHOR_RATIO", "LinearMoments", "shift_anchor"]
 
 
 class _LinearBlock(Columns):
-    """The columns ``z = [1, s, e]`` (affine) or ``[s, e]`` of one block, and their views.
+    """The columns ``z = [1, c, s, e]`` of one block (``1`` and ``c`` where fitted), and views.
 
-    The views are made once per buffer layout (the first block and a short last one), not for
+    ``c`` is the current of an interference fit, an exact regressor like the constant. The
+    views are made once per buffer layout (the first block and a short last one), not for
     every block: the Python time per block is a few percent of its arithmetic.
     """
 
-    __slots__ = ("left", "products", "reference", "regressors", "residuals", "sensor", "weighted")
+    __slots__ = (
+        "current",
+        "left",
+        "products",
+        "reference",
+        "regressors",
+        "residuals",
+        "sensor",
+        "weighted",
+    )
 
     def __init__(
         self,
         buffer: NDArray[np.float64],
         weighted_buffer: NDArray[np.float64] | None,
-        first: int,
+        intercept: int,
         n: int,
+        current: int = 0,
     ) -> None:
+        first = intercept + current  # the exact regressors' columns, before s
         k = first + 3
         super().__init__(buffer, k + 3, n)
-        if first:
+        if intercept:
             self.rows[0] = 1.0  # the constant regressor
+        self.current = self.rows[intercept] if current else None  # a row to copy into
         self.sensor, self.reference = self.rows[first:k], self.rows[k:]  # rows to copy into
         self.regressors, self.residuals = self.matrix[:, :k], self.matrix[:, k:]
-        self.products = self.matrix[:, first:]  # [s, e]: the right factor of Σ w z [s, e]ᵀ
+        # [c, s, e] (or [s, e]): the right factor of Σ w z [c, s, e]ᵀ. The constant's column
+        # is left out (its products are Σ w z, in the constant's row), the current's is not.
+        self.products = self.matrix[:, intercept:]
         # w z, the left factor when weighted (filled per block), else z itself.
         self.weighted = None if weighted_buffer is None else Columns(weighted_buffer, k + 3, n)
         self.left = self.matrix if self.weighted is None else self.weighted.matrix
@@ -119,17 +134,28 @@ def _residual_level(residual: NDArray[np.float64], weight: float) -> float:
 
 
 def _rebase_sums(
-    sums: NDArray[np.float64], first: int, weight: float, delta: NDArray[np.float64]
+    sums: NDArray[np.float64],
+    intercept: int,
+    weight: float,
+    delta: NDArray[np.float64],
+    current: int = 0,
 ) -> None:
     """Move the sums of :func:`_linear_sums` to residuals about ``C0 + delta``, in place."""
+    first = intercept + current
     k = first + 3
-    gram, residual_regressor = _regression_blocks(sums, first, weight)
-    residual_regressor, residual = shift_anchor(gram, residual_regressor, sums[k:, 3:], delta)
-    sums[first:k, 3:] = residual_regressor[:3]
-    sums[k:, :3] = residual_regressor[:3].T
-    if first:
-        sums[0, 3:] = residual_regressor[3]
-    sums[k:, 3:] = residual
+    lead = current  # the current's column comes before those of s and e
+    gram, residual_regressor = _regression_blocks(sums, intercept, weight, current)
+    residual_regressor, residual = shift_anchor(
+        gram, residual_regressor, sums[k:, lead + 3 :], delta
+    )
+    sums[first:k, lead + 3 :] = residual_regressor[:3]
+    sums[k:, lead : lead + 3] = residual_regressor[:3].T
+    if intercept:
+        sums[0, lead + 3 :] = residual_regressor[3]
+    if current:
+        sums[intercept, 4:] = residual_regressor[k - 1]
+        sums[k:, 0] = residual_regressor[k - 1]
+    sums[k:, lead + 3 :] = residual
 
 
 class _BlockLog:
@@ -143,16 +169,20 @@ class _BlockLog:
         "coarse",
         "coarse_rows",
         "coarse_weights",
+        "current",
         "done",
         "fine",
         "first",
+        "intercept",
         "pending",
         "rows",
         "weights",
     )
 
-    def __init__(self, first: int, fine: bool) -> None:
-        self.first = first
+    def __init__(self, intercept: int, fine: bool, current: int = 0) -> None:
+        self.intercept = intercept
+        self.current = current
+        self.first = intercept + current
         self.fine = fine
         self.done: list[RegressionBlocks] = []
         self.pending: list[NDArray[np.float64]] = []
@@ -179,14 +209,15 @@ class _BlockLog:
             return
         # Σ over each sub-block of (w z)[s, e]ᵀ: one batched product of the block's columns.
         left = (block.rows if block.weighted is None else block.weighted.rows)[:k]
-        right = block.rows[self.first :]
+        right = block.rows[self.intercept :]
+        width = right.shape[0]  # [c, s, e] or [s, e]
         starts = np.arange(0, block.n, FINE_BLOCK_ROWS)
         full = block.n // FINE_BLOCK_ROWS
         parts = []
         if full:
             span = full * FINE_BLOCK_ROWS
             a = left[:, :span].reshape(k, full, FINE_BLOCK_ROWS).transpose(1, 0, 2)
-            b = right[:, :span].reshape(6, full, FINE_BLOCK_ROWS).transpose(1, 2, 0)
+            b = right[:, :span].reshape(width, full, FINE_BLOCK_ROWS).transpose(1, 2, 0)
             parts.append(a @ b)
         if block.n % FINE_BLOCK_ROWS:
             tail = full * FINE_BLOCK_ROWS
@@ -210,7 +241,8 @@ class _BlockLog:
                     np.concatenate(self.pending),
                     np.concatenate(self.rows),
                     np.concatenate(self.weights),
-                    self.first,
+                    self.intercept,
+                    current=self.current,
                 )
             )
             self.pending, self.rows, self.weights = [], [], []
@@ -236,37 +268,42 @@ def _linear_sums(
     intercept: bool,
     anchor: NDArray[np.float64] | None,
     residual_level: float | None,
+    current: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], int, float, RegressionBlocks]:
-    """Cross products of ``z = [1, s, e]`` (affine) or ``[s, e]`` over all rows, and the anchor.
+    """Cross products of ``z = [1, c, s, e]`` over all rows (``1``, ``c`` where fitted), anchor.
 
-    Returns ``(sums, anchor, count, weight, blocks)``: ``sums`` is ``Σ w z [s, e]ᵀ``, shape
-    ``(k + 3, 6)`` with ``k`` regressors (its first row holds ``Σ w s`` and ``Σ w e`` in the
-    affine case), taken about ``anchor``; ``blocks`` the same regression sums per block of
+    Returns ``(sums, anchor, count, weight, blocks)``: ``sums`` is ``Σ w z [c, s, e]ᵀ`` (``c``
+    only with a current), shape ``(k + 3, 6)`` or ``(k + 3, 7)`` with ``k`` regressors (its
+    first row holds ``Σ w c``, ``Σ w s`` and ``Σ w e`` in the affine case), taken about
+    ``anchor``; ``blocks`` the same regression sums per block of
     rows (:mod:`magalign.reductions.batches`). Without an anchor, the least-squares solution of
     the first block with weight is the anchor. A block that the anchor does not fit (see
     :data:`POOR_ANCHOR_RATIO`, judged against ``residual_level`` or the blocks before it) moves
     the anchor to the solution of all rows so far.
     """
     m = sensor.shape[0]
-    first = 1 if intercept else 0  # the constant regressor's column, before s
+    constant = 1 if intercept else 0  # the constant regressor's column, first
+    lead = 0 if current is None else 1  # the current's column, next (and first of the right)
+    first = constant + lead  # the exact regressors' columns, before s
     k = first + 3
     size = (first + 6) * min(m, BLOCK_ROWS)
     buffer = np.empty(size)
     weighted_buffer = None if weights is None else np.empty(size)
-    sums = np.zeros((first + 6, 6), order="F")
+    sums = np.zeros((first + 6, 6 + lead), order="F")
     block_sums = np.zeros_like(sums)
     flat_block_sums = block_sums.reshape(-1, order="F")  # a view: block_sums is F-ordered
     traces = np.zeros((2, sums.size))  # selectors of the diagonals of E and of Σ w s sᵀ
     rows = sums.shape[0]
     for index in range(3):
-        traces[0, (3 + index) * rows + k + index] = 1.0  # E[index, index] at (k + i, 3 + i)
-        traces[1, index * rows + first + index] = 1.0  # Σ w s sᵀ at (first + i, i)
+        # E[i, i] at (k + i, lead + 3 + i); Σ w s sᵀ at (first + i, lead + i).
+        traces[0, (lead + 3 + index) * rows + k + index] = 1.0
+        traces[1, (lead + index) * rows + first + index] = 1.0
     residual_trace = 0.0
     count, weight = 0, 0.0
-    coefficients = None if anchor is None else _residual_map(anchor, first)
+    coefficients = None if anchor is None else _residual_map(anchor, constant, lead)
     block = None
     block_weights = None
-    log = _BlockLog(first, fine=m <= FINE_CHUNK_ROWS)
+    log = _BlockLog(constant, fine=m <= FINE_CHUNK_ROWS, current=lead)
     for start, stop in row_blocks(m):
         if weights is not None:
             block_weights = weights[start:stop]
@@ -276,8 +313,10 @@ def _linear_sums(
         if not block_weight > 0.0:
             continue  # adds nothing, and must not choose the anchor
         if block is None or block.n != stop - start:  # the first block, and a short last one
-            block = _LinearBlock(buffer, weighted_buffer, first, stop - start)
+            block = _LinearBlock(buffer, weighted_buffer, constant, stop - start, lead)
         np.copyto(block.sensor, sensor[start:stop].T)
+        if current is not None and block.current is not None:
+            np.copyto(block.current, current[start:stop])
         np.copyto(block.reference, reference[start:stop].T)  # becomes e = r - C0 x in place
         if coefficients is None:
             # No anchor given: the least-squares solution of this first block, from its own
@@ -285,9 +324,9 @@ def _linear_sums(
             if block_weights is not None:
                 block.weigh(block_weights)
             gemm(1.0, block.left, block.products, 0.0, block_sums, trans_a=1)
-            gram, cross = _regression_blocks(block_sums, first, block_weight)
+            gram, cross = _regression_blocks(block_sums, constant, block_weight, lead)
             anchor = solve_scaled(gram, cross).T
-            coefficients = _residual_map(anchor, first)
+            coefficients = _residual_map(anchor, constant, lead)
         gemm(-1.0, block.regressors, coefficients, 1.0, block.residuals)
         _block_products(block, block_weights, block_sums)
         # trace(E) and trace(Σ w s sᵀ) of the block in one small product (np.trace thrice per
@@ -301,16 +340,17 @@ def _linear_sums(
             # Move the anchor to the solution of everything so far, this block included, and
             # correct this block's residuals before they are squared: e ← e - Δ x.
             total_gram, total_regressor = _regression_blocks(
-                sums + block_sums, first, weight + block_weight
+                sums + block_sums, constant, weight + block_weight, lead
             )
             delta = solve_scaled(total_gram, total_regressor).T
-            _rebase_sums(sums, first, weight, delta)
+            _rebase_sums(sums, constant, weight, delta, lead)
             log.rebase(delta)
             anchor = cast(NDArray[np.float64], anchor) + delta  # set with the coefficients
-            coefficients = _residual_map(anchor, first)
-            gemm(-1.0, block.regressors, _residual_map(delta, first), 1.0, block.residuals)
+            coefficients = _residual_map(anchor, constant, lead)
+            delta_map = _residual_map(delta, constant, lead)
+            gemm(-1.0, block.regressors, delta_map, 1.0, block.residuals)
             _block_products(block, block_weights, block_sums)
-            residual_trace = float(np.trace(sums[k:, 3:]))
+            residual_trace = float(np.trace(sums[k:, lead + 3 :]))
             block_trace = traces[0] @ flat_block_sums
         sums += block_sums
         log.add(block, block_sums, block_weights, block_weight)
@@ -325,45 +365,66 @@ def _linear_sums(
 def _block_products(
     block: _LinearBlock, weights: NDArray[np.float64] | None, out: NDArray[np.float64]
 ) -> None:
-    """``out ← Σ w z [s, e]ᵀ`` over one block whose columns hold ``[1, s, e]`` or ``[s, e]``."""
+    """``out ← Σ w z [c, s, e]ᵀ`` over one block whose columns hold ``z = [1, c, s, e]``."""
     if weights is not None:
         block.weigh(weights)
     gemm(1.0, block.left, block.products, 0.0, out, trans_a=1)
 
 
-def _residual_map(anchor: NDArray[np.float64], first: int) -> NDArray[np.float64]:
-    """``C0ᵀ`` with its rows in the order of the columns ``[1, s]`` or ``[s]``; Fortran order."""
+def _residual_map(
+    anchor: NDArray[np.float64], intercept: int, current: int = 0
+) -> NDArray[np.float64]:
+    """``C0ᵀ`` with its rows in the order of the columns ``[1, c, s]``; Fortran order.
+
+    ``anchor`` is ``[H, o, k]`` (the offset ``o`` and the interference ``k`` where fitted).
+    """
     anchor = np.asarray(anchor, dtype=np.float64)
+    first = intercept + current
     coefficients = np.empty((first + 3, 3), order="F")
     coefficients[first:] = anchor[:, :3].T
-    if first:
+    if intercept:
         coefficients[0] = anchor[:, 3]
+    if current:
+        coefficients[intercept] = anchor[:, first + 2]
     return coefficients
 
 
 def _regression_blocks(
-    sums: NDArray[np.float64], first: int, weight: float
+    sums: NDArray[np.float64], intercept: int, weight: float, current: int = 0
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """``(Σ w x xᵀ, Σ w x yᵀ)`` with ``x = [s, 1]`` or ``s`` from the sums of ``[1, s, y]``.
+    """``(Σ w x xᵀ, Σ w x yᵀ)`` with ``x = [s, 1, c]`` from the sums of ``z = [1, c, s, y]``.
 
-    ``sums`` is ``Σ w z [s, y]ᵀ`` as built by :func:`_linear_sums` (``y`` is ``r`` or ``e``).
+    ``sums`` is ``Σ w z [c, s, y]ᵀ`` as built by :func:`_linear_sums` (``y`` is ``r`` or
+    ``e``); the constant ``1`` and the current ``c`` are there where fitted.
     """
+    first = intercept + current
+    lead = current
     k = first + 3
     gram = np.empty((k, k))
-    block = sums[first:k, :3]
+    block = sums[first:k, lead : lead + 3]
     gram[:3, :3] = symmetric(block)
     cross = np.empty((k, 3))
-    cross[:3] = sums[first:k, 3:]
-    if first:
-        gram[:3, 3] = gram[3, :3] = sums[0, :3]
+    cross[:3] = sums[first:k, lead + 3 :]
+    if intercept:
+        gram[:3, 3] = gram[3, :3] = sums[0, lead : lead + 3]
         gram[3, 3] = weight
-        cross[3] = sums[0, 3:]
+        cross[3] = sums[0, lead + 3 :]
+    if current:
+        last = k - 1  # the current's regressor, after s and the constant
+        gram[:3, last] = gram[last, :3] = sums[intercept, 1:4]  # Σ w c s
+        gram[last, last] = sums[intercept, 0]  # Σ w c²
+        if intercept:
+            gram[3, last] = gram[last, 3] = sums[0, 0]  # Σ w c
+        cross[last] = sums[intercept, 4:]
     return gram, cross
 
 
 @dataclass(frozen=True, eq=False)
 class LinearMoments:
-    """Sufficient statistics of ``reference ≈ C @ x`` with ``x = sensor`` or ``[sensor, 1]``.
+    """Sufficient statistics of ``reference ≈ C @ x`` with ``x = [sensor, 1, current]``.
+
+    The constant ``1`` (the affine model's offset) and the ``current`` (an interference fit's,
+    any unit) are there where fitted; both are exact regressors, known without noise.
 
     Attributes
     ----------
@@ -374,7 +435,8 @@ class LinearMoments:
     weight : float
         Sum of the weights (``count`` when unweighted).
     gram : numpy.ndarray
-        ``G = Σ w x xᵀ``, shape ``(k, k)`` with ``k = 3`` or ``4``; nT² (and nT, 1).
+        ``G = Σ w x xᵀ``, shape ``(k, k)`` with ``k = 3, 4`` or ``5``; nT² (and nT, 1, the
+        current's unit).
     anchor : numpy.ndarray
         ``C0``, shape ``(3, k)``: the coefficients the residuals below are taken about.
     residual : numpy.ndarray
@@ -385,6 +447,13 @@ class LinearMoments:
         ``(G_b, P_b)`` of consecutive blocks of rows about the same anchor, in row order, for
         a covariance that holds when residuals are correlated in time
         (:mod:`magalign.reductions.batches`); None where not gathered.
+    current : bool
+        Whether the regressor ends with a current (interference fit).
+    current_sum : float
+        ``Σ w c``, the current's weighted sum (the spread of a linear model's current is
+        judged from it); 0 without one.
+    current_peak : float
+        The largest magnitude of the current over the rows, in its unit; 0 without one.
     """
 
     intercept: bool
@@ -395,6 +464,9 @@ class LinearMoments:
     residual: NDArray[np.float64]
     residual_regressor: NDArray[np.float64]
     blocks: RegressionBlocks | None = None
+    current: bool = False
+    current_sum: float = 0.0
+    current_peak: float = 0.0
 
     @classmethod
     def from_chunk(
@@ -406,6 +478,7 @@ class LinearMoments:
         intercept: bool,
         anchor: NDArray[np.float64] | None = None,
         residual_level: float | None = None,
+        current: NDArray[np.float64] | None = None,
     ) -> LinearMoments:
         """Statistic of one chunk of validated ``(m, 3)`` arrays and optional ``(m,)`` weights.
 
@@ -427,15 +500,35 @@ class LinearMoments:
         residual_level : float, optional
             Mean square residual per sample about ``anchor`` of the data it came from, nT²:
             what the chunk's first block is judged against.
+        current : numpy.ndarray, optional
+            A current (or throttle), shape ``(m,)``, finite, any unit: one more exact
+            regressor after the constant, for the interference ``k`` of
+            ``reference ≈ H @ sensor + o + k · current``.
         """
         reference = np.asarray(reference, dtype=np.float64)
         sensor = np.asarray(sensor, dtype=np.float64)
+        if current is not None:
+            current = np.asarray(current, dtype=np.float64)
         sums, anchor, count, weight, blocks = _linear_sums(
-            reference, sensor, weights, intercept, anchor, residual_level
+            reference, sensor, weights, intercept, anchor, residual_level, current
         )
-        first = 1 if intercept else 0
-        gram, residual_regressor = _regression_blocks(sums, first, weight)
-        residual = sums[first + 3 :, 3:]
+        constant = 1 if intercept else 0
+        lead = 0 if current is None else 1
+        gram, residual_regressor = _regression_blocks(sums, constant, weight, lead)
+        residual = sums[constant + lead + 3 :, lead + 3 :]
+        if current is None:
+            return cls(
+                intercept,
+                count,
+                weight,
+                gram,
+                anchor,
+                symmetric(residual),
+                residual_regressor,
+                blocks,
+            )
+        peak = float(np.max(np.abs(current))) if current.size else 0.0
+        total = float(np.sum(current) if weights is None else np.dot(weights, current))
         return cls(
             intercept,
             count,
@@ -445,6 +538,9 @@ class LinearMoments:
             symmetric(residual),
             residual_regressor,
             blocks,
+            True,
+            total,
+            peak,
         )
 
     def is_finite(self) -> bool:
@@ -486,6 +582,9 @@ class LinearMoments:
             residual,
             residual_regressor,
             None if self.blocks is None else self.blocks.rebased(delta),
+            self.current,
+            self.current_sum,
+            self.current_peak,
         )
 
     def merge(self, other: LinearMoments) -> LinearMoments:
@@ -497,6 +596,8 @@ class LinearMoments:
         """
         if other.intercept != self.intercept:
             raise ValueError("Cannot merge moments of regressions with and without an intercept.")
+        if other.current != self.current:
+            raise ValueError("Cannot merge moments of regressions with and without a current.")
         first, second = self, other
         if not (other.anchor is self.anchor or np.array_equal(other.anchor, self.anchor)):
             gram = self.gram + other.gram
@@ -514,6 +615,9 @@ class LinearMoments:
             None
             if first.blocks is None or second.blocks is None
             else first.blocks.then(second.blocks),
+            self.current,
+            self.current_sum + other.current_sum,
+            max(self.current_peak, other.current_peak),
         )
 
     __add__ = merge
