@@ -151,7 +151,10 @@ def _column_mapping(text: str) -> tuple[str, Triplet]:
 
 
 def add_data_options(command: argparse.ArgumentParser) -> None:
-    """``--columns``, ``--skip-rows`` and ``--quiet``: how a recording's columns are read."""
+    """How a recording's columns (or a drone log's) are read: the options of every reader.
+
+    ``--columns``, ``--skip-rows``, ``--delimiter``, ``--encoding``, ``--as-logged``, ``--quiet``.
+    """
     command.add_argument(
         "--columns",
         action="append",
@@ -180,6 +183,13 @@ def add_data_options(command: argparse.ArgumentParser) -> None:
         help="CSV: the text encoding, e.g. cp1252 (Windows), latin-1, utf-16; decoded as the "
         "file streams (default: UTF-8, with or without a byte-order mark)",
     )
+    command.add_argument(
+        "--as-logged",
+        action="store_true",
+        help="drone log (.bin, .ulg): take the compasses' values as logged, after the "
+        "autopilot's onboard correction (default: the raw readings, the correction undone with "
+        "the logged parameters; the same for PX4 from v1.12, which logs them raw)",
+    )
     command.add_argument("--quiet", action="store_true", help="no progress line on standard error")
 
 
@@ -189,11 +199,22 @@ def columns_of(arguments: argparse.Namespace) -> dict[str, Triplet] | None:
 
 
 def table_options(arguments: argparse.Namespace) -> dict[str, Any]:
-    """How the recording is read: ``skip_rows``, ``delimiter`` and ``encoding``."""
+    """How the recording is read: ``skip_rows``, ``delimiter``, ``encoding`` and ``log``.
+
+    ``log`` (:class:`magalign.io.logs.LogReading`) says how a drone log is read: raw or
+    ``--as-logged``, in the command's ``--unit`` where it has one (else nT).
+    """
+    from magalign.io.logs.table import LogReading
+
+    unit = getattr(arguments, "unit", None)
     return {
         "skip_rows": arguments.skip_rows,
         "delimiter": arguments.delimiter,
         "encoding": arguments.encoding,
+        "log": LogReading(
+            as_logged=bool(getattr(arguments, "as_logged", False)),
+            unit="nT" if unit is None else unit,
+        ),
     }
 
 

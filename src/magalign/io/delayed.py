@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 
 from magalign.errors import option
 from magalign.io.columns import list_columns
+from magalign.io.logs.table import LogReading
 from magalign.io.tables import numeric_columns, open_table
 from magalign.resample import SPLINE_HALO, spline
 
@@ -103,6 +104,7 @@ def sampling_rate(
     skip_rows: int = 0,
     delimiter: str | None = None,
     encoding: str | None = None,
+    log: LogReading | None = None,
 ) -> float:
     """The sampling rate of evenly sampled rows, Hz, from their time column (one pass over it).
 
@@ -121,6 +123,8 @@ def sampling_rate(
         Lines before the header row.
     delimiter, encoding : str, optional
         CSV only: how the text is read.
+    log : LogReading, optional
+        A drone log only: how it is read (its ``time`` column is the first compass's).
 
     Returns
     -------
@@ -138,7 +142,9 @@ def sampling_rate(
     uneven = 0
     smallest, largest = np.inf, -np.inf
     last: float | None = None
-    with open_table(path, skip_rows=skip_rows, delimiter=delimiter, encoding=encoding) as table:
+    with open_table(
+        path, skip_rows=skip_rows, delimiter=delimiter, encoding=encoding, log=log
+    ) as table:
         for batch in table.batches([column], float_columns=[column]):
             times = numeric_columns(batch, [column])[:, 0]
             if not np.isfinite(times).all():

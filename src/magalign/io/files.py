@@ -36,6 +36,7 @@ from magalign.calibration.intrinsic import Intrinsic
 from magalign.errors import CalibrationWarning, option
 from magalign.estimators.alignment import difference_rms, reduce_alignment, solve_alignment
 from magalign.io.columns import convention_columns, list_columns, sensor_columns
+from magalign.io.logs.table import LogReading, reading_for
 from magalign.io.sources import FileSource
 from magalign.io.tables import (
     DEFAULT_BATCH_ROWS,
@@ -124,6 +125,7 @@ def fit_file(
     time_ordered: bool = True,
     delimiter: str | None = None,
     encoding: str | None = None,
+    log: LogReading | None = None,
 ) -> tuple[Alignment, FitReport]:
     """Fit ``reference ≈ H @ sensor (+ offset)`` to two sensors of a CSV or Parquet file.
 
@@ -152,12 +154,15 @@ def fit_file(
         As for :func:`magalign.fit_alignment`: whether the file's rows are in time order.
     delimiter, encoding : str, optional
         CSV only: how the text is read (:func:`magalign.io.tables.open_table`).
+    log : LogReading, optional
+        A drone log only: raw or as logged (its unit is ``unit``).
 
     Returns
     -------
     (Alignment, FitReport)
     """
     unit = as_unit(unit)
+    log = reading_for(path, log, unit)
     roles = {"reference": reference, "sensor": sensor}
     with sensor_source(
         path,
@@ -167,6 +172,7 @@ def fit_file(
         progress=progress,
         delimiter=delimiter,
         encoding=encoding,
+        log=log,
     ) as source:
         moments = reduce_alignment(source, model=model, method=method)
     alignment = solve_alignment(
@@ -200,6 +206,7 @@ def sensor_source(
     refuse_missing: str | None = None,
     delimiter: str | None = None,
     encoding: str | None = None,
+    log: LogReading | None = None,
 ) -> FileSource:
     """A file's sensors, by role, as a source of chunks (the naming convention or ``columns``).
 
@@ -224,6 +231,8 @@ def sensor_source(
         Refuse rows with a missing value, for this reason (:class:`FileSource`).
     delimiter, encoding : str, optional
         CSV only: how the text is read (:func:`magalign.io.tables.open_table`).
+    log : LogReading, optional
+        A drone log only: raw or as logged, and the unit of its compass columns.
 
     Returns
     -------
@@ -235,7 +244,9 @@ def sensor_source(
         For a sensor the file does not hold, two roles that name the same sensor's columns,
         or a problem with the file.
     """
-    with open_table(path, skip_rows=skip_rows, delimiter=delimiter, encoding=encoding) as table:
+    with open_table(
+        path, skip_rows=skip_rows, delimiter=delimiter, encoding=encoding, log=log
+    ) as table:
         names = table.column_names
     triplets = {role: sensor_columns(names, name, columns) for role, name in roles.items()}
     seen: dict[frozenset[str], str] = {}
@@ -262,6 +273,7 @@ def sensor_source(
         refuse_missing=refuse_missing,
         delimiter=delimiter,
         encoding=encoding,
+        log=log,
     )
 
 
@@ -392,6 +404,7 @@ def apply_file(
     encoding: str | None = None,
     time: str | None = None,
     shift_delay: bool = True,
+    log: LogReading | None = None,
 ) -> ApplyReport:
     """Correct the calibrated sensors of a file into the reference frame, writing a new file.
 
@@ -437,6 +450,9 @@ def apply_file(
         For an alignment that holds a delay (``delay_samples``): first resample the sensor onto
         the reference's instants, ``resample(t + delay_seconds, sensor, t)``, streaming
         (:mod:`magalign.io.delayed`), then correct it (default); False: correct without shifting.
+    log : LogReading, optional
+        ``path`` a drone log only: raw or as logged; its table is read in ``unit`` (default:
+        the calibration's) and written with the corrected sensors (never as a log).
 
     Returns
     -------
@@ -461,8 +477,11 @@ def apply_file(
     calibration = _calibration_of(calibration)
     data_unit = None if unit is None else as_unit(unit)
     correctors = _correctors(calibration, data_unit)
+    log = reading_for(path, log, data_unit or str(calibration.unit))
     rows_read = rows_written = rows_invalid = rows_outside = 0
-    with open_table(path, skip_rows=skip_rows, delimiter=delimiter, encoding=encoding) as table:
+    with open_table(
+        path, skip_rows=skip_rows, delimiter=delimiter, encoding=encoding, log=log
+    ) as table:
         triplets = {name: sensor_columns(table.column_names, name, columns) for name in correctors}
         delayed = _delay_of(calibration, table.column_names, time, shift_delay, os.fspath(path))
         owner = {column: name for name, triplet in triplets.items() for column in triplet}

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from magalign._validation import as_unit
 from magalign.io.columns import CONVENTION, Triplet, find_sensors, list_columns, sensor_columns
+from magalign.io.logs.table import LogReading, reading_for
 from magalign.io.tables import numeric_columns, open_table
 from magalign.units import UNITS
 
@@ -90,6 +91,7 @@ def read_sensors(
     skip_rows: int = 0,
     delimiter: str | None = None,
     encoding: str | None = None,
+    log: LogReading | None = None,
 ) -> Recording:
     """Read the sensors of a CSV or Parquet recording into memory.
 
@@ -115,6 +117,8 @@ def read_sensors(
         CSV only: lines before the column names to skip.
     delimiter, encoding : str, optional
         CSV only: how the text is read (:func:`magalign.io.tables.open_table`).
+    log : LogReading, optional
+        A drone log only: raw or as logged (its compass columns are read in ``unit``).
 
     Returns
     -------
@@ -136,7 +140,10 @@ def read_sensors(
         if missing:
             raise ValueError(f"`columns` gives no columns for {', '.join(missing)}.")
         sensors = {name: columns[name] for name in picked}
-    with open_table(path, skip_rows=skip_rows, delimiter=delimiter, encoding=encoding) as table:
+    log = reading_for(path, log, unit)
+    with open_table(
+        path, skip_rows=skip_rows, delimiter=delimiter, encoding=encoding, log=log
+    ) as table:
         names = table.column_names
         triplets = _choose_sensors(names, sensors, path)
         sensor_names = {column for triplet in triplets.values() for column in triplet}

@@ -1,4 +1,4 @@
-"""A CSV or Parquet file as a source of chunks: the rows of the columns asked for, every pass.
+"""A CSV or Parquet file, or a drone log, as a source of chunks: the rows asked for, every pass.
 
 :class:`FileSource` is the file side of :class:`magalign.reductions.sources.ChunkSource`: each
 call of :meth:`~FileSource.chunks` streams the file once more, batch by batch, reading only the
@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from magalign.errors import DegenerateDataError
+from magalign.io.logs.table import LogReading
 from magalign.io.tables import DEFAULT_BATCH_ROWS, TableReader, numeric_columns, open_table
 from magalign.reductions.sources import Chunk
 
@@ -55,6 +56,9 @@ class FileSource:
         Rows per batch read from the file (:func:`magalign.io.tables.open_table`).
     delimiter, encoding : str, optional
         CSV only: how the text is read (:func:`magalign.io.tables.open_table`).
+    log : LogReading, optional
+        For a drone log (``.bin``, ``.ulg``): raw or as logged, and the unit of its compass
+        columns (:func:`magalign.io.tables.open_table`).
     refuse_missing : str, optional
         Why no row may be left out (``"the delay fit needs evenly sampled rows"``): a pass
         that meets a row with a missing value then ends with a :class:`ValueError` that says
@@ -88,6 +92,7 @@ class FileSource:
         refuse_missing: str | None = None,
         delimiter: str | None = None,
         encoding: str | None = None,
+        log: LogReading | None = None,
     ) -> None:
         self.path = path
         self.refuse_missing = refuse_missing
@@ -99,7 +104,12 @@ class FileSource:
         self.rows_used = 0
         self._columns = [column for columns in self.arrays.values() for column in columns]
         self._table: TableReader | None = open_table(
-            path, skip_rows=skip_rows, batch_rows=batch_rows, delimiter=delimiter, encoding=encoding
+            path,
+            skip_rows=skip_rows,
+            batch_rows=batch_rows,
+            delimiter=delimiter,
+            encoding=encoding,
+            log=log,
         )
         try:
             self._table.batches(columns=self._columns)  # checks the names, reads nothing

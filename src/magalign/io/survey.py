@@ -20,6 +20,7 @@ from magalign._validation import as_unit
 from magalign.errors import option
 from magalign.io.columns import CONVENTION, find_sensors, list_columns
 from magalign.io.delayed import column_times, find_time_column
+from magalign.io.logs.table import LogReading, reading_for
 from magalign.io.sources import LARGEST_VALUE
 from magalign.io.tables import TableReader, numeric_columns, open_table
 from magalign.reductions.refinement import COVERAGE_CELLS, cells_hit
@@ -190,6 +191,7 @@ def survey(
     skip_rows: int = 0,
     delimiter: str | None = None,
     encoding: str | None = None,
+    log: LogReading | None = None,
 ) -> RecordingSurvey:
     """Summarise a recording in one pass over its rows (constant memory).
 
@@ -209,6 +211,8 @@ def survey(
         CSV only: lines before the column names.
     delimiter, encoding : str, optional
         CSV only: how the text is read.
+    log : LogReading, optional
+        A drone log only: raw or as logged (its compass columns are read in ``unit``).
 
     Returns
     -------
@@ -223,7 +227,10 @@ def survey(
     """
     unit = as_unit(unit)
     shown = os.fspath(path)
-    with open_table(path, skip_rows=skip_rows, delimiter=delimiter, encoding=encoding) as table:
+    log = reading_for(path, log, unit)
+    with open_table(
+        path, skip_rows=skip_rows, delimiter=delimiter, encoding=encoding, log=log
+    ) as table:
         names = table.column_names
         sensors = find_sensors(names, columns)
         if not sensors:

@@ -185,8 +185,7 @@ def table_format(path: str | os.PathLike[str]) -> str:
         known = ", ".join(TABLE_FORMATS)
         found = f"extension {suffix!r}" if suffix else "no extension"
         raise ValueError(
-            f"{_quoted(path)} has {found}; magalign reads and writes tables named {known} "
-            f"(and reads drone logs named {', '.join(LOG_EXTENSIONS)})."
+            f"{_quoted(path)} has {found}; magalign reads and writes tables named {known}."
         )
     return TABLE_FORMATS[suffix]
 

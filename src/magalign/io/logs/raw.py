@@ -5,7 +5,8 @@ the offsets and motor offsets it applied (``OfsX``, ``MOX``); the parameters in 
 sample (``PARM``, changes during the log included) give the rest. The correction is undone by
 :meth:`magalign.autopilots.ardupilot.ArduPilotCompass.raw_from`, in the firmware's order, one
 stretch of samples per set of parameters in force. PX4 logs ``sensor_mag`` before its
-calibration from v1.11 (:func:`magalign.autopilots.px4.sensor_mag_is_raw`): nothing to undo.
+calibration from v1.12 (:func:`magalign.autopilots.px4.sensor_mag_is_raw`): nothing to undo;
+up to v1.11 its drivers applied offsets and scales, undone here (:func:`_px4`).
 """
 
 from __future__ import annotations
@@ -17,8 +18,11 @@ from magalign.io.logs.content import Compass, LogContent, Series
 
 __all__ = ["raw_readings"]
 
-# The parameters of ArduPilot's compass correction (AP_Compass, AP_AHRS board orientation).
-ARDUPILOT_PREFIXES = ("COMPASS_", "AHRS_ORIENTATION")
+# The parameters of ArduPilot's compass correction (AP_Compass; AP_AHRS's board orientation and
+# custom angles; AP_CustomRotations' CUST_ROT* from 4.2).
+ARDUPILOT_PREFIXES = ("COMPASS_", "AHRS_", "CUST_ROT")
+# Names of the custom angles, whichever compass uses them.
+_CUSTOM_ANGLES = ("COMPASS_CUS_", "AHRS_CUSTOM_", "CUST_ROT")
 # MAG.OfsX is the offset cast to int16 mGauss (truncated toward zero, AP_Compass's Log_Write):
 # under a unit from the parameter, with a little to spare for its float32 storage.
 OFFSET_ROUNDING = 1.0 + 1e-3
@@ -37,7 +41,12 @@ def _ardupilot(content: LogContent, compass: Compass) -> tuple[NDArray[np.float6
     from magalign.autopilots.ardupilot import ArduPilotCompass
 
     parameters = content.parameters
-    names = [name for name in parameters.names if name.startswith(ARDUPILOT_PREFIXES)]
+    # ArduPilot numbers its compasses' parameters from 1: MAG.I 0 is COMPASS_OFS_X's.
+    instance = compass.instance + 1
+    own = set(ArduPilotCompass(instance=instance).names().values()) - {
+        ArduPilotCompass(instance=instance).names()["device_id"]
+    }
+    names = [name for name in parameters.names if name in own or name.startswith(_CUSTOM_ANGLES)]
     changes = parameters.change_times(names)
     # Stretches of samples with the same parameters in force: [start, next change).
     stretch = np.searchsorted(changes, compass.times, side="right")
@@ -48,9 +57,8 @@ def _ardupilot(content: LogContent, compass: Compass) -> tuple[NDArray[np.float6
     for index in np.unique(stretch):
         rows = stretch == index
         first = float(compass.times[rows][0])
-        # ArduPilot numbers its compasses' parameters from 1: MAG.I 0 is COMPASS_OFS_X's.
         model = ArduPilotCompass.from_parameters(
-            parameters.in_force(ARDUPILOT_PREFIXES, first), compass.instance + 1
+            parameters.in_force(ARDUPILOT_PREFIXES, first), instance
         )
         logged_offsets = compass.logged.get("ofs")
         if logged_offsets is not None:
@@ -102,7 +110,30 @@ def raw_readings(content: LogContent) -> tuple[list[NDArray[np.float64]], list[s
 
 
 def _px4(content: LogContent, compass: Compass) -> tuple[NDArray[np.float64], list[str]]:
-    raise ValueError(
-        f"{content.path!r} is from {content.version}, which logs sensor_mag after its "
-        "calibration; undoing it is not supported yet: read it as logged."
-    )
+    """Up to v1.11 PX4's drivers published ``sensor_mag`` as ``(raw - offset) * scale``.
+
+    (:func:`magalign.autopilots.px4.sensor_mag_is_raw`: ``PX4Magnetometer::update`` of
+    ``src/lib/drivers/magnetometer/PX4Magnetometer.cpp``, offsets and scales only, after the
+    driver's rotation.) Undone by :meth:`PX4Magnetometer.raw_from` with those two parts alone:
+    no rotation, off-diagonals or power compensation, which that version applied later or not.
+    """
+    from magalign.autopilots.px4 import PX4Magnetometer
+
+    index = int(compass.name[3:])
+    parameters = content.parameters
+    prefix = f"CAL_MAG{index}_"
+    names = [prefix + f"{axis}{kind}" for axis in "XYZ" for kind in ("OFF", "SCALE")]
+    changes = parameters.change_times(names)
+    stretch = np.searchsorted(changes, compass.times, side="right")
+    raw = np.empty_like(compass.values)
+    for number in np.unique(stretch):
+        rows = stretch == number
+        in_force = parameters.in_force((prefix,), float(compass.times[rows][0]))
+        full = PX4Magnetometer.from_parameters(in_force, index)
+        driver = PX4Magnetometer(index=index, offsets=full.offsets, scales=full.scales, rotation=0)
+        raw[rows] = driver.raw_from(compass.values[rows])
+    notes = [
+        f"{compass.name}: {content.version} logs sensor_mag after the driver's offsets and "
+        "scales; undone with CAL_MAG" + str(index) + "_*OFF and *SCALE"
+    ]
+    return raw, notes

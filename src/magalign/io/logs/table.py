@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import os
 from collections import OrderedDict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -36,7 +36,17 @@ from magalign.units import scale_between
 if TYPE_CHECKING:
     import pyarrow as pa
 
-__all__ = ["LOG_FORMATS", "LogReading", "LogTable", "StreamReport", "log_kind", "read_log"]
+__all__ = [
+    "LOG_FORMATS",
+    "LogReading",
+    "LogTable",
+    "StreamReport",
+    "clear_cache",
+    "log_kind",
+    "read_content",
+    "read_log",
+    "reading_for",
+]
 
 LOG_FORMATS: dict[str, str] = {".bin": "dataflash", ".ulg": "ulog"}
 """File extension (lower case) to log format."""
@@ -59,21 +69,15 @@ class LogReading:
         parameters). For PX4 from v1.11, whose ``sensor_mag`` is logged before calibration,
         both are the same.
     unit : str
-        Unit of the compass columns (default nT); ``counts`` is refused: a log's readings
-        have a physical unit.
+        Unit of the compass columns (default nT); ``counts`` is refused when a log is read
+        (:func:`read_log`): a log's readings have a physical unit.
     """
 
     as_logged: bool = False
     unit: str = "nT"
 
     def __post_init__(self) -> None:
-        unit = as_unit(self.unit)
-        if unit == "counts":
-            raise ValueError(
-                f"A drone log's compasses are in a physical unit (mGauss, Gauss): give "
-                f"{option('unit')} as nT, uT, mG, G or T, not counts."
-            )
-        object.__setattr__(self, "unit", unit)
+        object.__setattr__(self, "unit", as_unit(self.unit))
         object.__setattr__(self, "as_logged", bool(self.as_logged))
 
 
@@ -274,7 +278,7 @@ def _build(content: LogContent, reading: LogReading) -> LogTable:
             columns[f"{compass.name}_health"] = np.where(
                 np.isnan(health.values), np.nan, np.floor(health.values)
             )
-        if compass.temperature is not None:
+        if compass.temperature is not None and np.isfinite(compass.temperature).any():
             temperature = linear_onto(base, compass.times, compass.temperature)
             columns[f"{compass.name}_temperature"] = temperature.values
     table = pa.table(
@@ -378,12 +382,30 @@ def read_log(path: str | os.PathLike[str], log: LogReading | None = None) -> Log
         For a file that is not a readable log of its kind, or holds no compass.
     """
     reading = LogReading() if log is None else log
+    if reading.unit == "counts":
+        raise ValueError(
+            f"A drone log's compasses are in a physical unit (mGauss, Gauss): give "
+            f"{option('unit')} as nT, uT, mG, G or T, not counts."
+        )
     file_path = Path(path)
     key = _file_key(file_path)
     table: LogTable = _cached(
         (*key, reading) if key else (), lambda: _build(read_content(file_path), reading)
     )
     return table
+
+
+def reading_for(
+    path: str | os.PathLike[str], log: LogReading | None, unit: str | None = None
+) -> LogReading | None:
+    """How to read ``path``: ``log`` in ``unit`` for a drone log; ``log`` as given otherwise.
+
+    A function that fits or summarises in a unit asks for the log's table in that unit.
+    """
+    if log_kind(path) is None:
+        return log
+    reading = LogReading() if log is None else log
+    return reading if unit is None else replace(reading, unit=unit)
 
 
 def clear_cache() -> None:

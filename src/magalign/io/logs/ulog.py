@@ -232,7 +232,7 @@ def _version(ulog: Any) -> tuple[str, tuple[int, int, int] | None]:
 def _sensor_raw(number: tuple[int, int, int] | None) -> bool:
     from magalign.autopilots.px4 import sensor_mag_is_raw
 
-    return bool(sensor_mag_is_raw(number))
+    return bool(sensor_mag_is_raw(None if number is None else "v{}.{}.{}".format(*number)))
 
 
 def read_ulog(path: str | os.PathLike[str]) -> LogContent:
