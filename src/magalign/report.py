@@ -194,7 +194,8 @@ def alignment_summary(
         pair = f" of {alignment.sensor_name!r} to {alignment.reference_name!r}"
     lines = [
         f"Alignment{pair}: {alignment.model} model, method {alignment.method!r}, "
-        f"{_DIRECTIONS[alignment.model]}",
+        f"{_DIRECTIONS[alignment.model]}"
+        + ("" if alignment.current_name is None else " + k · current"),
     ]
     noise = _noise_line(alignment)
     if noise is not None:

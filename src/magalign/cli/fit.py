@@ -1,9 +1,11 @@
 """``magalign fit``: a calibration from a recording, streamed in constant memory on every path.
 
-One command, six ways to fit, each streaming the file through the same estimators as the
+One command, seven ways to fit, each streaming the file through the same estimators as the
 Python API:
 
 - the alignment of ``--sensor`` to ``--reference`` (the default): one pass;
+- ``--current COL``: the same, with the interference of a current column (rows with the
+  current missing skipped and counted); with ``--robust`` too, not yet with the paths below;
 - ``--robust LOSS``: reweighted passes that set spikes aside;
 - ``--time T --sensor-time T``: the sensor resampled onto the reference's instants on the fly;
 - ``--fit-delay``: a constant delay of the sensor, jointly with the alignment;
@@ -110,6 +112,13 @@ _CONFLICTS = (
     ("array", "fit_delay", "`--fit-delay` does not go with --array."),
     ("array", "sensor_time", "`--time` and `--sensor-time` do not go with --array."),
     ("robust", "fit_delay", "Give --robust or --fit-delay, not both."),
+    ("array", "current", "`--current` is fitted with one sensor's alignment, not --array yet."),
+    ("fit_delay", "current", "`--current` does not go with --fit-delay yet; drop one."),
+    (
+        "sensor_time",
+        "current",
+        "`--current` does not go with --sensor-time yet (the current is not resampled).",
+    ),
     (
         "fit_delay",
         "sensor_time",
@@ -138,6 +147,7 @@ _CONFLICTS = (
     ("one_sensor", "fit_delay", f"{_ONE_SENSOR}; `--fit-delay` needs a reference: drop it."),
     ("one_sensor", "time", f"{_ONE_SENSOR}; `--time` needs a reference: drop it."),
     ("one_sensor", "sensor_time", f"{_ONE_SENSOR}; `--sensor-time` needs a reference: drop it."),
+    ("one_sensor", "current", f"{_ONE_SENSOR}; `--current` is an alignment's, not yet: drop it."),
 )
 # An option counts as given when it differs from this (None or False otherwise).
 _UNSET = {"method": DEFAULT_METHOD}
@@ -221,6 +231,15 @@ def add_parser(commands: Any) -> None:
         help="the sensor's own time column, seconds: its readings are resampled onto the "
         "reference's instants (--time) by cubic spline before the fit; rows outside the "
         "sensor's span are skipped and counted",
+    )
+    command.add_argument(
+        "--current",
+        metavar="COL",
+        help="a column of motor current (or throttle, e.g. current or throttle in a drone "
+        "log's table): fit its interference k as well, reference ≈ H @ sensor + offset + "
+        "k · current, per axis with its standard error (models linear and affine, methods "
+        "lstsq and tls; not with --array, --intrinsic, --fit-delay or --sensor-time); rows "
+        "with a missing current are skipped and counted",
     )
     command.add_argument(
         "--unordered",
@@ -356,7 +375,7 @@ def run(arguments: argparse.Namespace) -> int:
             return _fit_intrinsic(arguments, unit, progress)
         if arguments.fit_delay:
             return _fit_delay(arguments, unit, progress)
-        if arguments.robust or arguments.sensor_time:
+        if arguments.robust or arguments.sensor_time or arguments.current:
             return _fit_streamed(arguments, unit, progress)
         return _fit_alignment(arguments, unit, progress)
     finally:
@@ -411,14 +430,16 @@ def _fit_alignment(arguments: argparse.Namespace, unit: str, progress: ProgressL
 def _pair_source(
     arguments: argparse.Namespace, progress: ProgressLine, **options: Any
 ) -> FileSource:
-    times = None
+    single: dict[str, str] = {}
     if arguments.sensor_time is not None:
-        times = {"time": arguments.time, "sensor_time": arguments.sensor_time}
+        single = {"time": arguments.time, "sensor_time": arguments.sensor_time}
+    if arguments.current is not None:
+        single["current"] = arguments.current
     return sensor_source(
         arguments.data,
         {"reference": arguments.reference, "sensor": arguments.sensor},
         columns=columns_of(arguments),
-        single=times,
+        single=single or None,
         **table_options(arguments),
         progress=progress,
         **options,
@@ -426,7 +447,7 @@ def _pair_source(
 
 
 def _fit_streamed(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
-    """``--robust`` and ``--sensor-time``: an alignment from several passes or resampled rows."""
+    """``--robust``, ``--sensor-time``, ``--current``: several passes, resampled rows, a current."""
     options: dict[str, Any] = {
         "model": arguments.model or DEFAULT_ALIGNMENT_MODEL,
         "method": arguments.method or DEFAULT_METHOD,
@@ -436,6 +457,8 @@ def _fit_streamed(arguments: argparse.Namespace, unit: str, progress: ProgressLi
         "sensor_name": arguments.sensor,
         "time_ordered": not arguments.unordered,
     }
+    if arguments.current is not None:
+        options.update(current=True, current_name=arguments.current)
     notes: list[str] = []
     extra: dict[str, Any] = {}
     with _pair_source(arguments, progress) as file:
