@@ -200,3 +200,37 @@ def test_agrees_with_pymavlink_magfit_wmm() -> None:
         theirs = correct(mag, _Message(Curr=current), None, c)  # type: ignore[operator]
         ours = compass.correct(raw, current=current)
         np.testing.assert_allclose(ours, [theirs.x, theirs.y, theirs.z], atol=EXACT)
+
+
+LOGS = Path(__file__).resolve().parents[2] / "shared" / "data" / "logs"
+
+
+def test_real_log_parameters_and_logged_offsets() -> None:
+    mavutil = pytest.importorskip("pymavlink.mavutil")
+    path = LOGS / "ardupilot_copter462_two_compasses.bin"
+    if not path.exists():
+        pytest.skip(f"{path} is absent")
+    log = mavutil.mavlink_connection(str(path))
+    parameters: dict[str, float] = {}
+    magnetometers: list[object] = []
+    while (message := log.recv_match(type=["PARM", "MAG"])) is not None:
+        if message.get_type() == "PARM":
+            parameters[message.Name] = message.Value
+        else:
+            magnetometers.append(message)
+    assert magnetometers
+    for message in magnetometers:
+        instance = int(message.I) + 1  # type: ignore[attr-defined]
+        compass = ArduPilotCompass.from_parameters(parameters, instance)
+        compass.check()
+        # MAG logs the offsets as int16: the cast truncates toward zero (-204.84 is -204).
+        logged = [message.OfsX, message.OfsY, message.OfsZ]  # type: ignore[attr-defined]
+        assert logged == [int(value) for value in compass.offsets]
+        field = np.array([message.MagX, message.MagY, message.MagZ], dtype=float)  # type: ignore[attr-defined]
+        motor = np.array([message.MOX, message.MOY, message.MOZ], dtype=float)  # type: ignore[attr-defined]
+        raw = compass.raw_from(field, motor_offsets=motor)
+        np.testing.assert_allclose(compass.correct(raw), field, atol=EXACT)
+    first = ArduPilotCompass.from_parameters(parameters, 1)
+    second = ArduPilotCompass.from_parameters(parameters, 2)
+    assert (first.external, second.external) == (True, False)
+    assert (first.device_id, second.device_id) == (592905, 658945)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -105,3 +107,76 @@ def test_sensor_mag_is_raw_from_v1_12() -> None:
     assert not sensor_mag_is_raw(str(0x010A01FF))
     assert sensor_mag_is_raw(hex(0x010E00FF))
     assert sensor_mag_is_raw(None)
+
+
+LOGS = Path(__file__).resolve().parents[2] / "shared" / "data" / "logs"
+
+# vehicle_magnetometer is published at SENS_MAG_RATE as the mean of the sensor_mag samples since
+# the last publication, and logged here at 2 Hz while sensor_mag is logged at 1 Hz during a
+# flight: interpolated between its samples it differs from one corrected reading by the field's
+# change over half a second (about 10 mG median in this log). The uncorrected readings differ
+# by 80-150 mG, so the correction must at least halve the median distance.
+CORRECTED_FRACTION = 0.5
+# float32 rounding of a rotated reading of about 0.5 G.
+FLOAT32 = 1e-6
+
+
+def _ulog(name: str) -> object:
+    pyulog = pytest.importorskip("pyulog")
+    path = LOGS / name
+    if not path.exists():
+        pytest.skip(f"{path} is absent")
+    return pyulog.ULog(str(path))
+
+
+def _series(ulog: object, topic: str) -> list[object]:
+    return [d for d in ulog.data_list if d.name == topic]  # type: ignore[attr-defined]
+
+
+def _vectors(data: dict[str, np.ndarray], prefix: str) -> np.ndarray:
+    if prefix:
+        return np.column_stack([data[f"{prefix}[{k}]"] for k in range(3)])
+    return np.column_stack([data["x"], data["y"], data["z"]])
+
+
+def test_real_v1_12_log_is_corrected_as_the_firmware_does() -> None:
+    ulog = _ulog("px4_fmuv5_two_mags.ulg")
+    parameters = ulog.initial_parameters  # type: ignore[attr-defined]
+    assert sensor_mag_is_raw(str(ulog.msg_info_dict["ver_sw_release"]))  # type: ignore[attr-defined]
+    vehicle = {d.data["device_id"][0]: d for d in _series(ulog, "vehicle_magnetometer")}
+    for sensor in _series(ulog, "sensor_mag"):
+        device = int(sensor.data["device_id"][0])
+        (index,) = [i for i in range(4) if parameters.get(f"CAL_MAG{i}_ID") == device]
+        mag = PX4Magnetometer.from_parameters(parameters, index)
+        raw = _vectors(sensor.data, "")
+        times = sensor.data["timestamp_sample"]
+        out = vehicle[device].data
+        inside = (times >= out["timestamp_sample"][0]) & (times <= out["timestamp_sample"][-1])
+        published = _vectors(out, "magnetometer_ga")
+        expected = np.column_stack(
+            [np.interp(times[inside], out["timestamp_sample"], published[:, k]) for k in range(3)]
+        )
+        corrected = np.median(np.linalg.norm(mag.correct(raw[inside]) - expected, axis=1))
+        uncorrected = np.median(np.linalg.norm(raw[inside] - expected, axis=1))
+        assert corrected < CORRECTED_FRACTION * uncorrected
+
+
+def test_real_v1_11_log_has_calibrated_sensor_mag() -> None:
+    ulog = _ulog("px4_cubeorange_two_mags.ulg")
+    parameters = ulog.initial_parameters  # type: ignore[attr-defined]
+    assert not sensor_mag_is_raw(str(ulog.msg_info_dict["ver_sw_release"]))  # type: ignore[attr-defined]
+    (out,) = _series(ulog, "vehicle_magnetometer")
+    published = _vectors(out.data, "magnetometer_ga")
+    # The primary (CAL_MAG1_EN = 1) is the external 592905 with CAL_MAG1_ROT = 0: up to v1.11
+    # vehicle_magnetometer is its sensor_mag turned by CAL_MAG1_ROT alone, the offsets and
+    # scales having been applied in the driver.
+    (sensor,) = [d for d in _series(ulog, "sensor_mag") if d.data["device_id"][0] == 592905]
+    rotation = listed_rotation("px4", int(parameters["CAL_MAG1_ROT"])).matrix
+    raw = _vectors(sensor.data, "")
+    expected = np.column_stack(
+        [
+            np.interp(sensor.data["timestamp"], out.data["timestamp"], published[:, k])
+            for k in range(3)
+        ]
+    )
+    np.testing.assert_allclose(raw @ rotation.T, expected, atol=FLOAT32)

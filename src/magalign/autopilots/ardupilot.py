@@ -25,9 +25,9 @@ A reading passes through ``AP_Compass_Backend::accumulate_sample``
    taken as (1, 1, 1).
 
 All in milligauss. The logger's ``MAG`` message holds :math:`B` (``MagX/Y/Z``), :math:`o`
-(``OfsX/Y/Z``) and :math:`m\,u` (``MOX/MOY/MOZ``) as int16 milligauss (``AP_Compass`` log
-structure ``MAG``, format ``hhh`` with multiplier ``C``), so a reading recovered from a log
-carries the 0.5 mGauss rounding of its logged values.
+(``OfsX/Y/Z``) and :math:`m\,u` (``MOX/MOY/MOZ``) as int16 milligauss, the cast truncating
+toward zero (a real ArduCopter 4.6.2 log has ``COMPASS_OFS_Z`` = -204.84 and ``OfsZ`` = -204),
+so a reading recovered from a log carries up to 1 mGauss of that truncation.
 
 *Raw* here is the reading as the compass driver hands it to the frontend: before
 ``COMPASS_ORIENTn`` (or ``AHRS_ORIENTATION``) and before any calibration. A driver's own fixed
