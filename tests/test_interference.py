@@ -27,6 +27,7 @@ from magalign.calibration.alignment import Alignment
 from magalign.errors import DegenerateDataError
 from magalign.estimators.alignment import (
     CURRENT_EXCITATION_RATIO,
+    CURRENT_WARNING_RATIO,
     alignment_moments,
     fit_alignment_robust,
     fit_alignment_source,
@@ -48,6 +49,12 @@ FALSE_FAILURE = 1e-6
 # Two-sided normal quantile at the false-failure rate: a single estimate's error in its own
 # standard errors.
 Z_LIMIT = stats.norm.isf(FALSE_FAILURE / 2)  # 4.89
+# Exact data are fitted to the rounding of sums of N products of 50,000 nT readings.
+EXACT_ATOL = 1e-11
+# The likelihood's stationarity condition on the data (as in test_eiv): tls - lstsq is
+# matched to 1e-8 of itself, or to a hundred roundings of entries of order 1.
+STATIONARITY_RTOL = 1e-8
+ROUNDING_ATOL = 1e-14
 
 
 def simulation(seed, *, n=N, model="affine"):
@@ -335,3 +342,95 @@ def test_simulate_keeps_its_readings_without_a_current():
         ma.simulate(10, interference=[1.0, 2.0])
     with pytest.raises(ValueError, match=r"Expected `current` to have shape \(10,\)"):
         ma.simulate(10, current=np.ones(9))
+
+
+@pytest.mark.parametrize("method", ["lstsq", "tls"])
+@pytest.mark.parametrize("model", ["linear", "affine"])
+def test_exact_data_give_the_exact_interference(model, method):
+    offset = OFFSET_NT if model == "affine" else None
+    sim = ma.simulate(3_000, offset=offset, rng=SEED, interference=SENSOR_INTERFERENCE)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = ma.fit_alignment(
+            sim.reference, sim.sensor, model=model, method=method, current=sim.current
+        )
+    np.testing.assert_allclose(result.matrix, sim.truth.matrix, rtol=0, atol=EXACT_ATOL)
+    np.testing.assert_allclose(
+        result.interference, sim.truth.interference, rtol=0, atol=EXACT_ATOL * 1e3
+    )
+
+
+@pytest.mark.parametrize("snr", [1e2, 1e4])
+def test_tls_with_a_current_is_the_stationary_point_of_the_likelihood(snr):
+    # With the exact regressors x = [1, c] partialled out of s (s~), the gradient of
+    # tr[(I + H Hᵀ)⁻¹ S] vanishes where tls - lstsq = S W H G~⁻¹ (estimators.tls), and the
+    # exact coefficients are the least squares of r - H s on x.
+    sim = ma.simulate(
+        100_000, noise=50_000.0 / snr, offset=OFFSET_NT, rng=12, interference=[20.0, -10.0, 15.0]
+    )
+    sensor, reference, current = sim.sensor, sim.reference, sim.current
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ma.MisfitWarning)
+        lstsq = ma.fit_alignment(reference, sensor, model="affine", method="lstsq", current=current)
+        tls = ma.fit_alignment(
+            reference, sensor, model="affine", method="tls", noise_ratio=1.0, current=current
+        )
+    h = tls.matrix
+    residuals = reference - sensor @ h.T - tls.offset - np.multiply.outer(current, tls.interference)
+    exact = np.column_stack([np.ones_like(current), current])
+    partialled = sensor - exact @ np.linalg.lstsq(exact, sensor, rcond=None)[0]
+    predicted = (
+        residuals.T
+        @ residuals
+        @ np.linalg.inv(np.eye(3) + h @ h.T)
+        @ h
+        @ np.linalg.inv(partialled.T @ partialled)
+    )
+    difference = tls.matrix - lstsq.matrix
+    atol = max(ROUNDING_ATOL, STATIONARITY_RTOL * float(np.abs(difference).max()))
+    np.testing.assert_allclose(difference, predicted, rtol=0, atol=atol)
+    coefficients = np.linalg.lstsq(exact, reference - sensor @ h.T, rcond=None)[0]
+    np.testing.assert_allclose(coefficients[0], tls.offset, rtol=1e-12)
+    np.testing.assert_allclose(coefficients[1], tls.interference, rtol=1e-12)
+
+
+def test_a_start_that_does_not_determine_the_fit_moves_the_anchor():
+    # The first block (8192 rows) rests in one pose while the current varies: its own solution
+    # is no anchor, and the statistic must move it (reductions.linear, POOR_ANCHOR_RATIO)
+    # without losing the digits of the rest.
+    sim = simulation(SEED + 5, n=40_000)
+    reference, sensor = sim.reference.copy(), sim.sensor.copy()
+    rest = 10_000
+    rng = np.random.default_rng(SEED)
+    pose = sim.sensor[0] - sim.current[0] * SENSOR_INTERFERENCE
+    noise = rng.normal(0.0, NOISE_NT, (rest, 3))
+    sensor[:rest] = pose + noise + np.multiply.outer(sim.current[:rest], SENSOR_INTERFERENCE)
+    reference[:rest] = (
+        pose @ sim.truth.matrix.T
+        + OFFSET_NT
+        + np.multiply.outer(sim.current[:rest], REFERENCE_INTERFERENCE)
+        + rng.normal(0.0, NOISE_NT, (rest, 3))
+    )
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = ma.fit_alignment(
+            reference, sensor, model="affine", method="lstsq", current=sim.current
+        )
+    regressors = np.column_stack([sensor, np.ones(40_000), sim.current])
+    direct = np.linalg.lstsq(regressors, reference, rcond=None)[0].T
+    assert result.stderr is not None
+    assert np.all(np.abs(result.interference - direct[:, 4]) < 1e-6 * result.stderr[-3:])
+    np.testing.assert_allclose(result.matrix, direct[:, :3], rtol=0, atol=1e-12)
+
+
+def test_a_current_mostly_in_step_with_the_field_is_warned_of():
+    sim = simulation(SEED)
+    in_step = 0.01 * sim.sensor[:, 0]
+    apart = np.random.default_rng(SEED).normal(0.0, 1.0, N)
+    # A part apart from the field of a third of the warning's ratio of the current's spread.
+    apart *= CURRENT_WARNING_RATIO / 3.0 * np.std(in_step) / np.std(apart)
+    with pytest.warns(ma.CalibrationWarning, match=r"varies mostly in step with the field"):
+        result = ma.fit_alignment(
+            sim.reference, sim.sensor, model="affine", method="lstsq", current=in_step + apart
+        )
+    assert any("poorly determined" in note for note in result.warnings)

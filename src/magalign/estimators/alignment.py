@@ -153,6 +153,7 @@ from magalign.rotation import matrix_to_euler, turn_information, turn_to_euler
 
 __all__ = [
     "CURRENT_EXCITATION_RATIO",
+    "CURRENT_WARNING_RATIO",
     "alignment_moments",
     "alignment_residuals",
     "difference_rms",
@@ -187,6 +188,10 @@ SINGULAR_NOISE_RATIO = 1e-12
 # (:mod:`magalign.estimators.excitation`): the coefficient's standard error grows as its
 # inverse, a thousand times that of a current spread independently of the field.
 CURRENT_EXCITATION_RATIO = 1e-3
+# Below this the fit warns: the interference's standard error is then ten times or more what
+# the same current spread independently of the field would give (the variance inflation is
+# the inverse square of the ratio), as the excitation warns below a coverage of 0.1.
+CURRENT_WARNING_RATIO = 0.1
 _CURRENT_NAME = "current"
 
 
@@ -801,7 +806,7 @@ def _require_samples(count: int, model: str, method: str, current: bool = False)
         )
 
 
-def require_current_excitation(linear: LinearMoments, name: str | None = None) -> None:
+def require_current_excitation(linear: LinearMoments, name: str | None = None) -> str | None:
     """Refuse a current whose interference the data cannot separate from the rest of the map.
 
     Two figures of the current ``c`` from the moments, each against
@@ -818,13 +823,19 @@ def require_current_excitation(linear: LinearMoments, name: str | None = None) -
     name : str, optional
         The current's name, for the message.
 
+    Returns
+    -------
+    str or None
+        A warning where the second figure is below :data:`CURRENT_WARNING_RATIO` (the
+        interference is poorly determined), else None.
+
     Raises
     ------
     DegenerateDataError
         For a current that does not vary, or varies in step with the field.
     """
     if not linear.current:
-        return
+        return None
     label = repr(name or _CURRENT_NAME)
     gram, weight = linear.gram, linear.weight
     last = gram.shape[0] - 1
@@ -856,6 +867,15 @@ def require_current_excitation(linear: LinearMoments, name: str | None = None) -
             "record with the current changing while the sensor turns, or fit without "
             f"{option('current')}."
         )
+    relative = math.sqrt(unexplained / spread)
+    if relative < CURRENT_WARNING_RATIO:
+        return (
+            f"The current {label} varies mostly in step with the field the sensor reads (the "
+            f"part the readings do not explain is {relative:.2g} of its spread): its "
+            f"interference is poorly determined, its standard error {1.0 / relative:.2g} "
+            "times that of a current varied while the sensor turns."
+        )
+    return None
 
 
 def solve_alignment(
@@ -927,7 +947,9 @@ def solve_alignment(
     notes = list(excitation.warnings)
     if current:
         current_name = current_name or _CURRENT_NAME
-        require_current_excitation(linear, current_name)
+        weak = require_current_excitation(linear, current_name)
+        if weak is not None:
+            notes.append(weak)
 
     offset = np.zeros(3)
     interference = np.zeros(3)
