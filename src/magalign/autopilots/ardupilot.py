@@ -596,7 +596,7 @@ class ArduPilotCompass:
                     BoundViolation(
                         names[f"motor_{axis.lower()}"], value, f"|value| <= {MOTOR_LIMIT:g}",
                         "COMPASS_MOT_* @Range in AP_Compass.cpp",
-                        "ground stations refuse it",
+                        "the parameter's documented range excludes it",
                     )
                 )  # fmt: skip
         return found
