@@ -44,7 +44,7 @@ def _firmware(compass: ArduPilotCompass, raw: np.ndarray, u: float) -> np.ndarra
         diagonals = [1.0, 1.0, 1.0]
     offdiagonals = list(compass.offdiagonals)
     mag = [mag[i] + compass.offsets[i] for i in range(3)]
-    if 0.85 <= compass.scale <= 1.4:  # have_scale_factor
+    if 1 / 1.5 <= compass.scale <= 1.5:  # have_scale_factor, COMPASS_MIN/MAX_SCALE_FACTOR
         mag = [m * compass.scale for m in mag]
     mat = [
         [diagonals[0], offdiagonals[0], offdiagonals[1]],
@@ -65,6 +65,7 @@ def test_correct_follows_the_source_order() -> None:
         _compass(),
         _compass(scale=0.0),
         _compass(scale=1.6),
+        _compass(scale=0.7),
         _compass(diagonals=[0.0, 0.0, 0.0]),
         _compass(external=False, board_orientation=4),
         _compass(motor_type=0),

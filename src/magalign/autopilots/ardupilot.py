@@ -9,7 +9,7 @@ A reading passes through ``AP_Compass_Backend::accumulate_sample``
    yaw, :data:`magalign.autopilots.rotations.CUSTOM`). Call this rotation :math:`R`.
 2. ``publish_raw_field``: the rotated, uncorrected sample goes to the onboard calibrator.
 3. ``correct_field``: with :math:`o` = ``COMPASS_OFSn``, :math:`s` = ``COMPASS_SCALEn`` (used
-   only where ``Compass::have_scale_factor`` holds, 0.85 <= s <= 1.4, else 1), the symmetric
+   only where ``Compass::have_scale_factor`` holds, 1/1.5 <= s <= 1.5, else 1), the symmetric
    soft-iron matrix :math:`W` of ``COMPASS_DIAn`` (diagonal) and ``COMPASS_ODIn``
    (``[[DIA_X, ODI_X, ODI_Y], [ODI_X, DIA_Y, ODI_Z], [ODI_Y, ODI_Z, DIA_Z]]``), and the motor
    term :math:`m\,u` (``COMPASS_MOTn`` times the throttle 0-1 for ``COMPASS_MOTCT`` = 1, or
@@ -72,10 +72,12 @@ CALIBRATOR_OFFDIAGONAL = 1.0
 """Bound on ``|COMPASS_ODIn|`` the calibrator accepts (``fit_acceptable``: "absolute of
 sine/cosine output cannot be greater than 1")."""
 
-SCALE_FACTOR = (0.85, 1.4)
-"""``COMPASS_MIN_SCALE_FACTOR``, ``COMPASS_MAX_SCALE_FACTOR`` (``CompassCalibrator.h``): the
-closed interval in which ``Compass::have_scale_factor`` lets ``correct_field`` apply
-``COMPASS_SCALEn``; outside it (0 included) the scale is ignored."""
+SCALE_FACTOR = (1.0 / 1.5, 1.5)
+"""``COMPASS_MIN_SCALE_FACTOR``, ``COMPASS_MAX_SCALE_FACTOR`` (``CompassCalibrator.h``, 1/1.5 and
+1.5 since ArduPilot pull request 15745, "raise max scale factor and make symmetric", November
+2020; 0.85 and 1.4 before): the closed interval in which ``Compass::have_scale_factor`` lets
+``correct_field`` apply ``COMPASS_SCALEn``, and that ``CompassCalibrator::fix_radius`` accepts;
+outside it (0 included) the scale is ignored."""
 
 MOTOR_LIMIT = 1000.0
 """``COMPASS_MOTn_*`` ``@Range: -1000 1000`` (mGauss/A, or mGauss at full throttle)."""
@@ -606,7 +608,7 @@ class ArduPilotCompass:
 
         The bounds: offsets within ``COMPASS_OFFS_MAX`` (each axis, as the calibrator; the
         vector's length, as the arming check), diagonals in (0.2, 5), off-diagonals in (-1, 1)
-        (``CompassCalibrator::fit_acceptable``), the scale 0 or in [0.85, 1.4]
+        (``CompassCalibrator::fit_acceptable``), the scale 0 or in [1/1.5, 1.5]
         (``Compass::have_scale_factor``), motor coefficients within the parameter's range
         +-1000. The rotation must be a listed or custom code (:attr:`mounting`).
 
