@@ -28,20 +28,23 @@ def add_parser(commands: Any) -> None:
     """Add the ``info`` command."""
     command = commands.add_parser(
         "info",
-        help="summarise a calibration file or a recording (CSV or Parquet)",
+        help="summarise a calibration file, a recording (CSV or Parquet) or a drone log",
         description=(
             "Print a calibration file's contents: an alignment, an intrinsic or an array "
             "calibration, or the truth that `magalign simulate --truth` wrote. Given a "
             "recording (.csv, .parquet), print its sensors, rows, time column and rate, and per "
             "sensor the field's magnitude and how much of the sphere of directions it covers "
-            "(one pass over the file)."
+            "(one pass over the file). Given a drone log (ArduPilot .bin, PX4 .ulg), print its "
+            "firmware, version and board, and per compass its device, rate, span, samples, "
+            "unhealthy samples, rows outside its span, the calibration parameters in force and "
+            "its coverage of directions, then the attitude, current and GPS streams."
         ),
     )
     command.add_argument(
         "calibration",
         metavar="FILE",
         help="a calibration written by `magalign fit`, a truth file of `magalign simulate`, "
-        "or a recording",
+        "a recording or a drone log",
     )
     command.add_argument(
         "--time",
@@ -84,9 +87,40 @@ def _is_recording(path: str) -> bool:
     return True
 
 
+def _log(arguments: argparse.Namespace) -> int:
+    """Print the summary of a drone log."""
+    from magalign.io.logs.summary import summarise_log
+
+    for name, present in (
+        ("time", arguments.time is not None),
+        ("columns", bool(arguments.columns)),
+    ):
+        if present:
+            raise ValueError(
+                f"{option(name)} applies to recordings (.csv, .parquet) only; "
+                f"{arguments.calibration!r} is a drone log, whose compasses are named by the log."
+            )
+    options = table_options(arguments)
+    for name in ("skip_rows", "delimiter", "encoding"):
+        if options[name]:
+            raise ValueError(
+                f"{option(name)} applies to CSV files only; {arguments.calibration!r} is a drone "
+                "log."
+            )
+    summary = summarise_log(arguments.calibration, options["log"])
+    if arguments.output == "json":
+        print(json.dumps(summary.to_dict(), indent=2))
+    else:
+        print(summary.summary())
+    return EXIT_OK
+
+
 def _recording(arguments: argparse.Namespace) -> int:
     """Print the summary of a recording."""
     from magalign.io.survey import survey
+
+    if table_format(arguments.calibration) == "log":
+        return _log(arguments)
 
     summary = survey(
         arguments.calibration,
