@@ -453,7 +453,10 @@ def sensor_mag_is_raw(version: str | None) -> bool:
     offset) * scale``, keeping the uncalibrated value in ``x_raw``. From v1.12 the drivers
     publish ``sensor_mag`` uncalibrated and the ``sensors`` module's ``VehicleMagnetometer``
     applies ``calibration::Magnetometer::Correct`` (``src/lib/sensor_calibration/``, new in
-    that release) to publish ``vehicle_magnetometer``.
+    that release) to publish ``vehicle_magnetometer``. The ``VehicleMagnetometer`` work item was
+    held back until after v1.11 (PX4 pull requests 14397 and 15235); two real logs agree: in a
+    v1.11 log ``vehicle_magnetometer`` is ``sensor_mag`` turned by ``CAL_MAGn_ROT`` alone, in a
+    v1.12 one it is ``Correct`` of ``sensor_mag`` (``tests/test_autopilot_px4.py``).
 
     Parameters
     ----------
