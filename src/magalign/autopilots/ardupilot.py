@@ -35,6 +35,12 @@ rotation (``set_rotation``, e.g. ``ROTATION_YAW_270`` of an AK09916 inside an IC
 board's ``MAG_BOARD_ORIENTATION`` are part of raw. The per-motor compensation
 (``COMPASS_PMOT*``) and a heater's offset (``HAL_HEATER_MAG_OFFSET``) are not modelled.
 
+The field published (and logged) is ``drain_accumulated_samples``'s mean of the corrected
+samples since the last read; the correction being affine, that is the correction of the mean
+raw sample (for a constant motor input). A driver may pass a per-axis ``scaling`` to
+``drain_accumulated_samples`` (``AP_Compass_HMC5843::read``, its self-test gains), which
+multiplies the *corrected* field; that factor is not modelled.
+
 Documentation: https://ardupilot.org/copter/docs/common-compass-calibration-in-mission-planner.html,
 https://ardupilot.org/copter/docs/common-compass-setup-advanced.html and the parameter list
 https://ardupilot.org/copter/docs/parameters.html (``COMPASS_*``).
