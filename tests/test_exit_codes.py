@@ -32,7 +32,10 @@ main_of = sys.modules["magalign.cli.main"]
 
 # Keyword names that library messages may name in Python's words on the command line too,
 # because no flag sets them (none today; a name added here needs a reason).
-PYTHON_ONLY: dict[str, str] = {}
+PYTHON_ONLY: dict[str, str] = {
+    "angle_limit_degrees": "compare_compasses / compare_headings, no command yet",
+    "scale_limit": "compare_compasses, no command yet",
+}
 
 # Calls of option() whose name is a variable: the module and the names it can take.
 DYNAMIC_OPTION_NAMES = {

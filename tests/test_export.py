@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 
 import numpy as np
@@ -314,9 +315,14 @@ def test_end_to_end_fit_export_replay_recovers_the_truth() -> None:
     export = export_parameters(fit, firmware="ardupilot")
     assert export.mounting is not None
     assert export.mounting.listed.code == 4
-    verdict = export.mounting.verdict()
-    assert verdict.startswith("compass2 is mounted yaw 180°, plus 2.5° ± ")
-    assert verdict.endswith("about y")
+    verdict = re.fullmatch(
+        r"compass2 is mounted yaw 180°, plus (\d+\.\d+)° ± (\d+\.\d+)° about y",
+        export.mounting.verdict(),
+    )
+    assert verdict is not None, export.mounting.verdict()
+    # The printed rest is the truth within its printed standard error (rounded to 0.001°).
+    rest, rest_stderr = float(verdict.group(1)), float(verdict.group(2))
+    assert abs(rest - 2.5) < END_TO_END_SIGMAS * rest_stderr + 0.001
     stderr = fit.stderr
     assert stderr is not None
     # The firmware's map equals magalign's, which is the truth within the fit's errors.

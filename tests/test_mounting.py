@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,8 +72,11 @@ def test_yaw_180_plus_a_turn_about_x_is_found_with_its_words() -> None:
     # Within 4 standard errors of the truth, a false failure about once in 10,000 per axis.
     assert np.all(np.abs(mounting.rest_degrees - [2.3, 0, 0]) < 4 * stderr)
     assert mounting.significant
-    assert mounting.verdict().startswith("compass2 is mounted yaw 180°, plus 2.3° ± ")
-    assert mounting.verdict().endswith(" about x")
+    words = re.fullmatch(
+        r"compass2 is mounted yaw 180°, plus (\d+\.\d+)° ± (\d+\.\d+)° about x", mounting.verdict()
+    )
+    assert words is not None, mounting.verdict()
+    assert abs(float(words.group(1)) - 2.3) < 4 * float(words.group(2)) + 0.001
 
 
 def test_a_negative_turn_names_the_negative_axis_and_a_mixed_one_its_components() -> None:

@@ -28,6 +28,7 @@ squared angle, else its three components.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Protocol
@@ -95,13 +96,20 @@ def nearest(rotation: ArrayLike, listed: Iterable[Listed]) -> Listed:
 
 
 def describe(item: Listed) -> str:
-    """A listed rotation in words: "yaw 180°", "roll 180°, yaw 90°", "no rotation"."""
+    """A listed rotation in words: "yaw 180°", "roll 180°, yaw 90°", "without rotation"."""
     parts = [
         f"{axis} {_degrees(value)}°"
         for axis, value in (("roll", item.roll), ("pitch", item.pitch), ("yaw", item.yaw))
         if abs(value) > 1e-9
     ]
-    return ", ".join(parts) if parts else "no rotation"
+    return ", ".join(parts) if parts else "without rotation"
+
+
+def _decimals(stderr: float | None) -> int:
+    """Decimals that show a standard error to two significant digits (1 to 3 of them)."""
+    if stderr is None or not stderr > 0 or not math.isfinite(stderr):
+        return 1
+    return max(1, min(3, 1 - math.floor(math.log10(stderr))))
 
 
 def _degrees(value: float) -> str:
@@ -177,7 +185,8 @@ class Mounting:
         angle = self.rest_angle_degrees
         stderr = self.rest_angle_stderr_degrees
         if stderr is not None and not self.significant:
-            return f"{head} (the rest, {angle:.2f}° ± {stderr:.2f}°, is not significant)"
+            d = _decimals(stderr)
+            return f"{head} (the rest, {angle:.{d}f}° ± {stderr:.{d}f}°, is not significant)"
         if stderr is None and angle < 0.005:
             return head
         share = np.square(self.rest_degrees) / max(angle**2, 1e-300)
@@ -185,11 +194,13 @@ class Mounting:
         if share[axis] >= DOMINANT_SHARE:
             value = float(self.rest_degrees[axis])
             sign = "" if value >= 0 else "−"
-            spread = "" if stderr is None else f" ± {stderr:.1f}°"
-            return f"{head}, plus {abs(value):.1f}°{spread} about {sign}{'xyz'[axis]}"
-        components = ", ".join(f"{value:+.1f}°" for value in self.rest_degrees)
+            d = _decimals(stderr)
+            spread = "" if stderr is None else f" ± {stderr:.{d}f}°"
+            return f"{head}, plus {abs(value):.{d}f}°{spread} about {sign}{'xyz'[axis]}"
         errors = self.rest_stderr_degrees
-        spread = "" if errors is None else " ± (" + ", ".join(f"{e:.1f}°" for e in errors) + ")"
+        d = _decimals(None if errors is None else float(np.min(errors)))
+        components = ", ".join(f"{value:+.{d}f}°" for value in self.rest_degrees)
+        spread = "" if errors is None else " ± (" + ", ".join(f"{e:.{d}f}°" for e in errors) + ")"
         return f"{head}, plus ({components}){spread} about x, y, z"
 
 

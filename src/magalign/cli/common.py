@@ -44,6 +44,8 @@ FLAGS = {
     "current": "--current",
     "firmware": "--format",
     "instance": "--instance",
+    "reference_parameters": "--reference-parameters",
+    "approximate": "--approximate",
     "unit": "--unit",
     "reference": "--reference",
     "sensor": "--sensor",

@@ -408,9 +408,12 @@ def compare_compasses(
             f"Naming the compass at fault takes three or more compasses, got {len(arrays)}; "
             "for two, compare each with the attitude's yaw (compare_headings)."
         )
-    for name, value in (("angle_limit_degrees", angle_limit_degrees), ("scale_limit", scale_limit)):
-        if not (math.isfinite(value) and value > 0):
-            raise ValueError(f"Expected {option(name)} to be positive, got {value!r}.")
+    if not (math.isfinite(angle_limit_degrees) and angle_limit_degrees > 0):
+        raise ValueError(
+            f"Expected {option('angle_limit_degrees')} to be positive, got {angle_limit_degrees!r}."
+        )
+    if not (math.isfinite(scale_limit) and scale_limit > 0):
+        raise ValueError(f"Expected {option('scale_limit')} to be positive, got {scale_limit!r}.")
     names = tuple(arrays)
     pairs = tuple(
         _pair(a, b, arrays, unit, angle_limit_degrees, scale_limit)
