@@ -343,3 +343,43 @@ def test_end_to_end_fit_export_replay_recovers_the_truth() -> None:
     # Against the true field: the fit's error plus the noise on the raw readings.
     residual = np.sqrt(np.mean(np.sum((replayed - clean["body"]) ** 2, axis=1)))
     assert residual < 3 * np.sqrt(2 * 3) * NOISE_NT
+
+
+@pytest.mark.parametrize("firmware", ["ardupilot", "px4"])
+def test_an_internal_compass_keeps_the_boards_rotation(firmware: str) -> None:
+    """An internal compass turns with the board: its rotation is fixed, so only a map whose
+    rotation is the board's is exact, and another one is approximated (or refused)."""
+    if firmware == "ardupilot":
+        in_force = {"COMPASS_EXTERN2": 0.0, "AHRS_ORIENTATION": 2.0}  # yaw 90
+        name, orientation = "compass2", "COMPASS_ORIENT2"
+    else:
+        in_force = {"CAL_MAG1_ROT": -1.0, "SENS_BOARD_ROT": 2.0}
+        name, orientation = "mag1", "CAL_MAG1_ROT"
+    board = listed_rotation(firmware, 2).matrix
+    data = flight(board, seed=3)
+    fit = fit_alignment(data["body"], data["raw"], model="affine", sensor_name=name)
+    w = (SOFT + SOFT.T) / 2
+    fit = replace(fit, matrix=w @ board if firmware == "ardupilot" else board @ w)
+    export = export_parameters(fit, firmware=firmware, reference_parameters=in_force)
+    assert orientation not in export.parameters  # the board's rotation is left as it is
+    assert any("internal" in line for line in export.comments)
+    assert export.approximation_degrees == 0.0
+    assert_replays(fit.apply(data["raw"]), replay(export, data["raw"], None))
+    turned_fit = replace(fit, matrix=turned(0, (0, 0, 5.0), firmware) @ fit.matrix)
+    with pytest.raises(ExportError, match=r"cannot hold this rotation: the nearest it can, "):
+        export_parameters(turned_fit, firmware=firmware, reference_parameters=in_force)
+
+
+def test_the_tolerance_of_a_listed_rotation_follows_the_fits_covariance() -> None:
+    """A rest within noise snaps to the listed rotation; a significant one does not."""
+    noisy_fit = fit_alignment(
+        *(lambda d: (d["body"], d["raw"]))(flight(turned(2, (0, 0, 0)), rows=200)),
+        model="affine",
+        sensor_name="compass2",
+    )
+    assert noisy_fit.covariance is not None
+    assert export_parameters(noisy_fit, firmware="ardupilot").parameters["COMPASS_ORIENT2"] == 2
+    data = flight(turned(2, (0, 0, 0.5)))
+    fit = fit_alignment(data["body"], data["raw"], model="affine", sensor_name="compass2")
+    # 0.5° is hundreds of standard errors here: ArduPilot's custom rotation, exactly.
+    assert export_parameters(fit, firmware="ardupilot").parameters["COMPASS_ORIENT2"] == 102

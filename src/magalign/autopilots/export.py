@@ -462,10 +462,12 @@ def _compose(
     """The map followed by the reference's own correction in force (module docstring)."""
     reference = instance_from_name(firmware, target.reference_name)
     if reference is None or reference not in INSTANCES[firmware]:
-        raise ExportError(
-            f"{option('reference_parameters')} is given, but the reference "
-            f"{target.reference_name!r} is not named as {_LABELS[firmware]} numbers its "
-            "compasses (compass1…3, mag0…3), so its parameters cannot be found."
+        # Not one of the firmware's compasses (the body frame itself, say): nothing to compose.
+        numbering = "compass1 … compass3" if firmware == "ardupilot" else "mag0 … mag3"
+        return replace(
+            target,
+            frame=f"{target.frame} (not one of {_LABELS[firmware]}'s compasses, {numbering}, "
+            "so no parameters of it are composed)",
         )
     model = _model_class(firmware).from_parameters(parameters, reference)
     a_r, b_r, k_r = model.affine()
