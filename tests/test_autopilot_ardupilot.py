@@ -214,11 +214,14 @@ def test_real_log_parameters_and_logged_offsets() -> None:
     log = mavutil.mavlink_connection(str(path))
     parameters: dict[str, float] = {}
     magnetometers: list[object] = []
-    while (message := log.recv_match(type=["PARM", "MAG"])) is not None:
-        if message.get_type() == "PARM":
-            parameters[message.Name] = message.Value
-        else:
-            magnetometers.append(message)
+    try:
+        while (message := log.recv_match(type=["PARM", "MAG"])) is not None:
+            if message.get_type() == "PARM":
+                parameters[message.Name] = message.Value
+            else:
+                magnetometers.append(message)
+    finally:
+        log.close()
     assert magnetometers
     for message in magnetometers:
         instance = int(message.I) + 1  # type: ignore[attr-defined]
