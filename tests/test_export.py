@@ -383,3 +383,39 @@ def test_the_tolerance_of_a_listed_rotation_follows_the_fits_covariance() -> Non
     fit = fit_alignment(data["body"], data["raw"], model="affine", sensor_name="compass2")
     # 0.5° is hundreds of standard errors here: ArduPilot's custom rotation, exactly.
     assert export_parameters(fit, firmware="ardupilot").parameters["COMPASS_ORIENT2"] == 102
+
+
+def test_px4s_board_level_adjustment_is_part_of_the_rotation() -> None:
+    """SENS_BOARD_X/Y/Z_OFF turn every magnetometer: the listed rotation is found after it."""
+    from magalign.autopilots.rotations import firmware_matrix
+
+    in_force = {"CAL_MAG1_ROT": 0.0, "SENS_BOARD_X_OFF": 1.5, "SENS_BOARD_Y_OFF": -0.7}
+    level = firmware_matrix(1.5, -0.7, 0.0)
+    mounting = level @ listed_rotation("px4", 6).matrix
+    data = flight(mounting, seed=9)
+    fit = fit_alignment(data["body"], data["raw"], model="affine", sensor_name="mag1")
+    fit = replace(fit, matrix=mounting @ (SOFT + SOFT.T) / 2)
+    export = export_parameters(fit, firmware="px4", reference_parameters=in_force)
+    assert export.parameters["CAL_MAG1_ROT"] == 6
+    assert export.approximation_degrees == 0.0
+    assert_replays(fit.apply(data["raw"]), replay(export, data["raw"], None))
+
+
+@pytest.mark.parametrize("firmware", ["ardupilot", "px4"])
+def test_a_throttle_is_compensated_by_throttle(firmware: str) -> None:
+    mounting = listed_rotation(firmware, 0).matrix
+    data = flight(mounting, seed=10, interference=True)
+    throttle = data["current"] / 40.0  # 0-1; the field per unit throttle is 40 times that per A
+    name = "compass2" if firmware == "ardupilot" else "mag1"
+    fit = fit_alignment(data["body"], data["raw"], model="affine", current=throttle,
+                        current_name="throttle", sensor_name=name)  # fmt: skip
+    fit = replace(fit, matrix=(SOFT + SOFT.T) / 2)
+    export = export_parameters(fit, firmware=firmware)
+    kind = "COMPASS_MOTCT" if firmware == "ardupilot" else "CAL_MAG_COMP_TYP"
+    assert export.parameters[kind] == 1
+    expected = fit.apply(data["raw"], current=throttle)
+    if firmware == "ardupilot":
+        replayed = export.compass.correct(data["raw"] / 100.0, throttle=throttle) * 100.0
+    else:
+        replayed = export.compass.correct(data["raw"] / 1e5, power=throttle) * 1e5
+    assert_replays(expected, replayed)

@@ -134,3 +134,39 @@ def test_the_rest_standard_error_matches_the_spread_of_seeded_simulations() -> N
 def test_a_reflection_is_refused_in_one_line() -> None:
     with pytest.raises(ValueError, match=r"reverses an axis \(a reflection\)"):
         mounting_of(np.diag([1.0, 1.0, -1.0]), LISTED, firmware="t")
+
+
+@pytest.mark.parametrize("firmware", ["ardupilot", "px4"])
+def test_find_mounting_uses_the_firmwares_own_list(firmware: str) -> None:
+    from magalign.autopilots.mounting import find_mounting
+    from magalign.autopilots.rotations import listed_rotation
+
+    listed = listed_rotation(firmware, 10)  # roll 180°, yaw 90°: the same in both lists
+    extra = Rotation.from_rotvec(np.deg2rad([0, 0, 3.0])).as_matrix()
+    fit = simulated_alignment(extra @ listed.matrix, 2000, 5)
+    mounting = find_mounting(fit, firmware=firmware)
+    assert mounting.listed.code == 10
+    assert mounting.verdict().startswith("compass2 is mounted roll 180°, yaw 90°, plus 3.0")
+    assert mounting.verdict().endswith("about z")
+
+
+def test_a_rotation_models_euler_covariance_gives_the_rest_its_standard_error() -> None:
+    from magalign.autopilots.mounting import find_mounting
+
+    rng = np.random.default_rng(8)
+    extra = Rotation.from_rotvec(np.deg2rad([0, 1.5, 0])).as_matrix()
+    body = Rotation.random(2000, random_state=8).inv().apply(FIELD_NT)
+    truth = extra @ LISTED[2].matrix
+    raw = body @ truth + rng.normal(0, NOISE_NT, body.shape)  # body = truth @ raw
+    fit = fit_alignment(body + rng.normal(0, NOISE_NT, body.shape), raw, model="rotation",
+                        sensor_name="compass2")  # fmt: skip
+    mounting = find_mounting(fit, firmware="ardupilot")
+    stderr = mounting.rest_stderr_degrees
+    assert stderr is not None
+    assert mounting.listed.code == 4
+    # Within 4 standard errors of the truth (about once in 10,000 per axis by chance).
+    assert np.all(np.abs(mounting.rest_degrees - [0, 1.5, 0]) < 4 * stderr)
+    # The same order as the affine fit's: noise over field over √N, in degrees.
+    expected = np.degrees(NOISE_NT / np.linalg.norm(FIELD_NT) / np.sqrt(2000))
+    assert np.all(stderr > expected / 4)
+    assert np.all(stderr < expected * 4)

@@ -80,7 +80,7 @@ from numpy.typing import NDArray
 from scipy.optimize import minimize
 
 from magalign.autopilots.ardupilot import ArduPilotCompass, BoundViolation
-from magalign.autopilots.mounting import Mounting, mounting_of
+from magalign.autopilots.mounting import Mounting, matrix_covariance, mounting_of
 from magalign.autopilots.px4 import PX4Magnetometer
 from magalign.autopilots.rotations import CUSTOM, firmware_matrix, listed_rotations
 from magalign.calibration.alignment import Alignment
@@ -254,9 +254,7 @@ def compass_map(calibration: Any, *, sensor: str | None = None) -> CompassMap:
         )
     if isinstance(calibration, Alignment):
         unit = _physical(calibration.unit)
-        covariance = None
-        if calibration.covariance is not None and calibration.model != "rotation":
-            covariance = calibration.covariance[:9, :9]
+        covariance = matrix_covariance(calibration)
         compensation = _compensation(calibration.current_name)
         return CompassMap(
             matrix=calibration.matrix.copy(),
@@ -299,11 +297,11 @@ def _array_map(calibration: ArrayCalibration, sensor: str | None) -> CompassMap:
         return CompassMap(m.copy(), -m @ o, np.zeros(3), None, unit, sensor, None, None, frame)
     alignment = calibration.alignments[sensor]
     a = alignment.matrix
-    covariance = None
-    if alignment.covariance is not None and alignment.model != "rotation":
+    covariance = matrix_covariance(alignment)
+    if covariance is not None:
         # vec(A M) = (I ⊗ Mᵀ) vec(A), rows stacked: the intrinsic matrix taken as exact.
         lift = np.kron(np.eye(3), m.T)
-        covariance = lift @ alignment.covariance[:9, :9] @ lift.T
+        covariance = lift @ covariance @ lift.T
     compensation = _compensation(alignment.current_name)
     # The alignment was fitted on calibrated readings, in the array's unit.
     return CompassMap(

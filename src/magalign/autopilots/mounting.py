@@ -44,9 +44,16 @@ from magalign.estimators.consistency import (
     mahalanobis,
     rotation_vector_covariance,
 )
-from magalign.rotation import nearest_rotation
+from magalign.rotation import euler_to_matrix, nearest_rotation
 
-__all__ = ["DOMINANT_SHARE", "Listed", "Mounting", "find_mounting", "mounting_of"]
+__all__ = [
+    "DOMINANT_SHARE",
+    "Listed",
+    "Mounting",
+    "find_mounting",
+    "matrix_covariance",
+    "mounting_of",
+]
 
 DOMINANT_SHARE = 0.8
 """An axis "dominates" the rest where it holds this share of its squared angle or more."""
@@ -267,6 +274,30 @@ def mounting_of(
     )
 
 
+def matrix_covariance(alignment: Alignment) -> NDArray[np.float64] | None:
+    r"""Covariance of an alignment's matrix entries row by row, ``(9, 9)``; None where unknown.
+
+    For the linear and affine models it is the leading block of :attr:`Alignment.covariance`.
+    For the rotation model, whose covariance is over the Euler angles :math:`e`, it is
+    :math:`J \Sigma_e J^T` with :math:`J = \partial \operatorname{vec} H / \partial e`
+    (central differences of :func:`magalign.rotation.euler_to_matrix`).
+    """
+    if alignment.covariance is None:
+        return None
+    if alignment.model != "rotation":
+        return np.asarray(alignment.covariance[:9, :9], dtype=np.float64)
+    angles = alignment.euler
+    step = 1e-7  # radians: the cube root of float64's precision, central differences
+    jacobian = np.empty((9, 3))
+    for index in range(3):
+        delta = np.zeros(3)
+        delta[index] = step
+        forward = euler_to_matrix(*(angles + delta))
+        backward = euler_to_matrix(*(angles - delta))
+        jacobian[:, index] = ((forward - backward) / (2.0 * step)).ravel()
+    return np.asarray(jacobian @ alignment.covariance @ jacobian.T, dtype=np.float64)
+
+
 def find_mounting(alignment: Alignment | ArrayLike, *, firmware: str) -> Mounting:
     """The mounting of a compass from its alignment to the body frame (or a plain matrix).
 
@@ -286,14 +317,11 @@ def find_mounting(alignment: Alignment | ArrayLike, *, firmware: str) -> Mountin
 
     listed = listed_rotations(firmware)
     if isinstance(alignment, Alignment):
-        covariance = None
-        if alignment.covariance is not None and alignment.model != "rotation":
-            covariance = alignment.covariance[:9, :9]
         return mounting_of(
             alignment.matrix,
             listed,
             firmware=firmware,
-            covariance=covariance,
+            covariance=matrix_covariance(alignment),
             sensor_name=alignment.sensor_name,
         )
     return mounting_of(alignment, listed, firmware=firmware)

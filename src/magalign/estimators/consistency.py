@@ -266,19 +266,23 @@ class CompassConsistency:
             least = min(p.angle_degrees for p in bad)
             within = max(p.angle_degrees for p in good)
             scales = [abs(p.scale_ratio - 1.0) for p in bad]
-            spread = f"{least:.1f}°" if worst - least < 0.05 else f"{least:.1f}° to {worst:.1f}°"
+            spread = (
+                f"{_angle(least)}°"
+                if worst - least < 0.05
+                else f"{_angle(least)}° to {_angle(worst)}°"
+            )
             rest = "the other two" if len(others) == 2 else f"the other {len(others)}"
             scale_text = ""
             if max(scales) > self.scale_limit:
                 scale_text = f" and in scale by up to {100 * max(scales):.0f} %"
             lines.append(
                 f"{self.outlier} disagrees with {rest} by {spread}{scale_text} (they agree "
-                f"within {within:.1f}°): {_advice(self.outlier)}."
+                f"within {_angle(within)}°): {_advice(self.outlier)}."
             )
         elif not any(p.disagrees for p in self.pairs):
             lines.append(
                 f"All {len(self.names)} compasses agree within "
-                f"{max(p.angle_degrees for p in self.pairs):.1f}° and "
+                f"{_angle(max(p.angle_degrees for p in self.pairs))}° and "
                 f"{100 * max(abs(p.scale_ratio - 1) for p in self.pairs):.1f} % in scale."
             )
         else:
@@ -288,12 +292,26 @@ class CompassConsistency:
                 "compass's mounting rotation and calibration."
             )
         for p in self.pairs:
+            d = _decimals(p.angle_stderr_degrees, 2)
+            e = _decimals(p.scale_stderr, 4)
             lines.append(
-                f"  {p.first} vs {p.second}: {p.angle_degrees:.2f}° ± "
-                f"{p.angle_stderr_degrees:.2f}°, scale {p.scale_ratio:.4f} ± "
-                f"{p.scale_stderr:.4f}{'  (disagree)' if p.disagrees else ''}"
+                f"  {p.first} vs {p.second}: {p.angle_degrees:.{d}f}° ± "
+                f"{p.angle_stderr_degrees:.{d}f}°, scale {p.scale_ratio:.{e}f} ± "
+                f"{p.scale_stderr:.{e}f}{'  (disagree)' if p.disagrees else ''}"
             )
         return "\n".join(lines)
+
+
+def _decimals(stderr: float, least: int) -> int:
+    """Decimals that show a standard error to two significant digits (``least`` to 6)."""
+    if not (math.isfinite(stderr) and stderr > 0):
+        return least
+    return max(least, min(6, 1 - math.floor(math.log10(stderr))))
+
+
+def _angle(degrees: float) -> str:
+    """An angle for a sentence: one decimal from 1° up, two below (0.04°, not 0.0°)."""
+    return f"{degrees:.1f}" if degrees >= 0.95 else f"{degrees:.2f}"
 
 
 def _advice(name: str) -> str:
@@ -509,9 +527,10 @@ class HeadingConsistency:
             )
         lines = [head]
         for item in self.compasses:
+            d = _decimals(item.stderr_degrees, 2)
             lines.append(
-                f"  {item.name}: {item.mean_difference_degrees:+.2f}° ± "
-                f"{item.stderr_degrees:.2f}° from the attitude's yaw, spread "
+                f"  {item.name}: {item.mean_difference_degrees:+.{d}f}° ± "
+                f"{item.stderr_degrees:.{d}f}° from the attitude's yaw, spread "
                 f"{item.spread_degrees:.2f}° over {item.n_samples} rows"
             )
         if self.yaw_from_compasses:
