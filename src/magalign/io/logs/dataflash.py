@@ -32,7 +32,9 @@ from __future__ import annotations
 import contextlib
 import io
 import os
-from collections.abc import Mapping
+import sys
+import tempfile
+from collections.abc import Iterator, Mapping
 from typing import Any
 
 import numpy as np
@@ -82,22 +84,54 @@ _PWM_MIN, _PWM_MAX = 1000.0, 2000.0
 _FIX_3D = 3
 
 
+@contextlib.contextmanager
+def _captured_output(into: list[str]) -> Iterator[None]:
+    """Standard output and error, down to the file descriptors, gathered into ``into``.
+
+    pymavlink prints what it skips (bad headers, unknown types), its compiled indexer straight
+    to the file descriptors; the lines become one note instead of pages on the terminal.
+    """
+    streams = (sys.stdout, sys.stderr)
+    for stream in streams:
+        with contextlib.suppress(Exception):
+            stream.flush()
+    saved: list[int] = []
+    with tempfile.TemporaryFile(mode="w+b") as sink:
+        try:
+            for fd in (1, 2):
+                saved.append(os.dup(fd))
+                os.dup2(sink.fileno(), fd)
+        except OSError:  # no such descriptors (an embedding host): print through
+            for fd, copy in zip((1, 2), saved, strict=False):
+                os.dup2(copy, fd)
+                os.close(copy)
+            saved = []
+        text = io.StringIO()
+        try:
+            with contextlib.redirect_stdout(text), contextlib.redirect_stderr(text):
+                yield
+        finally:
+            for fd, copy in zip((1, 2), saved, strict=True):
+                os.dup2(copy, fd)
+                os.close(copy)
+            sink.seek(0)
+            into.append(sink.read().decode("utf-8", "replace") + text.getvalue())
+
+
 def _dataflash_reader(path: str) -> Any:
     try:
         from pymavlink import DFReader
     except ImportError:
         raise ValueError(MISSING_PACKAGE) from None
-    captured = io.StringIO()
-    # pymavlink prints what it skips (bad headers, unknown types); gathered into a note here.
-    with contextlib.redirect_stdout(captured), contextlib.redirect_stderr(captured):
-        try:
+    captured: list[str] = []
+    try:
+        with _captured_output(captured):
             reader = DFReader.DFReader_binary(path, zero_time_base=True)
-        except Exception as error:  # pymavlink raises bare Exceptions for a damaged FMT
-            raise ValueError(
-                f"{path!r} is not a readable DataFlash log (pymavlink: "
-                f"{' '.join(str(error).split())})."
-            ) from None
-    reader.captured_text = captured.getvalue()
+    except Exception as error:  # pymavlink raises bare Exceptions for a damaged FMT
+        raise ValueError(
+            f"{path!r} is not a readable DataFlash log (pymavlink: {' '.join(str(error).split())})."
+        ) from None
+    reader.captured_text = "".join(captured)
     return reader
 
 
@@ -111,6 +145,8 @@ def _decode(reader: Any, data: NDArray[np.uint8], name: str) -> dict[str, NDArra
     fmt = reader.formats[type_id]
     offsets = np.asarray(reader.offsets[type_id], dtype=np.int64)
     offsets = offsets[offsets + fmt.len <= data.size]  # a message cut short at the end
+    if not offsets.size:
+        return None
     fields: list[tuple[str, str]] = []
     multipliers: dict[str, float] = {}
     for column, code in zip(fmt.columns, fmt.format, strict=False):
@@ -127,8 +163,9 @@ def _decode(reader: Any, data: NDArray[np.uint8], name: str) -> dict[str, NDArra
             f"the FMT of {name} says {fmt.len - 3} bytes but its format "
             f"{fmt.format!r} holds {dtype.itemsize}: the log is damaged."
         )
-    body = data[offsets[:, None] + 3 + np.arange(dtype.itemsize)]
-    records = np.ascontiguousarray(body).view(dtype).reshape(-1)
+    # Each message's bytes gathered as one row of a sliding window: no index array per byte.
+    windows = np.lib.stride_tricks.sliding_window_view(data, dtype.itemsize)
+    records = np.ascontiguousarray(windows[offsets + 3]).view(dtype).reshape(-1)
     result: dict[str, NDArray[Any]] = {}
     for column in fmt.columns:
         values = records[column]
@@ -380,7 +417,10 @@ def read_dataflash(path: str | os.PathLike[str]) -> LogContent:
     notes: list[str] = []
     skipped = [line for line in reader.captured_text.splitlines() if line.strip()]
     if skipped:
-        notes.append(f"pymavlink skipped damaged data ({len(skipped)} places): {skipped[0]}")
+        notes.append(
+            f"pymavlink skipped damaged data ({len(skipped)} lines of complaint, the first: "
+            f"{skipped[0].strip()})"
+        )
     parameters = _parameters(messages["PARM"])
     compasses = _compasses(messages, parameters)
     if not compasses:

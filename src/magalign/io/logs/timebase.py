@@ -3,8 +3,8 @@
 Compasses are carried over by the not-a-knot cubic spline of :func:`magalign.resample.resample`
 (a turning field is smooth; the spline's error is of fourth order in the spacing), scalar
 streams (current, throttle, position) by straight lines, the attitude by spherical linear
-interpolation of its quaternion (``scipy.spatial.transform.Slerp``). Nothing is extrapolated:
-an instant outside a stream's span holds NaN for it, and is counted.
+interpolation of its quaternion (the formula of ``scipy.spatial.transform.Slerp``). Nothing is
+extrapolated: an instant outside a stream's span holds NaN for it, and is counted.
 """
 
 from __future__ import annotations
@@ -22,6 +22,9 @@ FloatArray = NDArray[np.float64]
 
 # A cubic spline needs four samples (magalign.resample refuses fewer).
 _SPLINE_SAMPLES = 4
+# Below this angle between neighbouring quaternions (rad) slerp is linear to float64 rounding
+# (the sine's relative error, angle**2 / 6, is under 1e-17).
+_SMALL_ANGLE = 1e-8
 
 
 @dataclass(frozen=True)
@@ -107,17 +110,39 @@ def linear_onto(base: FloatArray, times: FloatArray, values: FloatArray) -> OnBa
 
 
 def slerp_onto(base: FloatArray, times: FloatArray, quaternions: FloatArray) -> OnBase:
-    """Quaternions ``(N, 4)`` (scalar first) at the base instants, by spherical interpolation."""
-    from scipy.spatial.transform import Rotation, Slerp
+    """Quaternions ``(N, 4)`` (scalar first) at the base instants, by spherical interpolation.
 
+    The formula of ``scipy.spatial.transform.Slerp`` (Shoemake 1985: the shorter arc between
+    neighbouring samples at constant angular rate), evaluated here for all instants at once:
+    scipy's composes rotation objects and is about twenty times slower on millions of rows.
+    """
     beyond = _beyond(times, base)
     result = np.full((base.size, 4), np.nan)
-    finite = np.isfinite(quaternions).all(axis=1) & (np.linalg.norm(quaternions, axis=1) > 0)
-    if np.count_nonzero(finite) >= 2 and (~beyond).any():
-        xyzw = np.roll(quaternions[finite], -1, axis=1)
-        interpolate = Slerp(times[finite], Rotation.from_quat(xyzw))
-        inside = ~beyond & (base >= times[finite][0]) & (base <= times[finite][-1])
-        wxyz = np.roll(interpolate(base[inside]).as_quat(), 1, axis=1)
+    norms = np.linalg.norm(quaternions, axis=1)
+    finite = np.isfinite(quaternions).all(axis=1) & (norms > 0)
+    known_times = times[finite]
+    known = quaternions[finite] / norms[finite, None]
+    inside = ~beyond
+    if known_times.size >= 2:
+        inside &= (base >= known_times[0]) & (base <= known_times[-1])
+    else:
+        inside[:] = False
+    if inside.any():
+        at = base[inside]
+        left = np.clip(np.searchsorted(known_times, at, side="right") - 1, 0, known_times.size - 2)
+        span = known_times[left + 1] - known_times[left]
+        fraction = (at - known_times[left]) / span
+        start, end = known[left], known[left + 1]
+        dot = np.einsum("ij,ij->i", start, end)
+        end = np.where(dot[:, None] < 0, -end, end)  # the shorter arc
+        dot = np.abs(dot)
+        angle = np.arccos(np.clip(dot, -1.0, 1.0))
+        small = angle < _SMALL_ANGLE
+        sine = np.where(small, 1.0, np.sin(angle))
+        weight_start = np.where(small, 1.0 - fraction, np.sin((1.0 - fraction) * angle) / sine)
+        weight_end = np.where(small, fraction, np.sin(fraction * angle) / sine)
+        wxyz = weight_start[:, None] * start + weight_end[:, None] * end
+        wxyz /= np.linalg.norm(wxyz, axis=1)[:, None]
         # q and -q are the same turn: the scalar part is kept >= 0, one sign for every row.
         wxyz[wxyz[:, 0] < 0] *= -1.0
         result[inside] = wxyz
