@@ -177,6 +177,8 @@ class Alignment(ParameterEstimate, CalibrationDocument):
         angles = ", ".join(f"{value:+.4f}" for value in np.rad2deg(self.euler))
         residual = float(np.sqrt(np.sum(np.square(self.residual_rms))))
         robust = "" if self.loss is None else f", {self.loss} ({self.n_outliers} outliers)"
+        if self.current_name is not None:
+            robust += f", interference of {self.current_name!r}"
         return (
             f"<Alignment{pair}: {self.model} by {self.method!r}{robust}, {self.n_samples} "
             f"samples, residual {residual:.4g} {self.unit}, angles ({angles})°>"
