@@ -110,7 +110,7 @@ def test_mounting_of_external_internal_and_custom() -> None:
     np.testing.assert_array_equal(internal.mounting, listed_rotation("ardupilot", 2).matrix)
     custom = _compass(orientation=101, custom_euler=(3.0, -2.0, 30.0))
     np.testing.assert_allclose(custom.mounting, firmware_matrix(3.0, -2.0, 30.0))
-    with pytest.raises(ValueError, match="custom_euler"):
+    with pytest.raises(ValueError, match="COMPASS_ORIENT2 = 102 is a custom rotation"):
         _ = _compass(orientation=102).mounting
 
 

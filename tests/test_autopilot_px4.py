@@ -62,7 +62,7 @@ def test_raw_from_and_affine() -> None:
     np.testing.assert_allclose(mag.raw_from(corrected, power=power), raw, atol=EXACT)
     a, b, k = mag.affine()
     np.testing.assert_allclose(raw @ a.T + b + power[:, None] * k, corrected, atol=EXACT)
-    with pytest.raises(ValueError, match="power"):
+    with pytest.raises(ValueError, match="throttle 0-1"):
         mag.correct(raw)
 
 

@@ -96,6 +96,15 @@ MOTOR_TYPES = {0: "disabled", 1: "throttle", 2: "current"}
 _AHRS_CUSTOM_OLD = ("AHRS_CUSTOM_ROLL", "AHRS_CUSTOM_PIT", "AHRS_CUSTOM_YAW")
 
 _AXES = ("X", "Y", "Z")
+# The attributes' meaning, for messages.
+_WHAT = {
+    "offsets": "offsets",
+    "diagonals": "diagonals",
+    "offdiagonals": "off-diagonals",
+    "motor": "motor coefficients",
+    "scales": "scales",
+    "compensation": "compensation coefficients",
+}
 
 
 @dataclass(frozen=True)
@@ -137,7 +146,7 @@ def _suffix(instance: int) -> str:
 def _vector(value: ArrayLike, name: str) -> NDArray[np.float64]:
     array = np.asarray(value, dtype=np.float64)
     if array.shape != (3,) or not np.all(np.isfinite(array)):
-        raise ValueError(f"{option(name)} must be 3 finite numbers; got {value!r}.")
+        raise ValueError(f"The {name} must be 3 finite numbers; got {value!r}.")
     return array
 
 
@@ -156,7 +165,7 @@ def _readings(value: ArrayLike, name: str) -> tuple[NDArray[np.float64], bool]:
     if single:
         array = array[None, :]
     if array.ndim != 2 or array.shape[1] != 3:
-        raise ValueError(f"{option(name)} must have shape (N, 3) or (3,); got shape {array.shape}.")
+        raise ValueError(f"The {name} must have shape (N, 3) or (3,); got shape {array.shape}.")
     return array, single
 
 
@@ -166,8 +175,7 @@ def _per_row(value: ArrayLike, rows: int, name: str) -> NDArray[np.float64]:
         return np.full(rows, float(array))
     if array.shape != (rows,):
         raise ValueError(
-            f"{option(name)} must be one number or one per reading ({rows}); "
-            f"got shape {array.shape}."
+            f"The {name} must be one number or one per reading ({rows}); got shape {array.shape}."
         )
     return array
 
@@ -227,23 +235,21 @@ class ArduPilotCompass:
                 f"{self.instance!r}."
             )
         for name in ("offsets", "diagonals", "offdiagonals", "motor"):
-            object.__setattr__(self, name, _vector(getattr(self, name), name))
+            object.__setattr__(self, name, _vector(getattr(self, name), _WHAT[name]))
         scale = float(self.scale)
         if not np.isfinite(scale):
-            raise ValueError(f"{option('scale')} must be finite; got {self.scale!r}.")
+            raise ValueError(f"COMPASS_SCALE must be finite; got {self.scale!r}.")
         object.__setattr__(self, "scale", scale)
         if self.custom_euler is not None:
             euler = tuple(float(angle) for angle in self.custom_euler)
             if len(euler) != 3 or not all(np.isfinite(euler)):
                 raise ValueError(
-                    f"{option('custom_euler')} must be roll, pitch, yaw in degrees; "
-                    f"got {self.custom_euler!r}."
+                    f"A custom rotation is roll, pitch, yaw in degrees; got {self.custom_euler!r}."
                 )
             object.__setattr__(self, "custom_euler", euler)
         if self.motor_type not in MOTOR_TYPES:
             raise ValueError(
-                f"COMPASS_MOTCT is 0 (off), 1 (throttle) or 2 (current); got "
-                f"{option('motor_type')} {self.motor_type!r}."
+                f"COMPASS_MOTCT is 0 (off), 1 (throttle) or 2 (current); got {self.motor_type!r}."
             )
 
     # -- parameters ----------------------------------------------------------------------
@@ -369,8 +375,8 @@ class ArduPilotCompass:
         if code in (100, 101, 102):
             if self.custom_euler is None:
                 raise ValueError(
-                    f"{name} = {code} is a custom rotation; give its roll, pitch and yaw as "
-                    f"{option('custom_euler')}."
+                    f"{name} = {code} is a custom rotation: its roll, pitch and yaw "
+                    "(CUST_ROTn_ROLL/PITCH/YAW) are needed."
                 )
             return firmware_matrix(*self.custom_euler)
         try:
@@ -397,13 +403,19 @@ class ArduPilotCompass:
         """The motor term's input per reading: throttle (0-1), current (A), or zeros."""
         if self.motor_type == 0 or not np.any(self.motor):
             return np.zeros(rows)
-        name, value = ("throttle", throttle) if self.motor_type == 1 else ("current", current)
-        if value is None:
+        if self.motor_type == 1:
+            if throttle is None:
+                raise ValueError(
+                    "COMPASS_MOTCT = 1 compensates by the throttle; give the throttle (0-1) of "
+                    "each reading, or the logged motor offsets."
+                )
+            return _per_row(throttle, rows, "throttle")
+        if current is None:
             raise ValueError(
-                f"COMPASS_MOTCT = {self.motor_type} compensates by {name}; pass "
-                f"{option(name)} (or set motor_type=0)."
+                f"COMPASS_MOTCT = 2 compensates by the current; give {option('current')} (A) "
+                "of each reading, or the logged motor offsets."
             )
-        return _per_row(value, rows, name)
+        return _per_row(current, rows, "current")
 
     def affine(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """The correction as ``B = A @ r + b + k * u``.
@@ -450,7 +462,7 @@ class ArduPilotCompass:
         numpy.ndarray
             The shape of ``raw``, mGauss: what ``MAG.MagX/Y/Z`` logs.
         """
-        readings, single = _readings(raw, "raw")
+        readings, single = _readings(raw, "raw readings")
         u = self._motor_input(len(readings), current, throttle)
         rotated = readings @ self.mounting.T
         shifted = rotated + self.offsets
@@ -503,12 +515,12 @@ class ArduPilotCompass:
         ValueError
             If the soft-iron matrix or the scale makes the correction singular.
         """
-        values, single = _readings(field, "field")
+        values, single = _readings(field, "corrected field")
         if motor_offsets is not None:
-            offsets, _ = _readings(motor_offsets, "motor_offsets")
+            offsets, _ = _readings(motor_offsets, "motor offsets")
             if len(offsets) not in (1, len(values)):
                 raise ValueError(
-                    f"{option('motor_offsets')} must have one row or one per reading "
+                    "The motor offsets must have one row or one per reading "
                     f"({len(values)}); got {len(offsets)}."
                 )
             unmotored = values - offsets

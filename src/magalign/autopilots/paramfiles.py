@@ -37,7 +37,6 @@ import numpy as np
 
 from magalign._atomic import check_outputs, write_text_atomically
 from magalign.autopilots.rotations import _firmware_name
-from magalign.errors import option
 
 __all__ = [
     "INT32_PARAMETERS",
@@ -125,9 +124,7 @@ def _kind(name: str, firmware: str, types: Mapping[str, str] | None) -> str:
         kind = str(types[name]).upper()
         aliases = {"FLOAT": "REAL32", "REAL32": "REAL32", "INT32": "INT32", "INT": "INT32"}
         if kind not in aliases:
-            raise ValueError(
-                f"Type {types[name]!r} of {name} in {option('types')} is not INT32 or REAL32."
-            )
+            raise ValueError(f"The type {types[name]!r} given for {name} is not INT32 or REAL32.")
         return aliases[kind]
     return px4_type(name) if firmware == "px4" else "REAL32"
 

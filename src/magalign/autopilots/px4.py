@@ -42,6 +42,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from magalign.autopilots.ardupilot import (
+    _WHAT,
     BoundViolation,
     _ones,
     _per_row,
@@ -50,7 +51,6 @@ from magalign.autopilots.ardupilot import (
     _zeros,
 )
 from magalign.autopilots.rotations import firmware_matrix, listed_rotation
-from magalign.errors import option
 
 __all__ = [
     "COMPENSATION_TYPES",
@@ -129,23 +129,20 @@ class PX4Magnetometer:
     def __post_init__(self) -> None:
         if self.index not in (0, 1, 2, 3):
             raise ValueError(
-                f"PX4 numbers its magnetometer calibrations 0 to 3; got {option('index')} "
+                f"PX4 numbers its magnetometer calibrations 0 to 3 (CAL_MAG0_ to CAL_MAG3_); got "
                 f"{self.index!r}."
             )
         for name in ("offsets", "scales", "offdiagonals", "compensation"):
-            object.__setattr__(self, name, _vector(getattr(self, name), name))
-        board = tuple(float(angle) for angle in _vector(self.board_offsets, "board_offsets"))
+            object.__setattr__(self, name, _vector(getattr(self, name), _WHAT[name]))
+        board = tuple(float(angle) for angle in _vector(self.board_offsets, "SENS_BOARD_X/Y/Z_OFF"))
         object.__setattr__(self, "board_offsets", board)
         if self.custom_euler is not None:
             raise ValueError(
-                f"PX4 has no custom rotation for a magnetometer; leave {option('custom_euler')} "
-                "unset and use a CAL_MAGn_ROT code (or SENS_BOARD_X/Y/Z_OFF for the board)."
+                "PX4 has no custom rotation for a magnetometer: use a CAL_MAGn_ROT code (or "
+                "SENS_BOARD_X/Y/Z_OFF for the whole board)."
             )
         if self.compensation_type not in COMPENSATION_TYPES:
-            raise ValueError(
-                f"CAL_MAG_COMP_TYP is 0, 1, 2 or 3; got {option('compensation_type')} "
-                f"{self.compensation_type!r}."
-            )
+            raise ValueError(f"CAL_MAG_COMP_TYP is 0, 1, 2 or 3; got {self.compensation_type!r}.")
 
     # -- parameters ----------------------------------------------------------------------
 
@@ -274,10 +271,10 @@ class PX4Magnetometer:
         if power is None:
             what = "throttle 0-1" if self.compensation_type == 1 else "battery current in kA"
             raise ValueError(
-                f"CAL_MAG_COMP_TYP = {self.compensation_type} compensates by the {what}; pass "
-                f"{option('power')} (or set compensation_type=0)."
+                f"CAL_MAG_COMP_TYP = {self.compensation_type} compensates by the {what}; give "
+                "it for each reading."
             )
-        return _per_row(power, rows, "power")
+        return _per_row(power, rows, "power (throttle or kA)")
 
     def affine(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """The correction as ``B = A @ r + b + k * p``.
@@ -313,7 +310,7 @@ class PX4Magnetometer:
         numpy.ndarray
             The shape of ``raw``, Gauss: ``vehicle_magnetometer.magnetometer_ga``.
         """
-        readings, single = _readings(raw, "raw")
+        readings, single = _readings(raw, "raw readings")
         p = self._power(len(readings), power)
         compensated = readings + p[:, None] * self.compensation[None, :]
         shifted = compensated - self.offsets
@@ -338,7 +335,7 @@ class PX4Magnetometer:
         numpy.ndarray
             The shape of ``corrected``, Gauss.
         """
-        values, single = _readings(corrected, "corrected")
+        values, single = _readings(corrected, "corrected readings")
         p = self._power(len(values), power)
         scale = self.scale_matrix
         if abs(np.linalg.det(scale)) < 1e-12:
