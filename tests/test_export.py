@@ -419,3 +419,43 @@ def test_a_throttle_is_compensated_by_throttle(firmware: str) -> None:
     else:
         replayed = export.compass.correct(data["raw"] / 1e5, power=throttle) * 1e5
     assert_replays(expected, replayed)
+
+
+@pytest.mark.parametrize("firmware", ["ardupilot", "px4"])
+def test_an_intrinsic_calibration_keeps_the_mounting_rotation_in_force(firmware: str) -> None:
+    """An intrinsic calibration holds no mounting: the rotation in force stays, exactly."""
+    data = flight(np.eye(3), seed=13)
+    fit = fit_intrinsic(data["raw"], field=float(np.linalg.norm(FIELD_NT)))
+    if firmware == "ardupilot":
+        in_force, orientation, instance = {"COMPASS_ORIENT2": 4.0}, "COMPASS_ORIENT2", 2
+    else:
+        in_force, orientation, instance = {"CAL_MAG2_ROT": 4.0}, "CAL_MAG2_ROT", 2
+    export = export_parameters(
+        fit, firmware=firmware, instance=instance, reference_parameters=in_force
+    )
+    assert export.parameters[orientation] == 4
+    assert export.approximation_degrees == 0.0
+    assert any("turned into the body frame" in line for line in export.comments)
+    yaw_180 = listed_rotation(firmware, 4).matrix
+    assert_replays(fit.apply(data["raw"]) @ yaw_180.T, replay(export, data["raw"], None))
+
+
+def test_ardupilot_takes_the_custom_rotation_no_one_else_uses() -> None:
+    data = flight(turned(4, (0, 0, 3.0)), seed=14)
+    fit = fit_alignment(data["body"], data["raw"], model="affine", sensor_name="compass2")
+    # compass1 already has ROTATION_CUSTOM_2: compass2 gets ROTATION_CUSTOM_1, exactly.
+    export = export_parameters(
+        fit, firmware="ardupilot", reference_parameters={"COMPASS_ORIENT": 102.0}
+    )
+    assert export.parameters["COMPASS_ORIENT2"] == 101
+    assert "CUST_ROT1_YAW" in export.parameters
+    assert export.approximation_degrees == 0.0
+    # Both taken: the nearest listed rotation, and a 3° error is refused without approximate.
+    both = {"COMPASS_ORIENT": 102.0, "AHRS_ORIENTATION": 101.0}
+    with pytest.raises(ExportError, match=r"the nearest it can, ROTATION_YAW_180 \(code 4\)"):
+        export_parameters(fit, firmware="ardupilot", reference_parameters=both)
+    export = export_parameters(
+        fit, firmware="ardupilot", reference_parameters=both, approximate=True
+    )
+    assert export.parameters["COMPASS_ORIENT2"] == 4
+    assert any("custom rotations (101, 102) are used" in line for line in export.comments)

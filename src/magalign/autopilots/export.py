@@ -114,10 +114,12 @@ FIRMWARE_UNITS = {"ardupilot": "mG", "px4": "G"}
 INSTANCES = {"ardupilot": (1, 2, 3), "px4": (0, 1, 2, 3)}
 """The compass numbers of each firmware's parameters (``COMPASS_OFS2_X``, ``CAL_MAG1_XOFF``)."""
 
-CUSTOM_CODE = 102
-"""ArduPilot's custom rotation used for a compass: ``ROTATION_CUSTOM_2``, the code
-``Compass::init`` gives an old custom compass rotation (``AP_Compass.cpp``), so that
-``ROTATION_CUSTOM_1`` stays the board's."""
+CUSTOM_CODES = (102, 101)
+"""ArduPilot's custom rotations a compass is given, in order of preference:
+``ROTATION_CUSTOM_2``, the code ``Compass::init`` gives an old custom compass rotation
+(``AP_Compass.cpp``), leaving ``ROTATION_CUSTOM_1`` to the board (``AP_AHRS::init``); then
+``ROTATION_CUSTOM_1`` where the parameters in force already give 102 to another compass or the
+board. Each code's angles are shared by whatever is set to it."""
 
 _REPLAY_TOLERANCE = 1e-9
 """Relative agreement required between the firmware model's map and the one intended: far
@@ -495,6 +497,44 @@ def _compose(
     )
 
 
+def _turned(target: CompassMap, rotation: NDArray[np.float64], words: str) -> CompassMap:
+    """The map followed by a rotation in force, ``R (A r + b + k c)``: its frame the body's.
+
+    An intrinsic calibration (and an array, in its reference's axes) holds no mounting
+    rotation; keeping the one in force makes :math:`A = R M`, whose symmetric factor
+    :math:`R M R^T` (ArduPilot) or :math:`M` (PX4) is exact with the same rotation.
+    """
+    if np.allclose(rotation, np.eye(3), rtol=0, atol=1e-12):
+        return target
+    covariance = None
+    if target.covariance is not None:
+        lift = np.kron(rotation, np.eye(3))  # vec(R A) = (R ⊗ I) vec(A), rows stacked
+        covariance = lift @ target.covariance @ lift.T
+    return replace(
+        target,
+        matrix=rotation @ target.matrix,
+        offset=rotation @ target.offset,
+        interference=rotation @ target.interference,
+        covariance=covariance,
+        frame=f"{target.frame}, turned into the body frame by {words}",
+    )
+
+
+def _array_turned(
+    target: CompassMap,
+    calibration: ArrayCalibration,
+    firmware: str,
+    parameters: Mapping[str, float] | None,
+) -> CompassMap:
+    """An array's map turned by its reference compass's mounting rotation in force."""
+    reference = instance_from_name(firmware, calibration.reference)
+    if parameters is None or reference is None or reference not in INSTANCES[firmware]:
+        return target
+    model = _own_model(firmware, reference, parameters)
+    words = f"the mounting rotation in force of the array's reference {calibration.reference}"
+    return _turned(target, model.mounting, words)
+
+
 def _model_class(firmware: str) -> Any:
     return ArduPilotCompass if firmware == "ardupilot" else PX4Magnetometer
 
@@ -571,8 +611,13 @@ def export_parameters(
     target = compass_map(calibration, sensor=sensor)
     number = _instance(firmware, instance, target.sensor_name)
     comments = [_origin(calibration, target)]
+    own = _own_model(firmware, number, reference_parameters)
     if reference_parameters is not None and isinstance(calibration, Alignment):
         target = _compose(target, firmware, reference_parameters)
+    elif isinstance(calibration, Intrinsic):
+        target = _turned(target, own.mounting, "this compass's mounting rotation in force")
+    elif isinstance(calibration, ArrayCalibration):
+        target = _array_turned(target, calibration, firmware, reference_parameters)
     comments.append(f"Corrected readings are in {target.frame}.")
     scale = scale_between(target.unit, FIRMWARE_UNITS[firmware])
     a = target.matrix
@@ -594,9 +639,8 @@ def export_parameters(
             covariance=target.covariance,
             sensor_name=target.sensor_name,
         )
-    own = _own_model(firmware, number, reference_parameters)
     build = _ardupilot if firmware == "ardupilot" else _px4
-    compass, written, rotation, notes = build(own, a, b, k, target, mounting)
+    compass, written, rotation, notes = build(own, a, b, k, target, mounting, reference_parameters)
     error = map_error_degrees(a, written)
     comments.extend(notes)
     if error > APPROXIMATION_LIMIT_DEGREES and not approximate:
@@ -698,6 +742,21 @@ def _custom_euler(q: NDArray[np.float64]) -> tuple[tuple[float, float, float], N
     return euler, firmware_matrix(*euler)
 
 
+def _free_custom_code(instance: int, in_force: Mapping[str, float] | None) -> int | None:
+    """The custom rotation code no other compass (nor the board) uses in the parameters."""
+    used: dict[int, str] = {}
+    for other in INSTANCES["ardupilot"]:
+        name = "COMPASS_ORIENT" + ("" if other == 1 else str(other))
+        if other != instance and in_force is not None and name in in_force:
+            used.setdefault(int(in_force[name]), name)
+    if in_force is not None and "AHRS_ORIENTATION" in in_force:
+        used.setdefault(int(in_force["AHRS_ORIENTATION"]), "AHRS_ORIENTATION")
+    for code in CUSTOM_CODES:
+        if code not in used:
+            return code
+    return None
+
+
 def _ardupilot(
     own: ArduPilotCompass,
     a: NDArray[np.float64],
@@ -705,6 +764,7 @@ def _ardupilot(
     k: NDArray[np.float64],
     target: CompassMap,
     mounting: Mounting | None,
+    in_force: Mapping[str, float] | None,
 ) -> tuple[ArduPilotCompass, NDArray[np.float64], str, list[str]]:
     """ArduPilot's parameters: A = W R (left polar), offsets R A⁻¹ b, motor k."""
     notes: list[str] = []
@@ -713,12 +773,24 @@ def _ardupilot(
     if own.external:
         code, rotation = _listed_or_custom("ardupilot", mounting, q)
         if code is None:
-            custom, rotation = _custom_euler(q)
-            code = CUSTOM_CODE
-            notes.append(
-                f"COMPASS_ORIENT{own.instance} = {CUSTOM_CODE} (ROTATION_CUSTOM_2) takes the "
-                "custom roll, pitch and yaw of CUST_ROT2_*; anything else set to 102 shares them."
-            )
+            code = _free_custom_code(own.instance, in_force)
+            if code is None:
+                # Both custom rotations belong to others: the nearest listed one, approximated.
+                found = mounting_of(q, listed_rotations("ardupilot"), firmware="ardupilot")
+                code, rotation = found.listed.code, found.listed.matrix
+                notes.append(
+                    "Both of ArduPilot's custom rotations (101, 102) are used by another "
+                    "compass or the board in the parameters in force: the nearest listed "
+                    "rotation is written instead."
+                )
+            else:
+                custom, rotation = _custom_euler(q)
+                n = code - 100
+                notes.append(
+                    f"COMPASS_ORIENT{own.instance} = {code} (ROTATION_CUSTOM_{n}) takes the "
+                    f"custom roll, pitch and yaw of CUST_ROT{n}_*; anything else set to {code} "
+                    "shares them."
+                )
         orientation, board = code, own.board_orientation
         text = _rotation_text("ardupilot", None if custom else code, custom or (0, 0, 0))
     else:
@@ -755,6 +827,7 @@ def _px4(
     k: NDArray[np.float64],
     target: CompassMap,
     mounting: Mounting | None,
+    in_force: Mapping[str, float] | None,
 ) -> tuple[PX4Magnetometer, NDArray[np.float64], str, list[str]]:
     """PX4's parameters: A = R S (right polar), offsets −A⁻¹ b, compensation (R S)⁻¹ k."""
     notes: list[str] = []
