@@ -49,6 +49,7 @@ from magalign.estimators.delay import fit_delay_source
 from magalign.estimators.intrinsic import fit_intrinsic_robust_source, fit_intrinsic_source
 from magalign.io.columns import find_sensors, list_columns
 from magalign.io.files import fit_file, sensor_source
+from magalign.io.logs import log_kind
 from magalign.io.sources import FileSource
 from magalign.io.tables import open_table
 from magalign.models import (
@@ -292,7 +293,8 @@ def add_parser(commands: Any) -> None:
         type=float,
         metavar="NT",
         help="with --array or --intrinsic: the local field magnitude in nT (in counts for "
-        "--unit counts); default: calibrate to unit magnitude",
+        "--unit counts); default: for a drone log with GPS fixes, the IGRF field at its first "
+        "fix (needs magalign[igrf]), else calibrate to unit magnitude",
     )
     command.add_argument(
         "--location",
@@ -613,9 +615,34 @@ def _array_field(arguments: argparse.Namespace, unit: str) -> float | None:
             f"IGRF field magnitude at {arguments.location} on {arguments.date}: {field:.1f} nT",
             file=sys.stderr,
         )
+    elif field is None and unit != "counts" and log_kind(arguments.data) is not None:
+        field = _log_field(arguments.data)
     if field is None or unit == "counts":
         return None if field is None else float(field)
     return float(field) * scale_between("nT", unit)
+
+
+def _log_field(path: str) -> float | None:
+    """The IGRF field magnitude at a drone log's first good GPS fix, nT, said on standard error."""
+    from magalign.io.logs import log_field
+
+    try:
+        fix = log_field(path)
+    except ValueError as error:  # the model package missing, or a date beyond its years
+        print(
+            f"No field from the log's GPS ({error}); calibrating to unit magnitude.",
+            file=sys.stderr,
+        )
+        return None
+    if fix is None:
+        return None
+    print(
+        f"IGRF field magnitude at the log's first GPS fix ({fix.latitude:.5f}, "
+        f"{fix.longitude:.5f}, {fix.altitude:.0f} m) on {fix.date}: {fix.magnitude_nt:.1f} nT "
+        "(--field to give another)",
+        file=sys.stderr,
+    )
+    return fix.magnitude_nt
 
 
 def _fit_intrinsic(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
