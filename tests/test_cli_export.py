@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -239,3 +240,54 @@ def test_the_help_names_every_option(capsys, flag):
     with pytest.raises(SystemExit):
         main(["export", "--help"])
     assert flag in capsys.readouterr().out
+
+
+LOGS = Path(__file__).resolve().parents[2] / "shared" / "data" / "logs"
+ARDUPILOT_LOG = LOGS / "ardupilot_copter462_two_compasses.bin"
+PX4_LOG = LOGS / "px4_fmuv5_two_mags.ulg"
+
+
+@pytest.mark.parametrize(
+    ("log", "firmware", "names", "module"),
+    [
+        (ARDUPILOT_LOG, "ardupilot", ("compass1", "compass2"), "pymavlink"),
+        (PX4_LOG, "px4", ("mag0", "mag1"), "pyulog"),
+    ],
+)
+def test_a_real_logs_parameters_are_composed(tmp_path, capsys, log, firmware, names, module):
+    """The reference's correction in force, read from a real log, is composed: the exported
+    compass replays as the reference's firmware correction of magalign's alignment."""
+    pytest.importorskip(module)
+    if not log.exists():
+        pytest.skip(f"{log.name} is not here")
+    from magalign.io.logs import read_content
+
+    logged = read_content(log).parameters
+    in_force = {name: float(logged.final(name) or 0.0) for name in logged.names}
+    fit, raw, _ = simulated(0, (0, 0, 0), firmware, names[1], current=False)
+    # Chosen so that the composed map is symmetric: exactly representable by both firmwares.
+    reference_model = ArduPilotCompass if firmware == "ardupilot" else PX4Magnetometer
+    reference = reference_model.from_parameters(in_force, 1 if firmware == "ardupilot" else 0)
+    a_reference = reference.affine()[0]
+    fit = replace(fit, reference_name=names[0],
+                  matrix=np.linalg.solve(a_reference, (SOFT + SOFT.T) / 2))  # fmt: skip
+    cal = tmp_path / "cal.json"
+    save(fit, cal)
+    out = tmp_path / ("c.parm" if firmware == "ardupilot" else "c.params")
+    code, _, stderr = run(
+        capsys, "export", str(cal), "--format", firmware, "--reference-parameters", str(log),
+        "-o", str(out),
+    )  # fmt: skip
+    assert code == 0, stderr
+    assert f"# Parameters in force read from {log.name}." in out.read_text("utf-8")
+    written = read_parameters(out)
+    if firmware == "ardupilot":
+        compass = ArduPilotCompass.from_parameters({**in_force, **written}, 2)
+        expected = reference.correct(fit.apply(raw) / 100.0) * 100.0
+        replayed = compass.correct(raw / 100.0) * 100.0
+    else:
+        compass = PX4Magnetometer.from_parameters({**in_force, **written}, 1)
+        expected = reference.correct(fit.apply(raw) / 1e5) * 1e5
+        replayed = compass.correct(raw / 1e5) * 1e5
+    scale = np.max(np.linalg.norm(expected, axis=1))
+    assert np.max(np.abs(replayed - expected)) < FILE_DIGITS * scale * 10

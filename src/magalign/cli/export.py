@@ -17,6 +17,7 @@ from magalign.autopilots.export import Export, export_parameters
 from magalign.autopilots.paramfiles import read_parameters, write_parameters
 from magalign.calibration.document import load
 from magalign.cli.common import EXIT_OK, choices_help, non_negative_int
+from magalign.io.logs import log_kind, read_content
 
 __all__ = ["add_parser", "run"]
 
@@ -62,7 +63,8 @@ def add_parser(commands: Any) -> None:
     command.add_argument(
         "--reference-parameters",
         metavar="FILE",
-        help="the parameters in force (.parm, .params): an alignment is composed with its "
+        help="the parameters in force (.parm, .params, or a log's, .bin, .ulg): an alignment is "
+        "composed with its "
         "reference's correction, and the compass's own internal/external setting is read "
         "(default: the reference taken as uncorrected, the compass external)",
     )
@@ -96,6 +98,18 @@ def _comments(export: Export, arguments: argparse.Namespace) -> list[str]:
     return lines
 
 
+def _parameters_in_force(path: str) -> dict[str, float]:
+    """A parameter file's values, or a log's.
+
+    Of a log, each parameter's last value logged: in force at the log's end, which is what the
+    vehicle flies with next.
+    """
+    if log_kind(path) is None:
+        return read_parameters(path)
+    logged = read_content(path).parameters
+    return {name: float(logged.final(name) or 0.0) for name in logged.names}
+
+
 def run(arguments: argparse.Namespace) -> int:
     """Export, write, print."""
     inputs = [arguments.calibration, arguments.reference_parameters]
@@ -103,7 +117,7 @@ def run(arguments: argparse.Namespace) -> int:
     calibration = load(arguments.calibration)
     parameters = None
     if arguments.reference_parameters:
-        parameters = read_parameters(arguments.reference_parameters)
+        parameters = _parameters_in_force(arguments.reference_parameters)
     export = export_parameters(
         calibration,
         firmware=arguments.firmware,
