@@ -572,3 +572,32 @@ def test_ulog_v1_11_driver_correction_undone(tmp_path: Path) -> None:
     base = table.column("time").to_numpy()[finite]
     expected = _turn(base - 1.0, 1) / 1000.0 * 1.01 + 0.01
     assert np.abs(got[finite] - expected).max() <= 10 * ULOG_TOLERANCE_G
+
+
+def test_damage_inside_a_dataflash_log_is_skipped_and_said(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "flight.bin"
+    _ardupilot_log(path, change_at=None)
+    data = path.read_bytes()
+    middle = len(data) // 2
+    damaged = tmp_path / "damaged.bin"
+    damaged.write_bytes(data[:middle] + bytes(500) + data[middle + 500 :])
+    capfd.readouterr()
+    result = read_log(damaged)
+    printed = capfd.readouterr()
+    assert printed.out == ""
+    assert printed.err == ""
+    assert any("pymavlink skipped damaged data" in note for note in result.notes)
+    whole = read_log(path).table.num_rows
+    assert 0 < result.table.num_rows < whole
+
+
+def test_damaged_ulog_without_its_magnetometers_refused(tmp_path: Path) -> None:
+    path = tmp_path / "flight.ulg"
+    _ulog(path, release=V1_13)
+    data = path.read_bytes()
+    damaged = tmp_path / "damaged.ulg"
+    damaged.write_bytes(data[:400] + bytes(len(data) - 400))
+    with pytest.raises(ValueError, match=r"is damaged: pyulog skipped damaged data|holds no magn"):
+        read_log(damaged)

@@ -30,16 +30,14 @@ What is read:
 from __future__ import annotations
 
 import contextlib
-import io
 import os
-import sys
-import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from magalign.io.logs._quiet import captured_output
 from magalign.io.logs.content import (
     Compass,
     GpsFixes,
@@ -84,40 +82,6 @@ _PWM_MIN, _PWM_MAX = 1000.0, 2000.0
 _FIX_3D = 3
 
 
-@contextlib.contextmanager
-def _captured_output(into: list[str]) -> Iterator[None]:
-    """Standard output and error, down to the file descriptors, gathered into ``into``.
-
-    pymavlink prints what it skips (bad headers, unknown types), its compiled indexer straight
-    to the file descriptors; the lines become one note instead of pages on the terminal.
-    """
-    streams = (sys.stdout, sys.stderr)
-    for stream in streams:
-        with contextlib.suppress(Exception):
-            stream.flush()
-    saved: list[int] = []
-    with tempfile.TemporaryFile(mode="w+b") as sink:
-        try:
-            for fd in (1, 2):
-                saved.append(os.dup(fd))
-                os.dup2(sink.fileno(), fd)
-        except OSError:  # no such descriptors (an embedding host): print through
-            for fd, copy in zip((1, 2), saved, strict=False):
-                os.dup2(copy, fd)
-                os.close(copy)
-            saved = []
-        text = io.StringIO()
-        try:
-            with contextlib.redirect_stdout(text), contextlib.redirect_stderr(text):
-                yield
-        finally:
-            for fd, copy in zip((1, 2), saved, strict=True):
-                os.dup2(copy, fd)
-                os.close(copy)
-            sink.seek(0)
-            into.append(sink.read().decode("utf-8", "replace") + text.getvalue())
-
-
 def _dataflash_reader(path: str) -> Any:
     try:
         from pymavlink import DFReader
@@ -125,7 +89,7 @@ def _dataflash_reader(path: str) -> Any:
         raise ValueError(MISSING_PACKAGE) from None
     captured: list[str] = []
     try:
-        with _captured_output(captured):
+        with captured_output(captured):
             reader = DFReader.DFReader_binary(path, zero_time_base=True)
     except Exception as error:  # pymavlink raises bare Exceptions for a damaged FMT
         raise ValueError(

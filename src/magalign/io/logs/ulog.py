@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from magalign.io.logs._quiet import captured_output
 from magalign.io.logs.content import (
     Compass,
     GpsFixes,
@@ -56,13 +57,14 @@ _FIX_3D = 3
 _CALIBRATIONS = 4
 
 
-def _ulog(path: str) -> Any:
+def _ulog(path: str, captured: list[str]) -> Any:
     try:
         from pyulog import ULog
     except ImportError:
         raise ValueError(MISSING_PACKAGE) from None
     try:
-        return ULog(path, TOPICS, disable_str_exceptions=True)
+        with captured_output(captured):
+            return ULog(path, TOPICS, disable_str_exceptions=True)
     except Exception as error:  # pyulog raises bare Exceptions on a bad header
         raise ValueError(
             f"{path!r} is not a readable ULog file (pyulog: {' '.join(str(error).split())})."
@@ -254,13 +256,21 @@ def read_ulog(path: str | os.PathLike[str]) -> LogContent:
         Without pyulog; for a file that pyulog cannot read, or that holds no ``sensor_mag``.
     """
     name = os.fspath(path)
-    ulog = _ulog(name)
+    captured: list[str] = []
+    ulog = _ulog(name, captured)
     notes: list[str] = []
-    if ulog.file_corruption:
-        notes.append("pyulog found damaged data in the file and skipped it")
+    said = [line.strip() for line in "".join(captured).splitlines() if line.strip()]
+    if ulog.file_corruption or said:
+        first = f" (the first of {len(said)} lines: {said[0]})" if said else ""
+        notes.append(f"pyulog found damaged data in the file and skipped it{first}")
     parameters = _parameters(ulog)
     compasses = _compasses(ulog, parameters, notes)
     if not compasses:
+        if ulog.file_corruption:
+            raise ValueError(
+                f"{name!r} is damaged: pyulog skipped damaged data and found no sensor_mag topic "
+                "in the rest."
+            )
         raise ValueError(
             f"{name!r} holds no magnetometer: no sensor_mag topic was logged (PX4 logs it with "
             "SDLOG_PROFILE's sensor comparison or high-rate options)."
