@@ -6,8 +6,9 @@ it) to a corrected one, an affine map with an optional current (or throttle) ter
 
 .. math:: y = A\,r + b + k\,c .
 
-- an :class:`~magalign.Intrinsic`: :math:`y = M (r - o)`, so :math:`A = M`, :math:`b = -M o`
-  (the compass's own axes: no mounting rotation);
+- an :class:`~magalign.Intrinsic`: :math:`y = M (r - o)`, so :math:`A = M`, :math:`b = -M o`,
+  in the compass's own axes: it holds no mounting rotation, so the one in force is kept
+  (:math:`A = R M`, exact in both firmwares; none without ``reference_parameters``);
 - an :class:`~magalign.Alignment` of the compass to a reference: :math:`y = H r + o + k c`, the
   map that carries its raw readings into the reference's frame. What the firmware makes of the
   reference is the reference's own corrected output, so where the reference's parameters in
@@ -15,7 +16,8 @@ it) to a corrected one, an affine map with an optional current (or throttle) ter
   with them, :math:`y = A_r (H r + o + k c) + b_r + k_r c`; without them the reference is taken
   as uncorrected (its raw frame is the body frame). The file's comments say which;
 - one sensor of an :class:`~magalign.ArrayCalibration`: :math:`y = A_k M_k (r - o_k)` (plus
-  the alignment's offset and interference), in the reference sensor's calibrated frame; the
+  the alignment's offset and interference), in the reference sensor's calibrated frame, turned
+  by the reference's mounting rotation in force where ``reference_parameters`` give it; the
   reference's own parameters are those of its intrinsic calibration, exported the same way.
 
 **How each firmware applies it** (:mod:`magalign.autopilots.ardupilot`,
@@ -45,7 +47,8 @@ Both polar factors share the rotation :math:`Q`, the rotation nearest to :math:`
    recomputed for :math:`L`, :math:`P = \operatorname{sym}(A L^T)` (ArduPilot) or
    :math:`\operatorname{sym}(L^T A)` (PX4), and the small remaining error is stated;
 2. else the firmware's custom angles where it has them (ArduPilot's ``COMPASS_ORIENTn`` = 102
-   with ``CUST_ROT2_ROLL/PITCH/YAW``, ``AP_CustomRotations``), exactly;
+   with ``CUST_ROT2_ROLL/PITCH/YAW``, ``AP_CustomRotations``; 101 where the parameters in force
+   give 102 to another compass or the board), exactly;
 3. else (PX4, which has no custom mounting angles for a magnetometer) the nearest listed
    rotation with the symmetric factor recomputed, and the remaining error of the whole map
    stated in degrees (:func:`map_error_degrees`); refused above
