@@ -78,6 +78,26 @@ _GPS_LEAP_SECONDS = 18.0
 _WEEK_SECONDS = 604_800.0
 # RCOU's PWM range taken for throttle 0..1 (ArduPilot's MOT_PWM_MIN/MAX defaults).
 _PWM_MIN, _PWM_MAX = 1000.0, 2000.0
+# The fields of MAG read (the rest, such as S, the sample's time in ms, are not).
+_MAG_FIELDS = frozenset(
+    [
+        "TimeUS",
+        "TimeMS",
+        "MagX",
+        "MagY",
+        "MagZ",
+        "OfsX",
+        "OfsY",
+        "OfsZ",
+        "Health",
+        "MOX",
+        "MOY",
+        "MOZ",
+        "MOfsX",
+        "MOfsY",
+        "MOfsZ",
+    ]
+)
 # ArduPilot's GPS Status of a 3D fix (AP_GPS::GPS_OK_FIX_3D).
 _FIX_3D = 3
 
@@ -166,7 +186,10 @@ def _compass(
     def triple(*columns: str) -> NDArray[np.float64]:
         if not all(column in message for column in columns):
             return np.zeros((pick.size, 3))
-        return np.stack([np.asarray(message[c], dtype=np.float64)[pick] for c in columns], axis=1)
+        result = np.empty((pick.size, 3))
+        for index, column in enumerate(columns):
+            result[:, index] = message[column][pick]
+        return result
 
     healthy = (
         np.asarray(message["Health"])[pick] != 0
@@ -202,7 +225,7 @@ def _compasses(
     if mag is not None and "I" in mag:
         for instance in sorted({int(value) for value in np.unique(mag["I"])}):
             rows = np.asarray(mag["I"]) == instance
-            part = {column: values[rows] for column, values in mag.items()}
+            part = {column: values[rows] for column, values in mag.items() if column in _MAG_FIELDS}
             found.append(
                 _compass(
                     f"compass{instance + 1}",
