@@ -370,8 +370,11 @@ class ULogFile:
         """Rows of ``topic`` instance ``instance`` (``timestamp`` in microseconds)."""
         self._data.append((topic, instance, dict(columns)))
 
-    def write(self, path: str | Path, *, start_us: int = 1_000_000) -> None:
-        """Write the file: header, definitions, then the data in the order of their timestamps."""
+    def write(self, path: str | Path, *, start_us: int = 1_000_000) -> int:
+        """Write the file: header, definitions, then the data in the order of their timestamps.
+
+        Returns the bytes before the data (what a longer synthetic file repeats only once).
+        """
         head = b"ULog\x01\x12\x35" + bytes([1]) + struct.pack("<Q", start_us)
         parts = [head, _ulog_message(b"B", bytes(8 * 5))]  # flag bits: none set
         topics = sorted({topic for topic, _, _ in self._data})
@@ -423,6 +426,8 @@ class ULogFile:
             mine = np.flatnonzero(which == index)
             at = position[mine]
             body[at[:, None] + np.arange(block.shape[1])] = block[row[mine]]
+        head_bytes = b"".join(parts)
         with open(path, "wb") as handle:
-            handle.write(b"".join(parts))
+            handle.write(head_bytes)
             handle.write(body.tobytes())
+        return len(head_bytes)
