@@ -50,6 +50,9 @@ def _tumble_log(path: Path) -> Rotation:
     lw.compass_messages(log, 0, times, field)
     lw.compass_messages(log, 1, times, mounting.inv().apply(field))
     lw.current_messages(log, times[::10], np.full(times[::10].size, 4.0))
+    # Calibrations that change nothing: raw and as logged are the same readings.
+    zero = [f"COMPASS_OFS{n}_{axis}" for n in ("", "2") for axis in "XYZ"]
+    lw.parameters_messages(log, [(0.0, name, 0.0) for name in zero])
     log.write(path)
     return mounting
 

@@ -601,3 +601,18 @@ def test_damaged_ulog_without_its_magnetometers_refused(tmp_path: Path) -> None:
     damaged.write_bytes(data[:400] + bytes(len(data) - 400))
     with pytest.raises(ValueError, match=r"is damaged: pyulog skipped damaged data|holds no magn"):
         read_log(damaged)
+
+
+def test_raw_refused_without_the_calibration_parameters(tmp_path: Path) -> None:
+    times = np.arange(0.0, 1.0, 0.01)
+    log = lw.DataFlashLog()
+    lw.compass_messages(log, 0, times, np.full((times.size, 3), 300.0))
+    path = tmp_path / "noparm.bin"
+    log.write(path)
+    with pytest.raises(ValueError, match=r"logs no COMPASS_OFS_X .* read the values as logged"):
+        read_log(path)
+    assert read_log(path, LogReading(as_logged=True)).table.num_rows == times.size
+    ulog = tmp_path / "old.ulg"
+    _ulog(ulog, release=V1_11, ids=(123456, 589858))
+    with pytest.raises(ValueError, match=r"matches no CAL_MAGn_ID, so the calibration"):
+        read_log(ulog)

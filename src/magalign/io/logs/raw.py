@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from magalign.errors import option
 from magalign.io.logs.content import Compass, LogContent, Series
 
 __all__ = ["raw_readings"]
@@ -47,6 +48,13 @@ def _ardupilot(content: LogContent, compass: Compass) -> tuple[NDArray[np.float6
         ArduPilotCompass(instance=instance).names()["device_id"]
     }
     names = [name for name in parameters.names if name in own or name.startswith(_CUSTOM_ANGLES)]
+    offsets = ArduPilotCompass(instance=instance).names()["offsets_x"]
+    if offsets not in parameters:
+        raise ValueError(
+            f"{content.path!r} logs no {offsets} (no PARM of {compass.name}'s calibration): its "
+            f"onboard correction cannot be undone; read the values as logged "
+            f"({option('as_logged')})."
+        )
     changes = parameters.change_times(names)
     # Stretches of samples with the same parameters in force: [start, next change).
     stretch = np.searchsorted(changes, compass.times, side="right")
@@ -93,7 +101,9 @@ def raw_readings(content: LogContent) -> tuple[list[NDArray[np.float64]], list[s
     Raises
     ------
     ValueError
-        For parameters the firmware's model refuses (:mod:`magalign.autopilots`).
+        For a compass whose calibration parameters the log does not hold (then only
+        ``as_logged`` reads it), or parameters the firmware's model refuses
+        (:mod:`magalign.autopilots`).
     """
     if content.sensor_raw:
         return [compass.values for compass in content.compasses], []
@@ -122,6 +132,12 @@ def _px4(content: LogContent, compass: Compass) -> tuple[NDArray[np.float64], li
     index = int(compass.name[3:])
     parameters = content.parameters
     prefix = f"CAL_MAG{index}_"
+    if compass.device_id is None or parameters.initial(prefix + "ID") != compass.device_id:
+        raise ValueError(
+            f"{content.path!r}: {compass.source} (device id {compass.device_id}) matches no "
+            f"CAL_MAGn_ID, so the calibration {content.version} applied to it cannot be undone; "
+            f"read the values as logged ({option('as_logged')})."
+        )
     names = [prefix + f"{axis}{kind}" for axis in "XYZ" for kind in ("OFF", "SCALE")]
     changes = parameters.change_times(names)
     stretch = np.searchsorted(changes, compass.times, side="right")
