@@ -409,7 +409,9 @@ class Export:
         rotation to speak of (an alignment), else None.
     compass : object
         The firmware model with these parameters (:class:`ArduPilotCompass` or
-        :class:`PX4Magnetometer`): its ``correct(raw, current=...)`` replays the firmware.
+        :class:`PX4Magnetometer`), which replays the firmware on raw readings in its unit:
+        ``correct(raw, current=amperes)`` (ArduPilot), ``correct(raw, power=kiloamperes)``
+        (PX4), or ``throttle=`` / ``power=`` the throttle 0-1.
     """
 
     firmware: str
