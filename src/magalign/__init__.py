@@ -11,11 +11,15 @@ field, and correct the data: ``reference ≈ H @ sensor (+ offset)``.
 The package is layered, lowest first (``docs/architecture.md``): the core (errors, units,
 models, rotation), :mod:`~magalign.reductions`, :mod:`~magalign.calibration`,
 :mod:`~magalign.estimators` (with resampling, gradients, simulation, the field model),
-:mod:`~magalign.io`, then the report, figures, demo and :mod:`~magalign.cli`.
+:mod:`~magalign.autopilots` (how ArduPilot and PX4 correct a compass; exports to their
+parameters), :mod:`~magalign.io` (tables and drone logs), then the report, figures, demo and
+:mod:`~magalign.cli`.
 """
 
 import magalign.report  # noqa: F401  (registers the summaries of the results)
 from magalign._version import __version__
+from magalign.autopilots.export import export_parameters
+from magalign.autopilots.mounting import find_mounting
 from magalign.calibration import (
     Alignment,
     ArrayCalibration,
@@ -36,8 +40,10 @@ from magalign.estimators import (
     fit_intrinsic_robust,
     solve_alignment,
 )
+from magalign.estimators.consistency import compare_compasses, compare_headings
 from magalign.gradient import baseline_gradients, gradient_tensor, uniform_gradient_rms
 from magalign.io import Recording, read_sensors
+from magalign.io.logs import read_log
 from magalign.models import PARAMETER_NAMES
 from magalign.resample import resample
 from magalign.rotation import euler_to_matrix, matrix_to_euler, nearest_rotation
@@ -67,8 +73,12 @@ __all__ = [
     "SimulationTruth",
     "__version__",
     "baseline_gradients",
+    "compare_compasses",
+    "compare_headings",
     "crlb",
     "euler_to_matrix",
+    "export_parameters",
+    "find_mounting",
     "fit_alignment",
     "fit_alignment_robust",
     "fit_array",
@@ -79,6 +89,7 @@ __all__ = [
     "load",
     "matrix_to_euler",
     "nearest_rotation",
+    "read_log",
     "read_sensors",
     "resample",
     "save",
