@@ -16,7 +16,10 @@ What is read:
   ``log_MAG``: ``TimeUS, I, MagX, MagY, MagZ, OfsX, OfsY, OfsZ, MOX, MOY, MOZ, Health, S``),
   or the older ``MAG``, ``MAG2``, ``MAG3`` without it. Instance 0 is ``compass1``, as the
   parameters number it (``COMPASS_OFS_X`` is compass1's, ``COMPASS_OFS2_X`` compass2's).
-  Field and offsets in milligauss. ``Health`` 0 marks a sample the firmware did not trust.
+  Field and offsets in milligauss, cast to int16 as logged (truncated toward zero:
+  ``Compass::Write_Compass_instance``, ``libraries/AP_Compass/AP_Compass_Logging.cpp``), so a
+  value read carries up to 1 mGauss of that cut. ``Health`` 0 marks a sample the firmware did
+  not trust.
 - ``PARM``: every parameter with the time it was logged (changes during the log included).
 - ``ATT``: roll, pitch, yaw (degrees), turned into the body-to-NED quaternion
   ``Rz(yaw) Ry(pitch) Rx(roll)`` (ArduPilot's 321 Euler angles).
@@ -360,7 +363,8 @@ def _version(messages: Mapping[str, dict[str, NDArray[Any]] | None]) -> tuple[st
     for index, text in enumerate(texts):
         if not version and text.startswith(("Ardu", "Rover", "Blimp", "AntennaTracker")):
             version = text
-        # ArduPilot logs the board's name and serial after the RTOS line (AP_BoardConfig).
+        # The banner (GCS_MAVLINK::send_banner, libraries/GCS_MAVLink/GCS_Common.cpp): the
+        # firmware string, the RTOS's version, then get_system_id: the board's name and serial.
         if text.startswith(("ChibiOS:", "NuttX:")) and index + 1 < len(texts):
             board = texts[index + 1].split(" ")[0]
     return version, board

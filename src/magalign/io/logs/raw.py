@@ -24,7 +24,8 @@ __all__ = ["raw_readings"]
 ARDUPILOT_PREFIXES = ("COMPASS_", "AHRS_", "CUST_ROT")
 # Names of the custom angles, whichever compass uses them.
 _CUSTOM_ANGLES = ("COMPASS_CUS_", "AHRS_CUSTOM_", "CUST_ROT")
-# MAG.OfsX is the offset cast to int16 mGauss (truncated toward zero, AP_Compass's Log_Write):
+# MAG.OfsX is the offset cast to int16 mGauss (truncated toward zero, Compass::
+# Write_Compass_instance in libraries/AP_Compass/AP_Compass_Logging.cpp):
 # under a unit from the parameter, with a little to spare for its float32 storage.
 OFFSET_ROUNDING = 1.0 + 1e-3
 

@@ -6,10 +6,10 @@ for (the format: https://docs.px4.io/main/en/dev_log/ulog_file_format.html). Wha
 - ``sensor_mag``, every multi-instance: ``x, y, z`` (Gauss), ``device_id``, the sample's time
   ``timestamp_sample`` where logged (else ``timestamp``, the publication's), ``temperature``.
   Each is named ``magN`` after the ``CAL_MAGn`` parameters whose ``CAL_MAGn_ID`` is its device
-  id, as PX4 matches them (``src/modules/sensors/sensor_calibration/Magnetometer.cpp``,
-  ``Magnetometer::set_device_id``, through ``calibration::FindCurrentCalibrationIndex``): not by
-  instance order. Where no ``CAL_MAGn_ID`` matches, the instance is named ``mag<instance>``
-  (if free) and a note says so.
+  id, as PX4 matches them (``src/lib/sensor_calibration/Magnetometer.cpp``,
+  ``Magnetometer::ParametersUpdate``, through ``calibration::FindCurrentCalibrationIndex`` of
+  ``Utilities.cpp``): not by instance order. Where no ``CAL_MAGn_ID`` matches, the instance is
+  named ``mag<instance>`` (if free) and a note says so.
 - ``vehicle_attitude.q``: the quaternion from body (FRD) to earth (NED), Hamilton, scalar first.
 - ``battery_status.current_a`` (instance 0), A.
 - ``vehicle_gps_position``, or else ``sensor_gps``: ``lat``/``lon`` as 1e-7 degrees integers and
