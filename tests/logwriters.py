@@ -178,9 +178,14 @@ def compass_messages(
     motor: Any = None,
     health: Any = None,
 ) -> None:
-    """``MAG`` messages (or ``MAG``/``MAG2``/``MAG3`` in the old layout) for one compass."""
+    """``MAG`` messages (or ``MAG``/``MAG2``/``MAG3`` in the old layout) for one compass.
+
+    The field, offsets and motor offsets (mGauss) are cut toward zero to whole numbers, as
+    ArduPilot's ``Compass::Write_Compass_instance`` casts them to int16.
+    """
     rows = len(times_s)
-    motor = np.zeros((rows, 3)) if motor is None else np.broadcast_to(motor, (rows, 3))
+    field_mg = np.trunc(np.asarray(field_mg, dtype=np.float64))
+    motor = np.zeros((rows, 3)) if motor is None else np.trunc(np.broadcast_to(motor, (rows, 3)))
     offsets = np.broadcast_to(np.asarray(offsets, dtype=np.float64), (rows, 3))
     health = np.ones(rows) if health is None else np.asarray(health)
     time_us = np.round(np.asarray(times_s) * 1e6).astype(np.int64)

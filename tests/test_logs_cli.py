@@ -19,9 +19,9 @@ from magalign.io.logs import clear_cache
 
 # compass2 is compass1 turned by this (ZYX Euler angles, degrees).
 MOUNTING_DEG = (30.0, -10.0, 5.0)
-# Readings are int16 mGauss (rounding: 0.29 mGauss rms on each axis) of a 500 mGauss field, over
-# 6000 rows: the rotation's standard error is about 0.29 / 500 / sqrt(6000) rad = 4e-4 degrees;
-# 0.01 degrees is over twenty of them.
+# Readings are int16 mGauss cut toward zero (within 1 mGauss, 0.58 rms on each axis) of a
+# 500 mGauss field, over 6000 rows: the rotation's standard error is about
+# 0.58 / 500 / sqrt(6000) rad = 9e-4 degrees; 0.01 degrees is ten of them.
 ANGLE_TOLERANCE_DEG = 0.01
 
 
@@ -104,7 +104,7 @@ def test_apply_log_writes_the_corrected_table(
     assert table.column_names[:7] == ["time"] + [f"compass{n}_{a}" for n in (1, 2) for a in "xyz"]
     reference = np.stack([table.column(f"compass1_{a}").to_numpy() for a in "xyz"], 1)
     corrected = np.stack([table.column(f"compass2_{a}").to_numpy() for a in "xyz"], 1)
-    # Both in nT now: 100 nT a mGauss, int16 rounding of both compasses.
+    # Both in nT now: 100 nT a mGauss, and under 1 mGauss of int16 cut in each compass.
     assert np.sqrt(np.mean((reference - corrected) ** 2)) < 100.0
     code, _, err = _run(
         ["apply", str(path), "-c", str(calibration), "-o", str(tmp_path / "out.bin")], capsys

@@ -24,17 +24,18 @@ from magalign.io.columns import find_sensors
 from magalign.io.logs import LogReading, clear_cache, log_field, read_content, read_log
 from magalign.io.tables import open_table, open_writer
 
-# DataFlash stores MagX..Z and MOX..Z as int16 mGauss: the writer rounds, so each logged value
-# is within 0.5 mGauss of the firmware's float; undoing a soft-iron matrix near identity
-# (norm of its inverse under 1.2 here) leaves each raw component within 2 * 0.5 * 1.2.
-DATAFLASH_RAW_TOLERANCE_MG = 1.2
+# DataFlash stores MagX..Z and MOX..Z as int16 mGauss cut toward zero (as the firmware casts
+# them), so each logged value is within 1 mGauss of the firmware's float; undoing a soft-iron
+# matrix near identity (norm of its inverse under 1.2 here) leaves each raw component within
+# (1 + 1) * 1.2 of the truth.
+DATAFLASH_RAW_TOLERANCE_MG = 2 * 1.0 * 1.2
 # ULog stores float32: 7 significant digits of about 0.5 Gauss.
 ULOG_TOLERANCE_G = 1e-6
 # The cubic spline's own error on the slow sinusoids below (period 6.3 s, 100 Hz samples:
-# (5/384) * A * (omega h)^4 ~ 4e-9 of the amplitude) is far below the int16 rounding of the
-# samples (0.5 mGauss), which the spline carries over amplified by less than 2 (its Lebesgue
-# constant on even knots), beside compass1's own rounding.
-SPLINE_TOLERANCE_MG = 2 * 0.5 + 0.5
+# (5/384) * A * (omega h)^4 ~ 4e-9 of the amplitude) is far below the int16 cut of the samples
+# (under 1 mGauss), which the spline carries over amplified by less than 2 (its Lebesgue
+# constant on even knots).
+SPLINE_TOLERANCE_MG = 2 * 1.0
 # Field at 100 Hz: ten seconds.
 RATE_HZ = 100.0
 SECONDS = 10.0
@@ -164,7 +165,7 @@ def test_dataflash_as_logged_values_are_the_logged_ones(tmp_path: Path) -> None:
     table = read_log(path, LogReading(as_logged=True, unit="mG")).table
     logged = truth["logged"]
     got = np.stack([table.column(f"compass2_{axis}").to_numpy() for axis in "xyz"], axis=1)
-    assert np.abs(got - logged[2]).max() <= 0.5 + 1e-9  # int16 rounding
+    assert np.abs(got - logged[2]).max() < 1.0  # the int16 cut toward zero
     assert not read_log(path, LogReading(as_logged=True)).raw
 
 
@@ -237,10 +238,10 @@ def test_second_compass_resampled_onto_the_first(tmp_path: Path) -> None:
     assert np.isnan(got[0]).all()  # before compass2's first sample: never extrapolated
     assert result.streams["compass2"].rows_outside == 1
     assert np.abs(got[1:] - values[1:]).max() <= SPLINE_TOLERANCE_MG
-    # Exactly the not-a-knot spline through the rounded samples, computed here independently.
+    # Exactly the not-a-knot spline through the logged samples, computed here independently.
     from scipy.interpolate import CubicSpline
 
-    logged = np.round(np.stack([300 * np.sin(later), 300 * np.cos(later), 400 + 0 * later], 1))
+    logged = np.trunc(np.stack([300 * np.sin(later), 300 * np.cos(later), 400 + 0 * later], 1))
     stamps = np.round(later * 1e6) / 1e6
     base = result.table.column("time").to_numpy()
     expected = CubicSpline(stamps, logged, bc_type="not-a-knot")(base[1:])
