@@ -617,3 +617,33 @@ def test_raw_refused_without_the_calibration_parameters(tmp_path: Path) -> None:
     _ulog(ulog, release=V1_11, ids=(123456, 589858))
     with pytest.raises(ValueError, match=r"matches no CAL_MAGn_ID, so the calibration"):
         read_log(ulog)
+
+
+def test_every_reader_takes_a_log(tmp_path: Path) -> None:
+    """FileSource counts the rows outside compass2's span as skipped; units follow each reader."""
+    from magalign.io.delayed import sampling_rate
+    from magalign.io.files import sensor_source
+    from magalign.io.recording import read_sensors
+    from magalign.io.survey import survey
+
+    times = np.arange(0.0, 5.0, 0.01)
+    values = np.stack([300 * np.sin(times), 300 * np.cos(times), 400 + 0 * times], axis=1)
+    log = lw.DataFlashLog()
+    lw.compass_messages(log, 0, times, values)
+    lw.compass_messages(log, 1, times[5:-5], values[5:-5])
+    path = tmp_path / "two.bin"
+    log.write(path)
+    as_logged = LogReading(as_logged=True)
+    with sensor_source(
+        path, {"reference": "compass1", "sensor": "compass2"}, log=as_logged
+    ) as source:
+        used = sum(chunk.rows for chunk in source.chunks(100))
+    assert source.rows_skipped == 10
+    assert used == times.size - 10
+    recording = read_sensors(path, unit="uT", log=as_logged)
+    # Read in uT, returned in nT: the values as logged, 100 nT a mGauss.
+    np.testing.assert_allclose(recording.sensors["compass1"], np.trunc(values) * 100.0)
+    summary = survey(path, unit="mG", log=as_logged)
+    magnitude = np.linalg.norm(np.trunc(values), axis=1).mean()
+    assert summary.sensors[0].magnitude_mean == pytest.approx(magnitude, rel=1e-12)
+    assert sampling_rate(path, "time", log=as_logged) == pytest.approx(100.0)

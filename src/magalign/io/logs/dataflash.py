@@ -8,7 +8,8 @@ https://ardupilot.org/copter/docs/logmessages.html). pymavlink's reader
 parses the ``FMT`` messages and indexes where every message starts; the messages kept here
 (:data:`KEPT`) are then decoded together, one numpy structured view per type, with the
 format's multipliers as pymavlink applies them (``DFReader.FORMAT_TO_STRUCT``). Decoding
-message by message through ``recv_match`` gives the same values about fifty times slower.
+message by message through ``recv_match`` with a type filter gives the same values about 40
+times slower (measured: 3.1 s against 0.08 s for 228,000 messages of an 8 MB log).
 
 What is read:
 
