@@ -6,7 +6,8 @@ each sample unless ``as_logged`` (:mod:`.raw`), puts every stream onto the insta
 compass (:mod:`.timebase`) and gives an in-memory ``pyarrow.Table`` with the columns, in order:
 
 ``time`` (s, the log's clock); per compass ``NAME_x, NAME_y, NAME_z`` (:mod:`magalign.io.columns`'
-convention, in ``unit``); ``current`` (A); ``throttle`` (0..1); ``roll, pitch, yaw`` (degrees);
+convention, in ``unit``); ``current`` (A); ``throttle`` (0..1; ArduPilot only: PX4's is not
+read); ``roll, pitch, yaw`` (degrees, the ZYX angles of the attitude, yaw in [-180, 180]);
 ``q0, q1, q2, q3`` (body to earth, Hamilton, scalar first); ``latitude, longitude`` (degrees),
 ``altitude`` (m); per compass ``NAME_health`` (1 or 0, ArduPilot) and ``NAME_temperature``
 (°C, PX4). A column is there only where the log has the stream. No other column ends in an
