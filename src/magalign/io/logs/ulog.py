@@ -197,7 +197,9 @@ def _gps(ulog: Any) -> GpsFixes | None:
 
     if "latitude_deg" in data:  # PX4 v1.15 and later: float64 degrees, metres
         latitude, longitude = column("latitude_deg"), column("longitude_deg")
-        altitude = column("altitude_msl_m")
+        # Some versions log the height above the ellipsoid only.
+        height = "altitude_msl_m" if "altitude_msl_m" in data else "altitude_ellipsoid_m"
+        altitude = column(height) if height in data else np.full(pick.size, np.nan)
     else:  # int32 1e-7 degrees, int32 millimetres
         latitude, longitude = column("lat", 1e-7), column("lon", 1e-7)
         altitude = column("alt", 1e-3)
