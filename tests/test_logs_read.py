@@ -159,6 +159,21 @@ def test_dataflash_raw_readings_recovered_across_a_parameter_change(tmp_path: Pa
     assert any("parameters changed during the log" in note for note in result.notes)
 
 
+def test_dataflash_raw_readings_carry_no_bias_from_the_int16_cut(tmp_path: Path) -> None:
+    # MAG's whole mGauss are cut toward zero: taken as they are, each component is half a
+    # unit too small in magnitude. The reader takes the middle of each interval instead.
+    path = tmp_path / "flight.bin"
+    truth = _ardupilot_log(path)
+    table = read_log(path, LogReading(unit="mG")).table
+    for name, raw in (("compass1", truth["raw1"]), ("compass2", truth["raw2"])):
+        got = np.stack([table.column(f"{name}_{axis}").to_numpy() for axis in "xyz"], axis=1)
+        error = got - raw
+        # The cut's error is uniform over one unit: its mean over n samples scatters by
+        # 0.29 / sqrt(n) mGauss; 5 of those bound it, far below the 0.5 of a biased reading.
+        bound = 5 * 0.29 / np.sqrt(len(error))
+        assert np.abs(error.mean(axis=0)).max() < max(bound, 0.1), name
+
+
 def test_dataflash_as_logged_values_are_the_logged_ones(tmp_path: Path) -> None:
     path = tmp_path / "flight.bin"
     truth = _ardupilot_log(path)

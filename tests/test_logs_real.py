@@ -59,16 +59,19 @@ def test_ardupilot_compasses_ids_and_parameters() -> None:
 
 
 def test_ardupilot_raw_is_logged_minus_offsets_for_an_external_unrotated_compass() -> None:
-    """compass1: external, COMPASS_ORIENT 0, diagonals 1, no scale or motor term: raw = B - o."""
+    """compass1: external, COMPASS_ORIENT 0, diagonals 1, no scale or motor term: raw = B - o.
+
+    B is the logged whole mGauss cut toward zero, taken at the middle of its interval.
+    """
     path = _need(ARDUPILOT)
     raw = read_log(path, LogReading(unit="mG")).table
     logged = read_log(path, LogReading(unit="mG", as_logged=True)).table
     offsets = np.array([-267.3113708496094, 119.08096313476562, -204.83628845214844])
     for index, axis in enumerate("xyz"):
-        difference = (
-            logged.column(f"compass1_{axis}").to_numpy() - raw.column(f"compass1_{axis}").to_numpy()
-        )
-        np.testing.assert_allclose(difference, offsets[index], rtol=0, atol=1e-4)
+        as_logged = logged.column(f"compass1_{axis}").to_numpy()
+        difference = as_logged - raw.column(f"compass1_{axis}").to_numpy()
+        middle = -0.5 * np.sign(as_logged)  # the cut's half unit, put back on the raw side
+        np.testing.assert_allclose(difference, offsets[index] + middle, rtol=0, atol=1e-4)
 
 
 @pytest.mark.parametrize(

@@ -30,6 +30,18 @@ _CUSTOM_ANGLES = ("COMPASS_CUS_", "AHRS_CUSTOM_", "CUST_ROT")
 OFFSET_ROUNDING = 1.0 + 1e-3
 
 
+def untruncated(logged: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The mean field behind whole mGauss cut toward zero, as ``MAG.MagX`` logs it.
+
+    ArduPilot logs ``(int16_t)field``: a logged ``t > 0`` came from ``[t, t + 1)``, ``t < 0``
+    from ``(t - 1, t]``, ``0`` from ``(-1, 1)``. Taking ``t`` itself biases every component by
+    half a unit toward zero (50 nT), which an offset cannot absorb (its sign follows the
+    component's); the middle of each interval, ``t + sign(t) / 2``, leaves the cut's uniform
+    scatter (0.29 mGauss RMS) and no bias where the field varies over many units.
+    """
+    return logged + 0.5 * np.sign(logged)
+
+
 def _at(series: Series | None, times: NDArray[np.float64]) -> NDArray[np.float64] | None:
     """A scalar stream at a compass's instants, by straight lines; NaN outside its span."""
     if series is None or not series.times.size:
@@ -75,9 +87,11 @@ def _ardupilot(content: LogContent, compass: Compass) -> tuple[NDArray[np.float6
             apart = np.abs(logged_offsets[rows] - model.offsets).max(initial=0.0)
             if apart > OFFSET_ROUNDING:
                 differ += int(np.count_nonzero(rows))
+        # MOX..MOZ are cut the same way, but are the motor offsets the firmware added.
+        motor = compass.logged.get("motor", np.zeros_like(compass.values))[rows]
         raw[rows] = model.raw_from(
-            compass.values[rows],
-            motor_offsets=compass.logged.get("motor", np.zeros_like(compass.values))[rows],
+            untruncated(compass.values[rows]),
+            motor_offsets=untruncated(motor),
             current=None if current is None else current[rows],
             throttle=None if throttle is None else throttle[rows],
         )
