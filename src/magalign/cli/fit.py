@@ -520,6 +520,8 @@ def _difference_rms(source: ChunkSource) -> NDArray[np.float64]:
 def _fit_delay(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
     """``--fit-delay``: the delay and the alignment at it, from passes over windows of rows."""
     rate = _delay_rate(arguments)
+    # Runs of rows missing at the start and end (a log's later compass begins after the first
+    # one) are skipped and counted: the rows between keep their rate. A gap between is refused.
     with _pair_source(
         arguments, progress, refuse_missing="`--fit-delay` needs evenly sampled rows"
     ) as file:
@@ -552,9 +554,19 @@ def _fit_delay(arguments: argparse.Namespace, unit: str, progress: ProgressLine)
             native_rate_hz=None if rate is None else delay.native_rate_hz,
             repeated_fraction=delay.repeated_fraction,
             interpolated_fraction=delay.interpolated_fraction,
+            rows_skipped_at_start=file.rows_at_start,
+            rows_skipped_at_end=file.rows_at_end,
         )
     else:
-        print(alignment_summary(alignment, rows_read=file.rows_read, rows_skipped=0))
+        print(
+            alignment_summary(alignment, rows_read=file.rows_read, rows_skipped=file.rows_skipped)
+        )
+        if file.rows_skipped:
+            print(
+                f"  skipped: {file.rows_at_start} rows at the start and {file.rows_at_end} at "
+                "the end with a sensor's value missing (outside its span); the rows between "
+                "are evenly sampled"
+            )
         if rate is None:
             print(
                 f"  delay of the sensor: {delay.delay_samples:+.4g} ± {delay.stderr_samples:.2g} "

@@ -4,8 +4,15 @@
 call of :meth:`~FileSource.chunks` streams the file once more, batch by batch, reading only the
 columns asked for, as named float64 arrays (``(m, 3)`` for a sensor, ``(m,)`` for a single
 column such as a time). A row with a missing or non-finite value in any of them is skipped and
-counted, never silently: :attr:`~FileSource.rows_skipped`. Values stay in the file's unit;
-whoever fits them records it.
+counted, never silently: :attr:`~FileSource.rows_skipped`, of which
+:attr:`~FileSource.rows_at_start` and :attr:`~FileSource.rows_at_end` are the runs before the
+first complete row and after the last (a drone log's later compasses have no value outside
+their span of the first compass's instants). Values stay in the file's unit; whoever fits them
+records it.
+
+A fit that needs evenly sampled rows (the delay fit) gives ``refuse_missing``: the runs at the
+start and end are then still skipped, since the rows between them keep their constant rate, but
+a missing row between complete ones, which would join rows that are not neighbours, is refused.
 
 A finite value too large for the fits' sums is refused with its line and column: the sums hold
 products of up to four values (the squared rows of the paper's method, the intrinsic fit's
@@ -60,9 +67,11 @@ class FileSource:
         For a drone log (``.bin``, ``.ulg``): raw or as logged, and the unit of its compass
         columns (:func:`magalign.io.tables.open_table`).
     refuse_missing : str, optional
-        Why no row may be left out (``"the delay fit needs evenly sampled rows"``): a pass
-        that meets a row with a missing value then ends with a :class:`ValueError` that says
-        so and how many; by default such rows are skipped and counted.
+        Why no row between complete rows may be left out (``"the delay fit needs evenly
+        sampled rows"``): a pass that meets a row with a missing value after a complete row and
+        before another then ends with a :class:`ValueError` that says so, how many and where
+        the first is; the runs before the first complete row and after the last are skipped
+        and counted all the same. By default every such row is skipped and counted.
 
     Attributes
     ----------
@@ -72,13 +81,17 @@ class FileSource:
         Passes completed.
     rows_read, rows_used : int
         Rows of the file, and those with every value finite, in the last complete pass.
+    rows_at_start, rows_at_end : int
+        Of the rows skipped in the last complete pass, those before the first complete row and
+        those after the last (every row, at the start, where none is complete).
 
     Raises
     ------
     ValueError
         For a file that cannot be opened, or a column that is not there (names checked at
         once; values as they are read), a value beyond :data:`LARGEST_VALUE` (with its line),
-        and at the end of a pass that found no usable row.
+        at the end of a pass that found no usable row, and with ``refuse_missing`` at the end
+        of a pass that found a missing row between complete ones.
     """
 
     def __init__(
@@ -102,6 +115,8 @@ class FileSource:
         self.passes = 0
         self.rows_read = 0
         self.rows_used = 0
+        self.rows_at_start = 0
+        self.rows_at_end = 0
         self._columns = [column for columns in self.arrays.values() for column in columns]
         self._table: TableReader | None = open_table(
             path,
@@ -140,10 +155,12 @@ class FileSource:
             raise ValueError(f"{os.fspath(self.path)!r} is closed.")
         table = self._table
         read = used = 0
+        gaps = _Gaps()
         for batch in table.batches(columns=self._columns, float_columns=self._columns):
             values = numeric_columns(batch, self._columns)
             valid = np.isfinite(values).all(axis=1)
             self._refuse_huge(table, values, valid, read)
+            gaps.add(valid, read)
             read += len(values)
             if not valid.all():
                 values = values[valid]
@@ -155,10 +172,13 @@ class FileSource:
                 used += len(part)
         self.passes += 1
         self.rows_read, self.rows_used = read, used
-        if self.refuse_missing is not None and used < read:
+        self.rows_at_start, self.rows_at_end = gaps.leading, gaps.pending
+        if self.refuse_missing is not None and gaps.inside:
+            where = table.line_of(gaps.first_inside)
             raise ValueError(
-                f"{self.refuse_missing}; {read - used} have missing or non-finite values: fill "
-                "or cut them first."
+                f"{self.refuse_missing}; {gaps.inside} have missing or non-finite values between "
+                f"the first and last complete rows (the first: {where}), which only rows at the "
+                "very start or end may have: fill or cut them first."
             )
         if used == 0:
             # Rows that were read but hold no usable value: the data, not the file, are at
@@ -191,3 +211,48 @@ class FileSource:
             arrays[name] = np.ascontiguousarray(block if width > 1 else block[:, 0])
             index += width
         return arrays
+
+
+class _Gaps:
+    """Where a pass's rows with a missing value lie, batch by batch.
+
+    Before the first complete row (``leading``), between complete rows (``inside``, the first
+    of them ``first_inside``), or after the last one seen so far (``pending``: the trailing
+    run once the pass has ended).
+    """
+
+    def __init__(self) -> None:
+        self.leading = 0
+        self.inside = 0
+        self.pending = 0
+        self.first_inside = -1
+        self._seen_valid = False
+
+    def add(self, valid: Any, first_row: int) -> None:
+        """Count a batch's rows, ``valid`` ``(m,)`` bool, the first of them row ``first_row``."""
+        complete = np.flatnonzero(valid)
+        if not complete.size:
+            if self._seen_valid:
+                self.pending += len(valid)
+            else:
+                self.leading += len(valid)
+            return
+        first, last = int(complete[0]), int(complete[-1])
+        if self._seen_valid:
+            if self.pending or first:
+                self._inside_at(first_row - self.pending)
+            self.inside += self.pending + first
+        else:
+            self.leading += first
+        # Between this batch's first and last complete rows.
+        between = (last - first + 1) - complete.size
+        if between:
+            missing = np.flatnonzero(~valid[first : last + 1])
+            self._inside_at(first_row + first + int(missing[0]))
+            self.inside += between
+        self.pending = len(valid) - 1 - last
+        self._seen_valid = True
+
+    def _inside_at(self, row: int) -> None:
+        if self.first_inside < 0:
+            self.first_inside = row
