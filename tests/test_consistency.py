@@ -199,3 +199,26 @@ def test_an_attitude_of_the_wrong_shape_is_refused() -> None:
     angles, body = level_attitudes(10, 3)
     with pytest.raises(ValueError, match=r"`attitude` to have shape \(10, 3\)"):
         compare_headings({"a": noisy(body, rng), "b": body}, angles[:, :2])
+
+
+def test_a_heading_that_wanders_with_the_attitude_names_its_compass():
+    # Mounted 10° off about x and flown through rolls: the heading error changes sign with the
+    # attitude, so its mean stays near the other's while its spread does not.
+    from flight import SimulatedCompass, fly
+
+    good = SimulatedCompass("compass1", noise=20.0)
+    tilted = SimulatedCompass(
+        "compass2", mounting=Rotation.from_euler("x", 10, degrees=True).as_matrix(), noise=20.0
+    )
+    flight = fly([good, tilted], seconds=60.0, rate_hz=10.0, rng=8)
+    result = compare_headings(
+        {name: flight.raw[name] for name in ("compass1", "compass2")}, flight.euler_degrees
+    )
+    assert result.outlier == "compass2"
+    assert result.wanders
+    assert "wanders" in result.summary()
+    # Both straight: no outlier, and an exact spread of zero prints without a sign.
+    same = compare_headings({"a": flight.body_field, "b": flight.body_field}, flight.euler_degrees)
+    assert same.outlier is None
+    assert not same.wanders
+    assert "-0.00" not in same.summary()

@@ -67,6 +67,7 @@ __all__ = [
     "SCALE_LIMIT",
     "SIGNIFICANCE_CHI2",
     "SIGNIFICANCE_Z",
+    "SPREAD_RATIO",
     "CompassConsistency",
     "HeadingAgreement",
     "HeadingConsistency",
@@ -92,6 +93,11 @@ gross 60° / 90° checks (module docstring)."""
 SCALE_LIMIT = 0.05
 """Default absolute limit on a pair's scale ratio's departure from 1 (5 %): 25 mGauss on a
 500 mGauss field, an eighth of ArduPilot's 200 mGauss horizontal-length check."""
+
+SPREAD_RATIO = 2.0
+"""A compass whose heading difference from the attitude's yaw spreads this many times wider than
+the other's (and wider by more than the angle limit) is named: its error changes with the
+attitude, as a mounting turned about a tilted axis, or soft iron left uncorrected, makes it."""
 
 _STEP = 1e-7
 """Relative step of the central differences through the polar factor (of the matrix's norm):
@@ -491,7 +497,11 @@ class HeadingConsistency:
         Each compass's agreement with the attitude.
     outlier : str or None
         The compass farther from the attitude, where the two differ significantly and by more
-        than :attr:`angle_limit_degrees`; else None.
+        than :attr:`angle_limit_degrees`, or whose difference wanders with the attitude (its
+        spread above the other's by more than that limit and :data:`SPREAD_RATIO` times);
+        else None.
+    wanders : bool
+        Whether the outlier was named for its spread rather than its mean.
     difference_degrees : float
         Circular difference of their mean differences (first − second), degrees.
     angle_limit_degrees : float
@@ -504,6 +514,7 @@ class HeadingConsistency:
 
     compasses: tuple[HeadingAgreement, ...]
     outlier: str | None
+    wanders: bool
     difference_degrees: float
     angle_limit_degrees: float
     yaw_from_compasses: bool
@@ -512,7 +523,15 @@ class HeadingConsistency:
     def summary(self) -> str:
         """The verdict in words, each compass's mean difference and spread, what to do."""
         first, second = self.compasses
-        if self.outlier is not None:
+        if self.outlier is not None and self.wanders:
+            bad = first if self.outlier == first.name else second
+            good = second if bad is first else first
+            head = (
+                f"{bad.name}'s heading wanders from the attitude's yaw by "
+                f"{bad.spread_degrees:.1f}° as the vehicle turns, {good.name}'s by "
+                f"{good.spread_degrees:.1f}°: {_advice(bad.name)}."
+            )
+        elif self.outlier is not None:
             bad = first if self.outlier == first.name else second
             good = second if bad is first else first
             head = (
@@ -545,7 +564,8 @@ def _circular(angles: NDArray[np.float64]) -> tuple[float, float]:
     """Circular mean (radians, in (−π, π]) and circular standard deviation (radians)."""
     s, c = float(np.mean(np.sin(angles))), float(np.mean(np.cos(angles)))
     resultant = min(math.hypot(s, c), 1.0)
-    spread = math.sqrt(-2.0 * math.log(resultant)) if resultant > 0 else math.inf
+    # + 0.0 turns the -0.0 of a resultant of exactly 1 into 0.
+    spread = math.sqrt(-2.0 * math.log(resultant)) + 0.0 if resultant > 0 else math.inf
     return math.atan2(s, c), spread
 
 
@@ -654,12 +674,24 @@ def compare_headings(
     ) % 360.0 - 180.0
     combined = math.hypot(first.stderr_degrees, second.stderr_degrees)
     outlier = None
+    wanders = False
     if abs(difference) > angle_limit_degrees and abs(difference) > SIGNIFICANCE_Z * combined:
         far = max(items, key=lambda item: abs(item.mean_difference_degrees))
         outlier = far.name
+    else:
+        # A compass turned off its setting about a tilted axis, or with soft iron left in it,
+        # errs by an angle that changes with the attitude: its mean may match, its spread not.
+        wide, narrow = sorted(items, key=lambda item: item.spread_degrees, reverse=True)
+        excess = wide.spread_degrees - narrow.spread_degrees
+        if (
+            excess > angle_limit_degrees
+            and wide.spread_degrees > SPREAD_RATIO * narrow.spread_degrees
+        ):
+            outlier, wanders = wide.name, True
     return HeadingConsistency(
         compasses=(first, second),
         outlier=outlier,
+        wanders=wanders,
         difference_degrees=difference,
         angle_limit_degrees=angle_limit_degrees,
         yaw_from_compasses=yaw_from_compasses,

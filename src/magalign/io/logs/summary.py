@@ -6,7 +6,8 @@ the calibration parameters in force at its first sample (and whether they change
 spread of the field's magnitude, and the coverage of directions as :mod:`magalign.io.survey`
 measures it for a recording (the fraction of :data:`~magalign.reductions.refinement.COVERAGE_CELLS`
 equal-area cells its readings visit). Then the attitude, current and throttle streams and the
-GPS: its fixes and the first good one's place and date.
+GPS: its fixes and the first good one's place and date. Last, whether the compasses agree as the
+autopilot corrects them, and which one is at fault (:mod:`magalign.io.logs.agreement`).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from magalign.errors import option
+from magalign.io.logs.agreement import CompassAgreement, compass_agreement
 from magalign.io.logs.content import Compass, LogContent
 from magalign.io.logs.field import first_fix
 from magalign.io.logs.table import LogReading, LogTable, read_log
@@ -67,6 +69,7 @@ class LogSummary:
     first_fix: dict[str, Any] | None
     fixes: int
     notes: list[str] = field(default_factory=list)
+    agreement: CompassAgreement | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready values."""
@@ -84,6 +87,7 @@ class LogSummary:
             "gps_fixes": self.fixes,
             "first_fix": self.first_fix,
             "notes": list(self.notes),
+            "agreement": None if self.agreement is None else self.agreement.to_dict(),
         }
 
     def summary(self) -> str:
@@ -130,6 +134,10 @@ class LogSummary:
                 f"{fix['longitude']:.7f}, {fix['altitude']:.1f} m on {fix['date']} "
                 f"(t = {fix['time_s']:.3f} s)"
             )
+        if self.agreement is not None:
+            first, *rest = self.agreement.text.splitlines()
+            lines.append(f"  agreement, as the autopilot corrects them: {first}")
+            lines += [f"    {line.strip()}" for line in rest]
         lines += [f"  note: {note}" for note in self.notes]
         return "\n".join(lines)
 
@@ -288,6 +296,7 @@ def summarise_log(path: str | os.PathLike[str], log: LogReading | None = None) -
         first_fix=first,
         fixes=fixes,
         notes=list(table.notes),
+        agreement=compass_agreement(os.fspath(path), table.reading),
     )
 
 
