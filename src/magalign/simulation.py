@@ -32,6 +32,8 @@ __all__ = [
     "SIMULATION_TRUTH_TYPE",
     "TABLE1_MATRIX",
     "ArraySimulation",
+    "Flight",
+    "FlightCompass",
     "SensorTruth",
     "SensorsSimulation",
     "Simulation",
@@ -39,6 +41,7 @@ __all__ = [
     "array_positions",
     "simulate",
     "simulate_array",
+    "simulate_flight",
     "simulate_sensors",
     "simulate_turning",
     "truth_document",
@@ -742,3 +745,169 @@ def simulate_turning(
         reference = reference + generator.normal(0.0, noise, size=reference.shape)
     truth = SimulationTruth(matrix, np.zeros(3), field_vector, float(noise))
     return Simulation(reference, sensor, truth)
+
+
+@dataclass(frozen=True, eq=False)
+class FlightCompass:
+    r"""The truth of one compass on a drone: what :func:`simulate_flight` makes it read.
+
+    A compass mounted with the rotation ``mounting`` (body from sensor,
+    :math:`v_{body} = M v_{sensor}`, as the autopilots rotate a reading) reads
+
+    .. math::
+
+        raw = D M^T b + o + k\, I + noise,
+
+    with :math:`b` the field in the body frame and :math:`I` the motors' current.
+
+    Attributes
+    ----------
+    name : str
+        The compass's name (``compass1``, ``mag0``...).
+    mounting : numpy.ndarray
+        :math:`M`, shape ``(3, 3)``, a rotation: body from sensor.
+    distortion : numpy.ndarray
+        :math:`D`, shape ``(3, 3)``: gains, soft iron and non-orthogonality, in the sensor frame.
+    offset : numpy.ndarray
+        :math:`o`, shape ``(3,)``, nT: hard iron and the sensor's own offset.
+    interference : numpy.ndarray
+        :math:`k`, shape ``(3,)``, nT per A: the field the motors' current makes at the sensor.
+    noise : float
+        Standard deviation of the Gaussian noise on each component, nT.
+    """
+
+    name: str
+    mounting: NDArray[np.float64] = dataclass_field(default_factory=lambda: np.eye(3))
+    distortion: NDArray[np.float64] = dataclass_field(default_factory=lambda: np.eye(3))
+    offset: NDArray[np.float64] = dataclass_field(default_factory=lambda: np.zeros(3))
+    interference: NDArray[np.float64] = dataclass_field(default_factory=lambda: np.zeros(3))
+    noise: float = 30.0
+
+    def read(
+        self,
+        body_field: NDArray[np.float64],
+        current: NDArray[np.float64],
+        rng: np.random.Generator,
+    ) -> NDArray[np.float64]:
+        """Raw readings ``(N, 3)`` nT of the body field ``(N, 3)`` nT at the current ``(N,)`` A."""
+        clean = body_field @ (self.distortion @ self.mounting.T).T + self.offset
+        clean = clean + current[:, None] * self.interference
+        return np.asarray(clean + rng.normal(0.0, self.noise, size=clean.shape), dtype=np.float64)
+
+    def body_from_raw(
+        self, raw: NDArray[np.float64], current: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
+        """The body field ``(N, 3)``, nT, that the true calibration gives from raw readings."""
+        corrected = raw - self.offset - current[:, None] * self.interference
+        return np.asarray(
+            corrected @ np.linalg.inv(self.distortion).T @ self.mounting.T, dtype=np.float64
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class Flight:
+    """A simulated flight (:func:`simulate_flight`).
+
+    Attributes
+    ----------
+    time : numpy.ndarray
+        Shape ``(N,)``, seconds from 0.
+    attitude : scipy.spatial.transform.Rotation
+        ``N`` rotations, earth (north, east, down) from body.
+    current : numpy.ndarray
+        The motors' current, shape ``(N,)``, A.
+    throttle : numpy.ndarray
+        Shape ``(N,)``, 0..1.
+    body_field : numpy.ndarray
+        The Earth's field in the body frame, shape ``(N, 3)``, nT.
+    raw : dict of str to numpy.ndarray
+        Each compass's raw readings by name, shape ``(N, 3)``, nT.
+    compasses : dict of str to FlightCompass
+        Each compass's truth by name.
+    """
+
+    time: NDArray[np.float64]
+    attitude: Any
+    current: NDArray[np.float64]
+    throttle: NDArray[np.float64]
+    body_field: NDArray[np.float64]
+    raw: dict[str, NDArray[np.float64]]
+    compasses: dict[str, FlightCompass]
+
+    @property
+    def euler_degrees(self) -> NDArray[np.float64]:
+        """Roll, pitch, yaw, shape ``(N, 3)``, degrees (yaw in [0, 360)), as ArduPilot logs them."""
+        yaw, pitch, roll = self.attitude.as_euler("ZYX", degrees=True).T
+        return np.column_stack([roll, pitch, np.mod(yaw, 360.0)])
+
+
+def simulate_flight(
+    compasses: list[FlightCompass],
+    *,
+    seconds: float = 120.0,
+    rate_hz: float = 25.0,
+    field: ArrayLike = (18_500.0, 1_000.0, 46_500.0),
+    rng: int | np.random.Generator | None = 0,
+) -> Flight:
+    """Fly a compass dance and read every compass on it.
+
+    The vehicle spins in yaw at 30°/s while it rolls through ±150° and pitches through ±70° on
+    periods of 23 s and 37 s (it is turned over, as in a compass dance), so that the Earth's
+    field sweeps every direction of the body. The throttle swings between 0.05 and 0.65 on a
+    period of 17 s and the current follows it from 4 A to 34 A, a period of its own, so that the
+    field the current makes can be told from the Earth's. Each compass reads
+    :meth:`FlightCompass.read`, all at the same instants.
+
+    Parameters
+    ----------
+    compasses : list of FlightCompass
+        The compasses on board, with their truth; names must differ.
+    seconds : float, optional
+        Length of the flight, s.
+    rate_hz : float, optional
+        Rate of every compass and of the attitude, Hz.
+    field : array_like, optional
+        The Earth's field (north, east, down), shape ``(3,)``, nT, or its magnitude (inclined
+        60°). Default: about IGRF's near 52° N, 10° E.
+    rng : int or numpy.random.Generator, optional
+        Seed or generator of the noise (the motion is deterministic).
+
+    Returns
+    -------
+    Flight
+        ``N = seconds * rate_hz`` rows.
+
+    Raises
+    ------
+    ValueError
+        For a length or rate that is not > 0, a field that is not three finite numbers, or two
+        compasses of one name.
+    """
+    from scipy.spatial.transform import Rotation
+
+    for value, name in ((seconds, "seconds"), (rate_hz, "rate_hz")):
+        if not (np.isfinite(value) and value > 0.0):
+            raise ValueError(f"Expected `{name}` > 0, got {value!r}.")
+    earth = _field_vector(field)
+    names = [compass.name for compass in compasses]
+    if len(set(names)) != len(names):
+        raise ValueError(f"Expected compasses of different names, got {names}.")
+    generator = np.random.default_rng(rng)
+    time = np.arange(0.0, float(seconds), 1.0 / float(rate_hz))
+    yaw = 30.0 * time
+    roll = 150.0 * np.sin(2 * np.pi * time / 23.0)
+    pitch = 70.0 * np.sin(2 * np.pi * time / 37.0 + 0.7)
+    attitude = Rotation.from_euler("ZYX", np.column_stack([yaw, pitch, roll]), degrees=True)
+    throttle = 0.35 + 0.3 * np.sin(2 * np.pi * time / 17.0)
+    current = 4.0 + 30.0 * (throttle - 0.05) / 0.6
+    body_field = np.asarray(attitude.inv().apply(earth), dtype=np.float64)
+    raw = {compass.name: compass.read(body_field, current, generator) for compass in compasses}
+    return Flight(
+        time=time,
+        attitude=attitude,
+        current=current,
+        throttle=throttle,
+        body_field=body_field,
+        raw=raw,
+        compasses={compass.name: compass for compass in compasses},
+    )

@@ -13,6 +13,22 @@ one sensor alone is tumbled for its own calibration:
 - ``spiky.csv``: a calibrated pair, 5 % of ``mag2``'s rows hit by 1000 nT spikes
   (``fit --robust tukey``);
 - ``tumble.csv``: ``t`` and ``mag``, one raw sensor tumbled (its own intrinsic calibration).
+
+A drone with two compasses is flown through a compass dance, 2 minutes at 25 Hz in the
+Earth's field at a real place and date (:data:`FLIGHT_PLACE`, :data:`FLIGHT_UTC`), and its log
+written as each autopilot writes it (:mod:`magalign.io.logs.simulated`; the compasses' truth is
+:data:`FLIGHT_COMPASSES`, the same for every seed, which draws the noise):
+
+- ``flight.bin``: ArduPilot 4 DataFlash: ``MAG`` of ``compass1`` (external: offsets and soft
+  iron) and ``compass2`` (internal: offsets, soft iron, motor-current interference, mounted
+  yaw 180° plus a few degrees), corrected by the onboard calibration in force (``PARM``, not the
+  truth) and cut to int16 mGauss as ArduPilot logs it; ``ATT``, ``BAT`` current, ``CTUN``
+  throttle and ``GPS`` fixes (``info``, ``fit --array``, ``fit --current``, ``export``);
+- ``flight.ulg``: PX4 v1.14 ULog of the same flight: ``sensor_mag`` instances ``mag0``
+  (compass1) and ``mag1`` (compass2), raw in Gauss, with ``vehicle_attitude``,
+  ``battery_status`` and ``vehicle_gps_position``.
+
+Writing a log is for examples and tests: ``apply`` never writes one.
 """
 
 from __future__ import annotations
@@ -24,16 +40,24 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from magalign._atomic import check_outputs
+from magalign._atomic import atomic_path, check_outputs
 from magalign.cli.common import EXIT_OK, non_negative_int
 from magalign.io.files import write_sensors
-from magalign.simulation import simulate_array, simulate_turning
+from magalign.io.logs.simulated import write_flight_dataflash, write_flight_ulog
+from magalign.rotation import euler_to_matrix
+from magalign.simulation import FlightCompass, simulate_array, simulate_flight, simulate_turning
 
 __all__ = [
     "DEFAULT_SEED",
     "DELAY_SAMPLES",
     "FIELD_NT",
     "FILES",
+    "FLIGHT_COMPASSES",
+    "FLIGHT_FIELD_NED",
+    "FLIGHT_PLACE",
+    "FLIGHT_RATE_HZ",
+    "FLIGHT_SECONDS",
+    "FLIGHT_UTC",
     "RATE_HZ",
     "SPIKE_FRACTION",
     "add_parser",
@@ -72,7 +96,93 @@ _PLAN: dict[str, tuple[int, float, float, str]] = {
     "tumble.csv": (3000, 45.0, 13.0, "one sensor's own calibration"),
 }
 
-FILES = tuple(_PLAN)
+FLIGHT_SECONDS = 120.0
+"""Length of the simulated drone flight, s."""
+
+FLIGHT_RATE_HZ = 25.0
+"""Rate of the flight's compasses and attitude, Hz (ArduPilot's ``MAG`` logs at 10-25 Hz)."""
+
+FLIGHT_PLACE = (52.4556, 10.5586, 80.0)
+"""Where the flight is: latitude, longitude (degrees), altitude (m); a field near Braunschweig."""
+
+FLIGHT_UTC = "2025-08-17T10:00:00"
+"""When the flight starts, UTC (GPS week 2380), inside IGRF-14's years (1900-2030)."""
+
+FLIGHT_FIELD_NED = np.array([18_743.0, 1_393.8, 46_179.5])
+"""The Earth's field at :data:`FLIGHT_PLACE` on :data:`FLIGHT_UTC`'s date (north, east, down),
+nT: IGRF-14's main field there (ppigrf 2.1's ``igrf``), so that the field the log's GPS fixes
+give agrees with the one simulated."""
+
+
+def _mounting(roll: float, pitch: float, yaw: float) -> NDArray[np.float64]:
+    """Body from sensor, from roll, pitch, yaw in degrees (``Rz(yaw) @ Ry(pitch) @ Rx(roll)``)."""
+    return euler_to_matrix(*np.deg2rad([yaw, pitch, roll]))
+
+
+FLIGHT_COMPASSES = (
+    FlightCompass(
+        "compass1",  # external, mounted straight: offsets and soft iron
+        distortion=np.array([[1.03, 0.02, -0.01], [0.02, 0.98, 0.006], [-0.01, 0.006, 1.01]]),
+        offset=np.array([12_000.0, -8_000.0, 20_000.0]),
+        noise=20.0,
+    ),
+    FlightCompass(
+        "compass2",  # internal, turned round on the board, near the power wires
+        mounting=_mounting(2.0, -1.5, 183.0),
+        distortion=np.array([[0.95, -0.03, 0.015], [-0.03, 1.05, -0.009], [0.015, -0.009, 1.02]]),
+        offset=np.array([-15_000.0, 9_000.0, 5_000.0]),
+        interference=np.array([150.0, -100.0, 250.0]),  # nT per A: 1.5, -1.0, 2.5 mGauss per A
+        noise=20.0,
+    ),
+)
+"""The truth of the flight's compasses (nT, nT per A): :class:`FlightCompass`."""
+
+# The onboard calibration in force while the flight was logged, as an earlier calibration left
+# it (not the truth): ArduPilot's parameters (mGauss) and PX4's (Gauss).
+_ARDUPILOT_IN_FORCE: dict[str, float] = {
+    "COMPASS_OFS_X": -100.0,
+    "COMPASS_OFS_Y": 60.0,
+    "COMPASS_OFS_Z": -150.0,
+    "COMPASS_DIA_X": 1.01,
+    "COMPASS_DIA_Y": 0.99,
+    "COMPASS_DIA_Z": 1.0,
+    "COMPASS_ODI_X": 0.01,
+    "COMPASS_ODI_Y": 0.0,
+    "COMPASS_ODI_Z": -0.01,
+    "COMPASS_EXTERNAL": 1.0,
+    "COMPASS_ORIENT": 0.0,
+    "COMPASS_DEV_ID": 592905.0,
+    "COMPASS_OFS2_X": 40.0,
+    "COMPASS_OFS2_Y": -20.0,
+    "COMPASS_OFS2_Z": 10.0,
+    "COMPASS_EXTERN2": 0.0,
+    "COMPASS_ORIENT2": 0.0,
+    "COMPASS_DEV_ID2": 658945.0,
+    "COMPASS_MOTCT": 0.0,
+    "AHRS_ORIENTATION": 0.0,
+}
+# What GCS_MAVLINK::send_banner logs first: the firmware's version, then the board.
+_ARDUPILOT_BANNER = ("ArduCopter V4.5.7 (2a5f8b49)", "CubeOrange 00350023 3231510A 33383939")
+_PX4_IN_FORCE: dict[str, float | int] = {
+    "CAL_MAG_COMP_TYP": 0,
+    "SENS_BOARD_ROT": 0,
+    "CAL_MAG0_ID": 396809,
+    "CAL_MAG0_ROT": 0,
+    "CAL_MAG0_XOFF": -0.1,
+    "CAL_MAG0_YOFF": 0.06,
+    "CAL_MAG0_ZOFF": -0.15,
+    "CAL_MAG1_ID": 396825,
+    "CAL_MAG1_ROT": -1,
+    "CAL_MAG1_XOFF": 0.04,
+    "CAL_MAG1_YOFF": -0.02,
+    "CAL_MAG1_ZOFF": 0.01,
+}
+_LOGS = {
+    "flight.bin": "ArduPilot 4 DataFlash, compass1 and compass2: info, fit --array, export",
+    "flight.ulg": "PX4 v1.14 ULog, mag0 and mag1: info, fit --array, export --format px4",
+}
+
+FILES = (*_PLAN, *_LOGS)
 """The files ``magalign example`` writes, in order."""
 
 
@@ -88,7 +198,12 @@ def add_parser(commands: Any) -> None:
             "apply), raw.csv (the three sensors tumbled: fit --array --field 50000), "
             "delayed.csv (a calibrated pair, mag2 0.3 of a sample late: fit --fit-delay "
             "--rate 100), spiky.csv (a calibrated pair, 5 % of mag2's rows spiked: fit "
-            "--robust tukey) and tumble.csv (one raw sensor mag tumbled: its own calibration). "
+            "--robust tukey) and tumble.csv (one raw sensor mag tumbled: its own calibration); "
+            "and the drone logs of a 2-minute compass dance at 25 Hz with two compasses "
+            "(compass1 external, compass2 internal with motor-current interference, mounted "
+            "yaw 180 degrees plus a few): flight.bin (ArduPilot 4 DataFlash, as logged: "
+            "corrected onboard by the parameters in force) and flight.ulg (PX4 v1.14 ULog, "
+            "raw, mag0 and mag1), for info, fit and export. "
             "Each file written is listed on standard output."
         ),
     )
@@ -215,13 +330,45 @@ def write_examples(
         raise
     recordings = _recordings(seed)
     lines = []
-    for name, target in zip(FILES, targets, strict=True):
+    for name, target in zip(_PLAN, targets[: len(_PLAN)], strict=True):
         readings = recordings[name]
         rows = len(next(iter(readings.values())))
         write_sensors(target, readings, extra={"t": np.arange(rows) / RATE_HZ}, force=force)
         lines.append(
             f"wrote {target}: {rows} rows at {RATE_HZ:g} Hz, sensors {', '.join(readings)} "
             f"in nT (for {_PLAN[name][3]})"
+        )
+    lines.extend(_write_flight(path, seed, force=force))
+    return lines
+
+
+def _write_flight(folder: Path, seed: int, *, force: bool) -> list[str]:
+    """Fly the compass dance and write its logs; one line per log written."""
+    # Its own stream of the seed, so that the recordings above do not change with it.
+    flight = simulate_flight(
+        list(FLIGHT_COMPASSES),
+        seconds=FLIGHT_SECONDS,
+        rate_hz=FLIGHT_RATE_HZ,
+        field=FLIGHT_FIELD_NED,
+        rng=np.random.default_rng([seed, 1]),
+    )
+    lines = []
+    for name, what in _LOGS.items():
+        target = folder / name
+        with atomic_path(target, replace=force) as partial:
+            if name.endswith(".bin"):
+                write_flight_dataflash(
+                    partial, flight, _ARDUPILOT_IN_FORCE, place=FLIGHT_PLACE, utc=FLIGHT_UTC,
+                    texts=_ARDUPILOT_BANNER,
+                )  # fmt: skip
+            else:
+                ids = [int(_PX4_IN_FORCE[f"CAL_MAG{n}_ID"]) for n in range(2)]
+                write_flight_ulog(
+                    partial, flight, _PX4_IN_FORCE, place=FLIGHT_PLACE, utc=FLIGHT_UTC,
+                    device_ids=ids,
+                )  # fmt: skip
+        lines.append(
+            f"wrote {target}: {flight.time.size} readings at {FLIGHT_RATE_HZ:g} Hz ({what})"
         )
     return lines
 
