@@ -204,3 +204,127 @@ def test_help_names_every_file_and_the_seeds_default(capsys):
         assert name in text
     assert "(default: 0)" in text
     assert "%%" not in text
+
+
+# ---------------------------------------------------------------------------------------------
+# The drone logs: flight.bin and flight.ulg
+
+NT_PER_MGAUSS = 100.0
+# A logged MAG component is the onboard-corrected field cut toward zero to whole mGauss (less
+# than 1 mGauss off); undoing the logged soft iron (rows of its inverse sum below 1.05) keeps the
+# raw reading within 1.05 mGauss, plus float32 rounding: 110 nT.
+RAW_FROM_LOGGED_NT = 110.0
+# |z| of one estimate against the truth: 15 parameters of the affine fit with current, each
+# normal if the stated errors are right, so a bound of 4.5 fails a correct fit with probability
+# below 1e-4.
+Z_LIMIT = 4.5
+# The logs stay small, so that the examples and the README's commands stay quick: 3000 readings
+# of two compasses and the attitude take under 0.5 MB in either format.
+LOG_BYTES = 600_000
+
+
+def test_the_logs_are_small_and_seeded(data, tmp_path):
+    for name in ("flight.bin", "flight.ulg"):
+        assert (data / name).stat().st_size < LOG_BYTES, name
+    assert main(["example", str(tmp_path / "other"), "--seed", "1"]) == 0
+    assert (tmp_path / "other" / "flight.bin").read_bytes() != (data / "flight.bin").read_bytes()
+    # The CSV recordings do not change with the flight's stream of the seed.
+    assert main(["example", str(tmp_path / "same")]) == 0
+    assert (tmp_path / "same" / "raw.csv").read_bytes() == (data / "raw.csv").read_bytes()
+
+
+def test_the_flight_field_is_igrfs_at_its_place_and_date():
+    pytest.importorskip("ppigrf")
+    from magalign.geomagnetic import field_magnitude
+
+    latitude, longitude, altitude = example.FLIGHT_PLACE
+    magnitude = field_magnitude(latitude, longitude, altitude, example.FLIGHT_UTC[:10])
+    # FLIGHT_FIELD_NED is IGRF's, written to 0.1-1 nT.
+    assert np.linalg.norm(example.FLIGHT_FIELD_NED) == pytest.approx(magnitude, abs=1.0)
+
+
+def test_mag_holds_the_onboard_corrected_field_and_raw_undoes_it(data):
+    pytest.importorskip("pymavlink")
+    from magalign.autopilots.ardupilot import ArduPilotCompass
+    from magalign.io.logs import read_log
+    from magalign.io.logs.table import LogReading
+
+    flight = example.example_flight()
+    raw = read_log(data / "flight.bin")
+    logged = read_log(data / "flight.bin", LogReading(as_logged=True))
+    log = raw.content.parameters
+    parameters = {name: log.initial(name) for name in log.names}
+    for instance, name in ((1, "compass1"), (2, "compass2")):
+        columns = [f"{name}_{axis}" for axis in "xyz"]
+        table = np.column_stack([raw.table[c].to_numpy() for c in columns])
+        as_logged = np.column_stack([logged.table[c].to_numpy() for c in columns])
+        assert np.abs(table - flight.raw[name]).max() < RAW_FROM_LOGGED_NT, name
+        onboard = ArduPilotCompass.from_parameters(parameters, instance)
+        expected = np.trunc(onboard.correct(flight.raw[name] / NT_PER_MGAUSS)) * NT_PER_MGAUSS
+        np.testing.assert_allclose(as_logged, expected, atol=1e-6 * NT_PER_MGAUSS)
+        # The parameters in force are not the truth: the logged field is far from the raw one.
+        assert np.abs(as_logged - flight.raw[name]).max() > 10 * RAW_FROM_LOGGED_NT
+
+
+def test_the_array_fit_of_flight_bin_finds_compass2_mounted_yaw_180(data, capsys):
+    pytest.importorskip("pymavlink")
+    import magalign as ma
+    from magalign.autopilots.mounting import find_mounting
+
+    out = data.parent / "flight-array.json"
+    document = _json(capsys, ["fit", str(data / "flight.bin"), "--array", "-o", str(out)])
+    assert sorted(document["alignments"]) == ["compass2"]
+    mounting = find_mounting(ma.load(out).alignments["compass2"], firmware="ardupilot")
+    assert mounting.listed.name == "ROTATION_YAW_180"
+    assert "compass2 is mounted yaw 180" in mounting.verdict()
+    capsys.readouterr()
+    parm = data.parent / "compass2.parm"
+    assert main(["export", str(out), "--format", "ardupilot", "--sensor", "compass2",
+                 "-o", str(parm)]) == 0  # fmt: skip
+    assert "compass2 is mounted yaw 180" in capsys.readouterr().out
+    assert "COMPASS_ORIENT2" in parm.read_text()
+
+
+def test_the_interference_fit_of_flight_bin_recovers_the_truth(data, capsys):
+    pytest.importorskip("pymavlink")
+    import magalign as ma
+
+    out = data.parent / "flight-compass2.json"
+    code = main(["fit", str(data / "flight.bin"), "--reference", "compass1", "--sensor",
+                 "compass2", "--model", "affine", "--current", "current", "-o", str(out),
+                 "--quiet"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    alignment = ma.load(out)
+    # raw1 = D1 b + o1 and raw2 = D2 M2ᵀ b + o2 + k2 I give raw1 = H raw2 + o + k I.
+    reference, sensor = example.FLIGHT_COMPASSES
+    matrix = reference.distortion @ sensor.mounting @ np.linalg.inv(sensor.distortion)
+    offset = reference.offset - matrix @ sensor.offset
+    interference = reference.interference - matrix @ sensor.interference
+    truth = np.concatenate([matrix.ravel(), offset, interference])
+    z = (np.asarray(alignment.parameters) - truth) / alignment.stderr
+    assert np.all(np.abs(z) < Z_LIMIT), z
+
+
+def test_the_array_fit_of_flight_ulg_finds_mag1_turned_round(data, capsys):
+    pytest.importorskip("pyulog")
+    import magalign as ma
+    from magalign.autopilots.mounting import find_mounting
+
+    out = data.parent / "flight-px4.json"
+    document = _json(capsys, ["fit", str(data / "flight.ulg"), "--array", "-o", str(out)])
+    assert sorted(document["alignments"]) == ["mag1"]
+    mounting = find_mounting(ma.load(out).alignments["mag1"], firmware="px4")
+    assert mounting.listed.name == "ROTATION_YAW_180"
+    capsys.readouterr()
+    # PX4 holds listed rotations only: the few degrees beyond yaw 180 are refused, in one line,
+    # unless the approximation is accepted, and then stated.
+    params = data.parent / "mag1.params"
+    export = ["export", str(out), "--format", "px4", "--sensor", "mag1", "-o", str(params)]
+    assert main(export) == 2
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1
+    assert "ROTATION_YAW_180" in error
+    assert "--approximate" in error
+    assert not params.exists()
+    assert main([*export, "--approximate"]) == 0
+    assert "CAL_MAG1_ROT" in params.read_text()

@@ -45,7 +45,13 @@ from magalign.cli.common import EXIT_OK, non_negative_int
 from magalign.io.files import write_sensors
 from magalign.io.logs.simulated import write_flight_dataflash, write_flight_ulog
 from magalign.rotation import euler_to_matrix
-from magalign.simulation import FlightCompass, simulate_array, simulate_flight, simulate_turning
+from magalign.simulation import (
+    Flight,
+    FlightCompass,
+    simulate_array,
+    simulate_flight,
+    simulate_turning,
+)
 
 __all__ = [
     "DEFAULT_SEED",
@@ -61,6 +67,7 @@ __all__ = [
     "RATE_HZ",
     "SPIKE_FRACTION",
     "add_parser",
+    "example_flight",
     "run",
     "write_examples",
 ]
@@ -342,16 +349,32 @@ def write_examples(
     return lines
 
 
-def _write_flight(folder: Path, seed: int, *, force: bool) -> list[str]:
-    """Fly the compass dance and write its logs; one line per log written."""
-    # Its own stream of the seed, so that the recordings above do not change with it.
-    flight = simulate_flight(
+def example_flight(seed: int = DEFAULT_SEED) -> Flight:
+    """The flight that ``flight.bin`` and ``flight.ulg`` log, its raw readings in nT.
+
+    Parameters
+    ----------
+    seed : int, optional
+        Seed of the compasses' noise (their errors are :data:`FLIGHT_COMPASSES`).
+
+    Returns
+    -------
+    magalign.simulation.Flight
+        :data:`FLIGHT_SECONDS` at :data:`FLIGHT_RATE_HZ` in :data:`FLIGHT_FIELD_NED`.
+    """
+    # Its own stream of the seed, so that the recordings of the CSV files do not change with it.
+    return simulate_flight(
         list(FLIGHT_COMPASSES),
         seconds=FLIGHT_SECONDS,
         rate_hz=FLIGHT_RATE_HZ,
         field=FLIGHT_FIELD_NED,
         rng=np.random.default_rng([seed, 1]),
     )
+
+
+def _write_flight(folder: Path, seed: int, *, force: bool) -> list[str]:
+    """Fly the compass dance and write its logs; one line per log written."""
+    flight = example_flight(seed)
     lines = []
     for name, what in _LOGS.items():
         target = folder / name
