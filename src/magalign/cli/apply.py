@@ -37,7 +37,11 @@ def add_parser(commands: Any) -> None:
             "device or named pipe is refused."
         ),
     )
-    command.add_argument("data", metavar="DATA", help="recording (.csv or .parquet)")
+    command.add_argument(
+        "data",
+        metavar="DATA",
+        help="recording (.csv or .parquet, or a drone log: ArduPilot .bin, PX4 .ulg)",
+    )
     command.add_argument(
         "-c",
         "--calibration",
@@ -84,6 +88,14 @@ def add_parser(commands: Any) -> None:
         "(default: where the calibration holds one, the sensor is first resampled onto the "
         "reference's instants by cubic spline, which needs the rows' times)",
     )
+    command.add_argument(
+        "--current",
+        metavar="COL",
+        help="for an alignment fitted with a current (fit --current): the column of the data "
+        "holding it, in the fitted current's unit, whose interference is removed (default: the "
+        "calibration's own current column; a row without a current is kept with missing "
+        "corrected values, like one without the sensor's)",
+    )
     add_data_options(command)
     command.set_defaults(handler=run)
 
@@ -115,6 +127,7 @@ def run(arguments: argparse.Namespace) -> int:
             progress=progress,
             time=arguments.time,
             shift_delay=not arguments.no_delay,
+            current=arguments.current,
         )
     finally:
         progress.close()
@@ -122,6 +135,8 @@ def run(arguments: argparse.Namespace) -> int:
     if report.rows_invalid:
         fate = "dropped" if arguments.drop_invalid else "kept with missing corrected values"
         invalid = f"; {report.rows_invalid} rows with missing or non-finite values {fate}"
+        if report.rows_current_missing:
+            invalid += f" ({report.rows_current_missing} of them for want of a current)"
     if isinstance(calibration, ArrayCalibration):
         what = f"sensors {', '.join(calibration.sensors)} corrected into the frame of " + repr(
             calibration.reference
@@ -133,6 +148,8 @@ def run(arguments: argparse.Namespace) -> int:
             f"sensor {calibration.sensor_name!r} corrected into the frame of "
             f"{calibration.reference_name!r}"
         )
+    if report.current_name is not None:
+        what += f", its interference removed with the current {report.current_name!r}"
     if isinstance(calibration, Alignment) and calibration.delay_seconds is not None:
         if arguments.no_delay:
             what += f", its delay of {calibration.delay_seconds:.6g} s not applied (--no-delay)"

@@ -40,6 +40,7 @@ from magalign.io.logs.table import LogReading, reading_for
 from magalign.io.sources import FileSource
 from magalign.io.tables import (
     DEFAULT_BATCH_ROWS,
+    TableReader,
     numeric_columns,
     open_table,
     open_writer,
@@ -102,12 +103,21 @@ class ApplyReport:
         Rows where a sensor shifted by its calibration's delay has no value: their instant lies
         outside the span of its shifted samples (at the recording's ends). Left missing in the
         output, never dropped.
+    current_name : str or None
+        The column whose current the calibration's interference was corrected with; None where
+        the calibration holds no interference.
+    rows_current_missing : int
+        Of ``rows_invalid``, those whose sensor values were there but the current was missing
+        or non-finite: the interference cannot be corrected there, so the sensor's corrected
+        values are left missing like those of a row without them (or dropped).
     """
 
     rows_read: int
     rows_written: int
     rows_invalid: int
     rows_outside: int = 0
+    current_name: str | None = None
+    rows_current_missing: int = 0
 
 
 def fit_file(
@@ -289,12 +299,18 @@ def _calibration_of(calibration: object) -> Alignment | ArrayCalibration | Intri
     return calibration
 
 
+Corrector = Callable[[NDArray[np.float64], NDArray[np.float64] | None], NDArray[np.float64]]
+"""A sensor's raw values ``(m, 3)``, finite, and the current at them ``(m,)`` (None: no
+interference) to its corrected values ``(m, 3)``."""
+
+
 def _correctors(
     calibration: Alignment | ArrayCalibration | Intrinsic, data_unit: str | None
-) -> dict[str, Callable[[NDArray[np.float64]], NDArray[np.float64]]]:
+) -> dict[str, Corrector]:
     """For each sensor the calibration corrects, a map from its raw values to corrected ones.
 
-    Values come and go in the data's unit (the calibration's ``apply`` with ``unit=``).
+    Values come and go in the data's unit (the calibration's ``apply`` with ``unit=``); the
+    current is only an alignment's (its interference), None for any other.
     """
     if isinstance(calibration, ArrayCalibration):
         if data_unit is not None:
@@ -312,8 +328,10 @@ def _correctors(
                 stacklevel=3,
             )
 
-        def corrector(name: str) -> Callable[[NDArray[np.float64]], NDArray[np.float64]]:
-            def correct(values: NDArray[np.float64]) -> NDArray[np.float64]:
+        def corrector(name: str) -> Corrector:
+            def correct(
+                values: NDArray[np.float64], current: NDArray[np.float64] | None
+            ) -> NDArray[np.float64]:
                 return calibration.apply({name: values}, unit=data_unit)[name]
 
             return correct
@@ -336,9 +354,88 @@ def _correctors(
                 CalibrationWarning,
                 stacklevel=3,
             )
-        return {name: lambda values: intrinsic.apply(values, unit=data_unit)}
-    offset = calibration.offset_in(data_unit)
-    return {calibration.sensor_name: lambda values: values @ calibration.matrix.T + offset}
+        return {name: lambda values, current: intrinsic.apply(values, unit=data_unit)}
+    alignment = calibration
+    alignment.offset_in(data_unit)  # refuses counts against nT, at once
+    return {
+        calibration.sensor_name: lambda values, current: alignment.apply(
+            values, unit=data_unit, current=current
+        )
+    }
+
+
+def _current_of(
+    calibration: Alignment | ArrayCalibration | Intrinsic,
+    names: Sequence[str],
+    current: str | None,
+    path: str,
+) -> str | None:
+    """The column of the current to correct the interference with; None: no interference."""
+    fitted = calibration.current_name if isinstance(calibration, Alignment) else None
+    if fitted is None:
+        if current is not None:
+            raise ValueError(
+                f"The calibration was fitted without a current, so {option('current')} "
+                f"{current!r} has no interference to correct; drop it, or refit with "
+                f"{option('current')}."
+            )
+        return None
+    column = fitted if current is None else current
+    if column in names:
+        return column
+    if current is None:
+        raise ValueError(
+            f"The calibration corrects the interference of the current {fitted!r}, but "
+            f"{path!r} has no column {fitted!r}; name the current column with "
+            f"{option('current')} (found {list_columns(names)})."
+        )
+    raise ValueError(
+        f"No column {current!r} ({option('current')}) in {path!r}; found {list_columns(names)}."
+    )
+
+
+def _current_values(
+    batch: pa.RecordBatch, column: str, table: TableReader, first_row: int
+) -> NDArray[np.float64]:
+    """A batch's current as float64, ``(m,)``, missing values NaN, whether numbers or text.
+
+    ``first_row``: the batch's first data row in ``table``, for a message.
+
+    A CSV file's current is read as its text, to be written back unchanged: it is read here as
+    the CSV reader reads numbers for the fit (blanks around it ignored, its null spellings
+    missing), so that a row the fit left out is one whose corrected values are missing here.
+    """
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.csv as csv
+
+    values = batch.column(column)
+    if not (pa.types.is_string(values.type) or pa.types.is_large_string(values.type)):
+        return numeric_columns(batch, [column])[:, 0]
+    trimmed = pc.utf8_trim_whitespace(values)
+    nulls = pa.array(csv.ConvertOptions().null_values, type=values.type)
+    trimmed = pc.if_else(pc.is_in(trimmed, value_set=nulls), None, trimmed)
+    try:
+        numbers = pc.cast(trimmed, pa.float64())
+    except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+        text = trimmed.to_pylist()
+        row = next((index for index, value in enumerate(text) if not _is_number(value)), 0)
+        raise ValueError(
+            f"The current column {column!r} holds {text[row]!r} at "
+            f"{table.line_of(first_row + row)}, which is no number; fix that value, or name "
+            f"another column with {option('current')}."
+        ) from None
+    return numeric_columns(pa.record_batch([numbers], names=[column]), [column])[:, 0]
+
+
+def _is_number(text: str | None) -> bool:
+    if text is None:
+        return True
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return "_" not in text
 
 
 def _delay_of(
@@ -405,6 +502,7 @@ def apply_file(
     time: str | None = None,
     shift_delay: bool = True,
     log: LogReading | None = None,
+    current: str | None = None,
 ) -> ApplyReport:
     """Correct the calibrated sensors of a file into the reference frame, writing a new file.
 
@@ -412,7 +510,10 @@ def apply_file(
     places, by the calibration's correction of their values; every other column is written
     through unchanged, in the same order, row for row (from a CSV file: its text, field for
     field; see the module docstring). A sensor's values that are missing or non-finite in a row
-    stay missing there (or the row is dropped with ``drop_invalid``).
+    stay missing there (or the row is dropped with ``drop_invalid``). An alignment fitted with
+    a current (:attr:`~magalign.Alignment.current_name`) also removes its interference with
+    the current of each row (:meth:`magalign.Alignment.apply` with ``current=``): where a
+    row's current is missing or non-finite, so are the sensor's corrected values, as above.
 
     Parameters
     ----------
@@ -453,6 +554,11 @@ def apply_file(
     log : LogReading, optional
         ``path`` a drone log only: raw or as logged; its table is read in ``unit`` (default:
         the calibration's) and written with the corrected sensors (never as a log).
+    current : str, optional
+        For an alignment fitted with a current: the column holding it, in the unit of the
+        fitted current (default: the calibration's ``current_name``, where the data have that
+        column; a drone log's is ``current``, A). Refused for a calibration without one. The
+        column itself is written through unchanged.
 
     Returns
     -------
@@ -464,7 +570,9 @@ def apply_file(
         For a problem with the file or the calibration, or a column that the output's format
         cannot hold (a Parquet list column written to CSV), before anything is written; for
         an alignment holding a delay (unless ``shift_delay=False``), a file without a time
-        column or a delay without its rate; times missing or not increasing.
+        column or a delay without its rate; times missing or not increasing; for an alignment
+        fitted with a current, data without its column (or ``current`` not among them), or a
+        current value that is no number; ``current`` given for a calibration without one.
 
     Warns
     -----
@@ -478,11 +586,12 @@ def apply_file(
     data_unit = None if unit is None else as_unit(unit)
     correctors = _correctors(calibration, data_unit)
     log = reading_for(path, log, data_unit or str(calibration.unit))
-    rows_read = rows_written = rows_invalid = rows_outside = 0
+    rows_read = rows_written = rows_invalid = rows_outside = rows_current_missing = 0
     with open_table(
         path, skip_rows=skip_rows, delimiter=delimiter, encoding=encoding, log=log
     ) as table:
         triplets = {name: sensor_columns(table.column_names, name, columns) for name in correctors}
+        current_column = _current_of(calibration, table.column_names, current, os.fspath(path))
         delayed = _delay_of(calibration, table.column_names, time, shift_delay, os.fspath(path))
         owner = {column: name for name, triplet in triplets.items() for column in triplet}
         # A CSV file's other columns as their text: passed through, never converted.
@@ -510,14 +619,25 @@ def apply_file(
             batches = table.batches(float_columns=list(owner), column_types=text)
             for batch, shifted, outside in _delayed(batches, calibration, delayed, triplets):
                 corrected, valid = {}, {}
+                amps = None
+                if current_column is not None:
+                    amps = _current_values(batch, current_column, table, rows_read)
                 for name, triplet in triplets.items():
                     values = numeric_columns(batch, triplet) if shifted is None else shifted
-                    valid[name] = good = np.isfinite(values).all(axis=1)
+                    good = np.isfinite(values).all(axis=1)
+                    if amps is not None:  # only an alignment's one sensor has a current
+                        without = good & ~np.isfinite(amps)
+                        rows_current_missing += int(np.count_nonzero(without))
+                        good &= ~without
+                    valid[name] = good
                     if good.all():
-                        corrected[name] = correctors[name](values)
+                        corrected[name] = correctors[name](values, amps)
                     else:  # correct the valid rows only: an array calibration refuses NaN
                         corrected[name] = np.full_like(values, np.nan)
-                        corrected[name][good] = correctors[name](values[good])
+                        if good.any():
+                            corrected[name][good] = correctors[name](
+                                values[good], None if amps is None else amps[good]
+                            )
                 # A shifted sensor's rows outside its span are no invalid input: kept, counted.
                 every = np.logical_and.reduce(list(valid.values())) | outside
                 rows_outside += int(np.count_nonzero(outside))
@@ -541,7 +661,9 @@ def apply_file(
                 writer.write_batch(output)
                 if progress is not None:
                     progress(rows_read)
-    return ApplyReport(rows_read, rows_written, rows_invalid, rows_outside)
+    return ApplyReport(
+        rows_read, rows_written, rows_invalid, rows_outside, current_column, rows_current_missing
+    )
 
 
 def write_columns(
