@@ -97,8 +97,9 @@ class ApplyReport:
     rows_read, rows_written : int
         Data rows in and out (equal unless ``drop_invalid``).
     rows_invalid : int
-        Rows whose sensor values were missing or non-finite: left missing in the output, or
-        dropped with ``drop_invalid``.
+        Rows whose sensor values were missing or non-finite (or, for an alignment with an
+        interference, the current): left missing in the output, or dropped with
+        ``drop_invalid``.
     rows_outside : int
         Rows where a sensor shifted by its calibration's delay has no value: their instant lies
         outside the span of its shifted samples (at the recording's ends). Left missing in the
