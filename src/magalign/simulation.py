@@ -838,7 +838,9 @@ class Flight:
     def euler_degrees(self) -> NDArray[np.float64]:
         """Roll, pitch, yaw, shape ``(N, 3)``, degrees (yaw in [0, 360)), as ArduPilot logs them."""
         yaw, pitch, roll = self.attitude.as_euler("ZYX", degrees=True).T
-        return np.column_stack([roll, pitch, np.mod(yaw, 360.0)])
+        yaw = np.mod(yaw, 360.0)
+        # mod of a tiny negative angle rounds to 360 itself.
+        return np.column_stack([roll, pitch, np.where(yaw >= 360.0, 0.0, yaw)])
 
 
 def simulate_flight(
