@@ -18,7 +18,8 @@ ULog: the file format of https://docs.px4.io/main/en/dev_log/ulog_file_format.ht
 ``F`` formats, ``I`` information, ``P`` parameters, ``A`` subscriptions, ``D`` data, ``P``
 again for a change during the log), written here directly (pyulog 1.3's ``ULog.write_ulog``
 writes a ULog that was read, not one made from arrays). ``sensor_mag`` is raw, in Gauss, in
-the sensor's frame, as PX4 publishes it before ``CAL_MAGn_*`` apply.
+the sensor's frame (PX4's ``msg/SensorMag.msg``), as PX4 publishes it before ``CAL_MAGn_*``
+apply (``calibration::Magnetometer::Correct``, ``src/lib/sensor_calibration/Magnetometer.hpp``).
 
 Both writers build the whole file with numpy, message type by message type, so that a log of a
 few hundred megabytes takes seconds. :func:`write_flight_dataflash` and
@@ -211,7 +212,15 @@ def _fmt_message(type_id: int, length: int, name: str, format_: str, columns: st
 
 
 def parameters_messages(log: DataFlashLog, changes: Sequence[tuple[float, str, float]]) -> None:
-    """``PARM`` messages for ``(time_s, name, value)``."""
+    """``PARM`` messages: one per ``(time_s, name, value)``, its default the same value.
+
+    Parameters
+    ----------
+    log : DataFlashLog
+        The log being assembled.
+    changes : sequence of (float, str, float)
+        When (s), which parameter (up to 16 characters), its value (stored as float32).
+    """
     if not changes:
         return
     log.add(
@@ -238,7 +247,25 @@ def compass_messages(
     """``MAG`` messages (or ``MAG``/``MAG2``/``MAG3`` in the old layout) for one compass.
 
     The field, offsets and motor offsets (mGauss) are cut toward zero to whole numbers, as
-    ArduPilot's ``Compass::Write_Compass_instance`` casts them to int16.
+    ArduPilot's ``Compass::Write_Compass_instance`` casts them to int16; ``S`` (the sample's
+    time, ms) is the message's time.
+
+    Parameters
+    ----------
+    log : DataFlashLog
+        The log being assembled.
+    instance : int
+        ArduPilot's instance, from 0 (``compass1`` in its parameters).
+    times_s : numpy.ndarray
+        Shape ``(N,)``, s.
+    field_mg : numpy.ndarray
+        The field as logged (corrected onboard), shape ``(N, 3)``, mGauss.
+    offsets : array_like, optional
+        ``COMPASS_OFSn`` in force, shape ``(3,)`` or ``(N, 3)``, mGauss.
+    motor : array_like, optional
+        The motor compensation applied, shape ``(3,)`` or ``(N, 3)``, mGauss; zeros if None.
+    health : array_like, optional
+        Shape ``(N,)``, 1 healthy (the default) or 0.
     """
     rows = len(times_s)
     field_mg = np.trunc(np.asarray(field_mg, dtype=np.float64))
@@ -267,7 +294,7 @@ def compass_messages(
 
 
 def attitude_messages(log: DataFlashLog, times_s: Any, roll: Any, pitch: Any, yaw: Any) -> None:
-    """``ATT`` messages, degrees."""
+    """``ATT`` messages: times ``(N,)`` s; roll, pitch, yaw ``(N,)`` degrees (yaw 0..360)."""
     log.add(
         "ATT",
         {"TimeUS": np.round(np.asarray(times_s) * 1e6), "Roll": roll, "Pitch": pitch, "Yaw": yaw},
@@ -275,17 +302,17 @@ def attitude_messages(log: DataFlashLog, times_s: Any, roll: Any, pitch: Any, ya
 
 
 def current_messages(log: DataFlashLog, times_s: Any, current: Any) -> None:
-    """``BAT`` messages of instance 0, A."""
+    """``BAT`` messages of instance 0: times ``(N,)`` s, the current ``(N,)`` A."""
     log.add("BAT", {"TimeUS": np.round(np.asarray(times_s) * 1e6), "Curr": current, "Inst": 0})
 
 
 def throttle_messages(log: DataFlashLog, times_s: Any, throttle: Any) -> None:
-    """``CTUN`` messages with ``ThO``, 0..1."""
+    """``CTUN`` messages: times ``(N,)`` s, the throttle out ``ThO`` ``(N,)``, 0..1."""
     log.add("CTUN", {"TimeUS": np.round(np.asarray(times_s) * 1e6), "ThO": throttle})
 
 
 def rcou_messages(log: DataFlashLog, times_s: Any, pwm: Any) -> None:
-    """``RCOU`` messages, C1..C4 all ``pwm`` (µs)."""
+    """``RCOU`` messages: times ``(N,)`` s, outputs C1..C4 all ``pwm`` (µs, scalar or ``(N,)``)."""
     columns = {"TimeUS": np.round(np.asarray(times_s) * 1e6)}
     columns.update({f"C{n}": pwm for n in range(1, 5)})
     log.add("RCOU", columns)
@@ -302,7 +329,23 @@ def gps_messages(
     week: Any = 2380,
     milliseconds: Any = 0,
 ) -> None:
-    """``GPS`` messages of instance 0: degrees, metres, fix status, GPS week and ms of week."""
+    """``GPS`` messages of instance 0, 12 satellites.
+
+    Parameters
+    ----------
+    log : DataFlashLog
+        The log being assembled.
+    times_s : array_like
+        Shape ``(N,)``, s.
+    latitude, longitude : array_like
+        Shape ``(N,)``, degrees (stored in 1e-7 degrees).
+    altitude : array_like
+        Shape ``(N,)``, m above mean sea level (stored in cm).
+    status : int or array_like, optional
+        Fix status: 3 a 3D fix.
+    week, milliseconds : int or array_like, optional
+        GPS time: week since 1980-01-06 and milliseconds of the week.
+    """
     rows = len(np.atleast_1d(times_s))
     log.add(
         "GPS",
@@ -321,7 +364,7 @@ def gps_messages(
 
 
 def text_messages(log: DataFlashLog, entries: Sequence[tuple[float, str]]) -> None:
-    """``MSG`` messages (the firmware's version, the board...)."""
+    """``MSG`` messages: ``(time_s, text)``, text up to 64 characters (the version, the board)."""
     log.add(
         "MSG",
         {
@@ -421,7 +464,17 @@ def _ulog_key_value(kind: str, key: str, value: Any) -> bytes:
 
 @dataclass
 class ULogFile:
-    """A ULog being assembled: :meth:`add` rows of a topic instance, then :meth:`write`."""
+    """A ULog being assembled: :meth:`add` rows of a topic instance, then :meth:`write`.
+
+    Attributes
+    ----------
+    info : dict of str to (str, value)
+        ``I`` messages: key, its type (``"uint32_t"``, ``"char[N]"``...) and value.
+    parameters : dict of str to float or int
+        ``P`` messages before the data: ints as ``int32_t``, floats as ``float``.
+    changes : list of (float, str, float or int)
+        ``P`` messages among the data: when (s of the log's clock), which, the new value.
+    """
 
     info: dict[str, tuple[str, Any]] = field(default_factory=dict)
     parameters: dict[str, float | int] = field(default_factory=dict)
