@@ -220,8 +220,8 @@ def add_parser(commands: Any) -> None:
         type=non_negative_int,
         default=DEFAULT_SEED,
         metavar="S",
-        help="random seed of the noise and the sensors' errors, a whole number >= 0 "
-        "(default: %(default)s)",
+        help="random seed of the noise and the sensors' errors (of the flight's compasses, "
+        "whose errors are fixed, the noise only), a whole number >= 0 (default: %(default)s)",
     )
     command.add_argument("--force", action="store_true", help="replace existing example files")
     command.set_defaults(handler=run)
