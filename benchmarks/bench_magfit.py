@@ -220,16 +220,45 @@ def main() -> None:
         ):
             field_rms, heading_rms = errors(compass, flight, name)
             print(f"{name:10} {tool:12} {field_rms:8.2f} mG {heading_rms:10.3f}° {elapsed:7.1f} s")
-    print("\nParameters (mGauss; motor terms mGauss per A):")
+    print("\nParameters (mGauss; motor terms mGauss per A), beside the truth:")
+    print(f"  {'':16} {'truth':>10} {'magfit_WMM':>10} {'magalign':>10}")
     for mag, ours in ((1, first), (2, second)):
         parameters, _ = theirs[mag]
-        for key in sorted(parameters):
-            mine = ours.parameters.get(key)
-            shown = "" if mine is None else f"{mine:10.3f}"
-            print(f"  {key:16} magfit_WMM {parameters[key]:10.3f}   magalign {shown}")
-        extra = sorted(set(ours.parameters) - set(parameters))
-        for key in extra:
-            print(f"  {key:16} magfit_WMM {'-':>10}   magalign {ours.parameters[key]:10.3f}")
+        truth = true_parameters(flight.compasses[f"compass{mag}"], mag)
+        keys = [key for key in truth if key in parameters or key in ours.parameters]
+        keys += sorted((set(parameters) | set(ours.parameters)) - set(keys))
+        for key in keys:
+            row = [truth.get(key), parameters.get(key), ours.parameters.get(key)]
+            shown = " ".join("{:>10}".format("-" if v is None else f"{v:.3f}") for v in row)
+            print(f"  {key:16} {shown}")
+
+
+def true_parameters(compass: SimulatedCompass, instance: int) -> dict[str, float]:
+    """The ArduPilot parameters that correct a simulated compass exactly (mGauss, degrees).
+
+    The body field is ``M D⁻¹ (raw − o − k c)`` (``tests/flight.py``), which ArduPilot writes as
+    ``W (R raw + OFS) + MOT c`` with ``R = M`` and the symmetric ``W = M D⁻¹ Mᵀ``.
+    """
+    from scipy.spatial.transform import Rotation
+
+    suffix = "" if instance == 1 else str(instance)
+    mounting, inverse = compass.mounting, np.linalg.inv(compass.distortion)
+    soft = mounting @ inverse @ mounting.T
+    offsets = -mounting @ compass.offset / NT_PER_MG
+    motor = -mounting @ inverse @ compass.interference / NT_PER_MG
+    values: dict[str, float] = {}
+    for index, axis in enumerate("XYZ"):
+        values[f"COMPASS_OFS{suffix}_{axis}"] = float(offsets[index])
+        values[f"COMPASS_DIA{suffix}_{axis}"] = float(soft[index, index])
+        values[f"COMPASS_MOT{suffix}_{axis}"] = float(motor[index])
+    for (row, column), axis in zip(((0, 1), (0, 2), (1, 2)), "XYZ", strict=True):
+        values[f"COMPASS_ODI{suffix}_{axis}"] = float(soft[row, column])
+    if not np.allclose(mounting, np.eye(3)):
+        # A mounting off the list is ArduPilot's ROTATION_CUSTOM_2 (CUST_ROT2_*), which the
+        # export takes unless the parameters in force give it to another compass.
+        yaw, pitch, roll = Rotation.from_matrix(mounting).as_euler("ZYX", degrees=True)
+        values.update({"CUST_ROT2_ROLL": roll, "CUST_ROT2_PITCH": pitch, "CUST_ROT2_YAW": yaw})
+    return values
 
 
 if __name__ == "__main__":
