@@ -459,3 +459,20 @@ def test_ardupilot_takes_the_custom_rotation_no_one_else_uses() -> None:
     )
     assert export.parameters["COMPASS_ORIENT2"] == 4
     assert any("custom rotations (101, 102) are used" in line for line in export.comments)
+
+
+def test_an_alignment_to_an_uncorrected_reference_says_what_its_mounting_is_against():
+    # H = D_ref R_ref^T R D^-1: with the reference's soft iron in it, the rotation part is not
+    # the mounting alone, and the export says so; a rotation model or a composed one does not.
+    import magalign as ma
+
+    sim = ma.simulate(3000, misalignment=[0.3, -0.2, 0.1], noise=1.0, rng=4)
+    alignment = ma.fit_alignment(
+        sim.reference, sim.sensor, model="affine", reference_name="compass1", sensor_name="compass2"
+    )
+    export = export_parameters(alignment, firmware="ardupilot", instance=2)
+    assert export.mounting_note is not None
+    assert "compass1's readings as fitted, uncorrected" in export.mounting_note
+    assert any("soft iron is in this rotation" in line for line in export.comments)
+    rotation = ma.fit_alignment(sim.reference, sim.sensor, model="rotation")
+    assert export_parameters(rotation, firmware="ardupilot", instance=2).mounting_note is None

@@ -412,6 +412,10 @@ class Export:
         :class:`PX4Magnetometer`), which replays the firmware on raw readings in its unit:
         ``correct(raw, current=amperes)`` (ArduPilot), ``correct(raw, power=kiloamperes)``
         (PX4), or ``throttle=`` / ``power=`` the throttle 0-1.
+    mounting_note : str or None
+        What the verdict is measured against, where that is not a calibrated frame: a linear
+        or affine alignment to a reference taken as uncorrected carries the reference's own
+        soft iron in its rotation part (None otherwise).
     """
 
     firmware: str
@@ -422,6 +426,7 @@ class Export:
     approximation_degrees: float
     mounting: Mounting | None
     compass: Any
+    mounting_note: str | None = None
 
 
 def _firmware(firmware: str) -> str:
@@ -675,6 +680,18 @@ def export_parameters(
             f"({'per ampere' if target.compensation == 'current' else 'at full throttle'}); "
             "the compensation type is one setting for every compass."
         )
+    note = None
+    raw_reference = reference_parameters is None and isinstance(calibration, Alignment)
+    if mounting is not None and raw_reference and calibration.model != "rotation":
+        # H = D_ref Rᵀ_ref R D⁻¹: its polar factor is the mounting only where D_ref = 1.
+        reference = calibration.reference_name or "the reference"
+        given = option("reference_parameters")
+        note = (
+            f"measured against {reference}'s readings as fitted, uncorrected: its own soft iron "
+            f"is in this rotation; give its calibration in force ({given}) or fit the array, "
+            "for the mounting alone"
+        )
+        comments.append(f"Mounting {note}.")
     return Export(
         firmware=firmware,
         instance=number,
@@ -684,6 +701,7 @@ def export_parameters(
         approximation_degrees=error if error > 1e-6 else 0.0,
         mounting=mounting,
         compass=compass,
+        mounting_note=note,
     )
 
 

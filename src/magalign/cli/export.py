@@ -135,6 +135,10 @@ def run(arguments: argparse.Namespace) -> int:
     )
     if export.mounting is not None:
         print(export.mounting.verdict())
+    if export.mounting_note is not None:
+        print(
+            f"  ({export.mounting_note.replace('reference parameters', '--reference-parameters')})"
+        )
     if export.approximation_degrees:
         print(f"approximated: up to {export.approximation_degrees:.3f}° in direction")
     width = max(len(name) for name in export.parameters)
