@@ -1,8 +1,8 @@
 """magalign beside the autopilot world's own tool, pymavlink's ``magfit_WMM.py``, on one log.
 
 A simulated flight (``tests/flight.py``: yaw turning, rolls to ±150°, pitches to ±70°, a motor
-current from 4 to 34 A) is written as an ArduPilot DataFlash log (``tests/logwriters.py``) with
-two compasses whose truth is known:
+current from 4 to 34 A) is written as an ArduPilot DataFlash log
+(``magalign.io.logs.simulated``) with two compasses whose truth is known:
 
 - compass1, external (a GPS mast): offsets, soft iron, no current interference;
 - compass2, internal (beside the power wires): offsets, soft iron, current interference, and a
@@ -44,18 +44,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
 import magalign as ma
 from flight import PLACE, SimulatedCompass, fly, soft_iron, turned
-from logwriters import (
-    DataFlashLog,
-    attitude_messages,
-    compass_messages,
-    current_messages,
-    gps_messages,
-    parameters_messages,
-    throttle_messages,
-)
 from magalign.autopilots.ardupilot import ArduPilotCompass
 from magalign.autopilots.export import export_parameters
 from magalign.io.logs import read_log
+from magalign.io.logs.simulated import write_flight_dataflash
 
 NT_PER_MG = 100.0
 ORIENT_YAW_180 = 4
@@ -106,19 +98,10 @@ def earth_field() -> np.ndarray:
 
 def write_log(path: Path, flight) -> None:
     """The flight as ArduPilot 3 logs it (MAG, MAG2: the layout magfit_WMM reads)."""
-    log = DataFlashLog(layout="old")
-    parameters_messages(log, [(0.0, name, value) for name, value in IN_FORCE.items()])
-    for instance, name in ((0, "compass1"), (1, "compass2")):
-        onboard = ArduPilotCompass.from_parameters(IN_FORCE, instance + 1)
-        logged = np.trunc(onboard.correct(flight.raw[name] / NT_PER_MG))
-        compass_messages(log, instance, flight.time, logged, offsets=onboard.offsets)
-    roll, pitch, yaw = flight.euler_degrees.T
-    attitude_messages(log, flight.time, roll, pitch, yaw)
-    current_messages(log, flight.time, flight.current)
-    throttle_messages(log, flight.time, flight.throttle)
-    ones = np.ones(flight.time[::10].size)
-    gps_messages(log, flight.time[::10], *(value * ones for value in PLACE))
-    log.write(path)
+    write_flight_dataflash(
+        path, flight, IN_FORCE, place=PLACE, utc="2025-08-17T10:00:00", gps_every=10,
+        slow_every=1, layout="old",
+    )  # fmt: skip
 
 
 def magfit_wmm(log: Path, mag: int, cmot: bool, reduce: int) -> tuple[dict[str, float], float]:

@@ -17,27 +17,20 @@ from scipy.spatial.transform import Rotation
 
 import magalign as ma
 from flight import PLACE, SimulatedCompass, fly, soft_iron, turned
-from logwriters import (
-    DataFlashLog,
-    ULogFile,
-    attitude_messages,
-    compass_messages,
-    current_messages,
-    gps_messages,
-    parameters_messages,
-    throttle_messages,
-)
 from magalign.autopilots.ardupilot import ArduPilotCompass
 from magalign.autopilots.export import export_parameters
 from magalign.autopilots.mounting import find_mounting
 from magalign.autopilots.paramfiles import read_parameters
 from magalign.autopilots.px4 import PX4Magnetometer
 from magalign.cli import main
+from magalign.io.logs.simulated import write_flight_dataflash, write_flight_ulog
 
 pytest.importorskip("pymavlink")
 pytest.importorskip("pyulog")
 
 NT_PER_MG = 100.0
+# When the simulated flights were flown: inside the IGRF model's years, for the field at the fix.
+FLOWN = "2025-09-01T10:00:00"
 # Relative slack on an export's stated approximation: its maximum over field directions is found
 # numerically, and the parameter file rounds each value to float32 (6e-8 relative).
 STATED_ANGLE_SLACK = 1e-3
@@ -91,23 +84,8 @@ LOGGED_COMPASS2 = {
 
 def write_dataflash(path: Path, flight) -> None:
     """The flight as ArduPilot logs it: MAG holds the onboard-corrected field, in mGauss."""
-    log = DataFlashLog()
     parameters = {**LOGGED_COMPASS1, **LOGGED_COMPASS2, "COMPASS_MOTCT": 0.0}
-    parameters_messages(log, [(0.0, name, value) for name, value in parameters.items()])
-    for instance, name in ((0, "compass1"), (1, "compass2")):
-        onboard = ArduPilotCompass.from_parameters(parameters, instance + 1)
-        raw_mg = flight.raw[name] / NT_PER_MG
-        # MAG's fields are the corrected field cast to int16: truncated toward zero.
-        logged = np.trunc(onboard.correct(raw_mg))
-        compass_messages(log, instance, flight.time, logged, offsets=onboard.offsets)
-    roll, pitch, yaw = flight.euler_degrees.T
-    attitude_messages(log, flight.time, roll, pitch, yaw)
-    current_messages(log, flight.time[::2], flight.current[::2])
-    throttle_messages(log, flight.time[::2], flight.throttle[::2])
-    latitude, longitude, altitude = PLACE
-    ones = np.ones(flight.time[::25].size)
-    gps_messages(log, flight.time[::25], latitude * ones, longitude * ones, altitude * ones)
-    log.write(path)
+    write_flight_dataflash(path, flight, parameters, place=PLACE, utc=FLOWN)
 
 
 def truth_alignment(reference: SimulatedCompass, sensor: SimulatedCompass):
@@ -203,52 +181,11 @@ def test_dataflash_array_finds_a_mounting_off_the_list(tmp_path, capsys):
 
 def write_ulog(path: Path, flight, calibrations: dict[int, dict[str, float]]) -> None:
     """The flight as PX4 (v1.14) logs it: sensor_mag raw, in Gauss, each at its own instants."""
-    ulog = ULogFile()
-    ulog.info["ver_sw_release"] = ("uint32_t", 0x010E00FF)  # v1.14.0 release
-    ulog.info["sys_name"] = ("char[3]", "PX4")
-    ulog.parameters.update({"CAL_MAG_COMP_TYP": 0, "SENS_BOARD_ROT": 0})
+    parameters: dict[str, float] = {"CAL_MAG_COMP_TYP": 0, "SENS_BOARD_ROT": 0}
     for values in calibrations.values():
-        ulog.parameters.update(values)
-    for index, name in enumerate(flight.raw):
-        stamps = np.round(flight.time * 1e6).astype(np.int64) + 1_000_000 + 3_000 * index
-        gauss = flight.raw[name] / NT_PER_GAUSS
-        ulog.add(
-            "sensor_mag",
-            index,
-            {
-                "timestamp": stamps,
-                "timestamp_sample": stamps,
-                "device_id": np.full(stamps.size, calibrations[index][f"CAL_MAG{index}_ID"]),
-                "x": gauss[:, 0],
-                "y": gauss[:, 1],
-                "z": gauss[:, 2],
-                "temperature": np.full(stamps.size, 25.0),
-            },
-        )
-    quaternion = flight.attitude.as_quat(scalar_first=True)
-    stamps = np.round(flight.time * 1e6).astype(np.int64) + 1_000_000
-    ulog.add(
-        "vehicle_attitude",
-        0,
-        {"timestamp": stamps, "timestamp_sample": stamps, **{
-            f"q[{axis}]": quaternion[:, axis] for axis in range(4)
-        }},
-    )  # fmt: skip
-    latitude, longitude, altitude = PLACE
-    fixes = stamps[::25]
-    ulog.add(
-        "vehicle_gps_position",
-        0,
-        {
-            "timestamp": fixes,
-            "time_utc_usec": np.full(fixes.size, 1_765_000_000_000_000),
-            "lat": np.full(fixes.size, round(latitude * 1e7)),
-            "lon": np.full(fixes.size, round(longitude * 1e7)),
-            "alt": np.full(fixes.size, round(altitude * 1e3)),
-            "fix_type": np.full(fixes.size, 3),
-        },
-    )
-    ulog.write(path)
+        parameters.update(values)
+    ids = [int(calibrations[index][f"CAL_MAG{index}_ID"]) for index in sorted(calibrations)]
+    write_flight_ulog(path, flight, parameters, place=PLACE, utc=FLOWN, device_ids=ids)
 
 
 def test_ulog_array_round_trip(tmp_path, capsys):

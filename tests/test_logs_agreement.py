@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flight import SimulatedCompass, fly, soft_iron, turned
-from logwriters import DataFlashLog, attitude_messages, compass_messages, parameters_messages
-from magalign.autopilots.ardupilot import ArduPilotCompass
+from flight import PLACE, SimulatedCompass, fly, soft_iron, turned
+from logwriters import DataFlashLog, compass_messages, parameters_messages
 from magalign.cli import main
 from magalign.io.logs import clear_cache
 from magalign.io.logs.agreement import compass_agreement
+from magalign.io.logs.simulated import write_flight_dataflash
 
 pytest.importorskip("pymavlink")
 
@@ -31,15 +31,7 @@ def _calibrated(name: str, mounting: np.ndarray) -> SimulatedCompass:
 
 
 def _write(path: Path, flight, parameters: dict[str, float]) -> None:
-    log = DataFlashLog()
-    parameters_messages(log, [(0.0, name, value) for name, value in parameters.items()])
-    for instance, name in enumerate(flight.raw):
-        onboard = ArduPilotCompass.from_parameters(parameters, instance + 1)
-        logged = np.trunc(onboard.correct(flight.raw[name] / NT_PER_MG))
-        compass_messages(log, instance, flight.time, logged, offsets=onboard.offsets)
-    roll, pitch, yaw = flight.euler_degrees.T
-    attitude_messages(log, flight.time, roll, pitch, yaw)
-    log.write(path)
+    write_flight_dataflash(path, flight, parameters, place=PLACE, utc="2025-09-01T10:00:00")
 
 
 def _parameters(count: int) -> dict[str, float]:

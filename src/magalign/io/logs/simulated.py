@@ -557,6 +557,7 @@ def write_flight_dataflash(
     gps_every: int = 25,
     slow_every: int = 2,
     texts: Sequence[str] = (),
+    layout: str = "instance",
 ) -> None:
     """Write a flight as ArduPilot 4 logs it: ``MAG`` holds the field corrected onboard.
 
@@ -585,8 +586,11 @@ def write_flight_dataflash(
         Every how many readings a GPS fix, and a current and throttle, are logged.
     texts : sequence of str, optional
         ``MSG`` texts logged at the start, as the firmware's banner (its version, the board).
+    layout : {"instance", "old"}, optional
+        ArduPilot 4's one ``MAG`` with its instance ``I`` (default), or ArduPilot 3's ``MAG``,
+        ``MAG2``, ``MAG3``, the layout that tools written for it still expect.
     """
-    log = DataFlashLog()
+    log = DataFlashLog(layout=layout)
     if texts:
         text_messages(log, [(0.0, text) for text in texts])
     parameters_messages(log, [(0.0, name, value) for name, value in parameters.items()])
