@@ -476,3 +476,19 @@ def test_an_alignment_to_an_uncorrected_reference_says_what_its_mounting_is_agai
     assert any("soft iron is in this rotation" in line for line in export.comments)
     rotation = ma.fit_alignment(sim.reference, sim.sensor, model="rotation")
     assert export_parameters(rotation, firmware="ardupilot", instance=2).mounting_note is None
+
+
+def test_an_ardupilot_rotation_without_the_parameters_in_force_says_it_assumes_external():
+    import magalign as ma
+
+    sim = ma.simulate(3000, misalignment=[np.pi / 2, 0.0, 0.0], noise=1.0, rng=5)
+    rotation = ma.fit_alignment(sim.reference, sim.sensor, model="rotation")
+    export = export_parameters(rotation, firmware="ardupilot", instance=2)
+    assert export.parameters["COMPASS_ORIENT2"] != 0
+    assert any("Assumes compass2 is set external" in caveat for caveat in export.caveats)
+    assert set(export.caveats) <= set(export.comments)
+    # Told the compass is external, nothing is assumed.
+    told = export_parameters(
+        rotation, firmware="ardupilot", instance=2, reference_parameters={"COMPASS_EXTERN2": 1.0}
+    )
+    assert told.caveats == ()

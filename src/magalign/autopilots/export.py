@@ -416,6 +416,10 @@ class Export:
         What the verdict is measured against, where that is not a calibrated frame: a linear
         or affine alignment to a reference taken as uncorrected carries the reference's own
         soft iron in its rotation part (None otherwise).
+    caveats : tuple of str
+        What the parameters assume of settings they do not write (an ArduPilot compass set
+        external, for its COMPASS_ORIENTn to act), where the parameters in force were not
+        given; also in :attr:`comments`.
     """
 
     firmware: str
@@ -427,6 +431,7 @@ class Export:
     mounting: Mounting | None
     compass: Any
     mounting_note: str | None = None
+    caveats: tuple[str, ...] = ()
 
 
 def _firmware(firmware: str) -> str:
@@ -680,6 +685,17 @@ def export_parameters(
             f"({'per ampere' if target.compensation == 'current' else 'at full throttle'}); "
             "the compensation type is one setting for every compass."
         )
+    caveats: list[str] = []
+    turned_by_orientation = isinstance(compass, ArduPilotCompass) and compass.orientation != 0
+    if turned_by_orientation and reference_parameters is None:
+        # rotate_field: an internal compass turns with AHRS_ORIENTATION, never COMPASS_ORIENTn.
+        external = compass.names()["external"]
+        caveats.append(
+            f"Assumes compass{number} is set external ({external} 1, or 2 to keep it so): "
+            f"ArduPilot turns an internal compass with AHRS_ORIENTATION alone and ignores "
+            f"{compass.names()['orientation']}; the parameters in force "
+            f"({option('reference_parameters')}) say which it is."
+        )
     note = None
     raw_reference = reference_parameters is None and isinstance(calibration, Alignment)
     if mounting is not None and raw_reference and calibration.model != "rotation":
@@ -696,12 +712,13 @@ def export_parameters(
         firmware=firmware,
         instance=number,
         parameters=parameters,
-        comments=tuple(comments),
+        comments=(*comments, *caveats),
         rotation=rotation,
         approximation_degrees=error if error > 1e-6 else 0.0,
         mounting=mounting,
         compass=compass,
         mounting_note=note,
+        caveats=tuple(caveats),
     )
 
 

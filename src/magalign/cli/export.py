@@ -139,6 +139,8 @@ def run(arguments: argparse.Namespace) -> int:
         print(
             f"  ({export.mounting_note.replace('reference parameters', '--reference-parameters')})"
         )
+    for caveat in export.caveats:
+        print(f"note: {caveat}")
     if export.approximation_degrees:
         print(f"approximated: up to {export.approximation_degrees:.3f}° in direction")
     width = max(len(name) for name in export.parameters)
