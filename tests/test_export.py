@@ -474,6 +474,11 @@ def test_an_alignment_to_an_uncorrected_reference_says_what_its_mounting_is_agai
     assert export.mounting_note is not None
     assert "compass1's readings as fitted, uncorrected" in export.mounting_note
     assert any("soft iron is in this rotation" in line for line in export.comments)
+    composed = export_parameters(
+        alignment, firmware="ardupilot", instance=2, reference_parameters={"COMPASS_EXTERN2": 1}
+    )
+    assert composed.mounting_note is not None
+    assert "this fit's alone" in composed.mounting_note
     rotation = ma.fit_alignment(sim.reference, sim.sensor, model="rotation")
     assert export_parameters(rotation, firmware="ardupilot", instance=2).mounting_note is None
 

@@ -415,7 +415,8 @@ class Export:
     mounting_note : str or None
         What the verdict is measured against, where that is not a calibrated frame: a linear
         or affine alignment to a reference taken as uncorrected carries the reference's own
-        soft iron in its rotation part (None otherwise).
+        soft iron in its rotation part; composed with the reference's parameters in force,
+        the error is the fit's alone (None otherwise).
     caveats : tuple of str
         What the parameters assume of settings they do not write (an ArduPilot compass set
         external, for its COMPASS_ORIENTn to act), where the parameters in force were not
@@ -687,9 +688,9 @@ def export_parameters(
         )
     caveats: list[str] = []
     turned_by_orientation = isinstance(compass, ArduPilotCompass) and compass.orientation != 0
-    if turned_by_orientation and reference_parameters is None:
+    external = compass.names()["external"] if isinstance(compass, ArduPilotCompass) else ""
+    if turned_by_orientation and external not in (reference_parameters or {}):
         # rotate_field: an internal compass turns with AHRS_ORIENTATION, never COMPASS_ORIENTn.
-        external = compass.names()["external"]
         caveats.append(
             f"Assumes compass{number} is set external ({external} 1, or 2 to keep it so): "
             f"ArduPilot turns an internal compass with AHRS_ORIENTATION alone and ignores "
@@ -698,7 +699,11 @@ def export_parameters(
         )
     note = None
     raw_reference = reference_parameters is None and isinstance(calibration, Alignment)
-    if mounting is not None and raw_reference and calibration.model != "rotation":
+    if mounting is not None and isinstance(calibration, Alignment) and not raw_reference:
+        note = (
+            "its error is this fit's alone: the reference's parameters in force are taken as exact"
+        )
+    elif mounting is not None and raw_reference and calibration.model != "rotation":
         # H = D_ref Rᵀ_ref R D⁻¹: its polar factor is the mounting only where D_ref = 1.
         reference = calibration.reference_name or "the reference"
         given = option("reference_parameters")
@@ -707,7 +712,8 @@ def export_parameters(
             f"is in this rotation; give its calibration in force ({given}) or fit the array, "
             "for the mounting alone"
         )
-        comments.append(f"Mounting {note}.")
+    if note is not None:
+        comments.append(f"About the mounting verdict: {note}.")
     return Export(
         firmware=firmware,
         instance=number,
