@@ -26,8 +26,9 @@ A reading passes through ``AP_Compass_Backend::accumulate_sample``
 
 All in milligauss. The logger's ``MAG`` message holds :math:`B` (``MagX/Y/Z``), :math:`o`
 (``OfsX/Y/Z``) and :math:`m\,u` (``MOX/MOY/MOZ``) as int16 milligauss, the cast truncating
-toward zero (a real ArduCopter 4.6.2 log has ``COMPASS_OFS_Z`` = -204.84 and ``OfsZ`` = -204),
-so a reading recovered from a log carries up to 1 mGauss of that truncation.
+toward zero (a real ArduCopter 4.6.2 log has ``COMPASS_OFS_Z`` = -204.84 and ``OfsZ`` = -204);
+the log reader takes the middle of each unit (:func:`magalign.io.logs.raw.untruncated`), so that
+a reading recovered from a log carries up to half a mGauss of that truncation, and no bias.
 
 *Raw* here is the reading as the compass driver hands it to the frontend: before
 ``COMPASS_ORIENTn`` (or ``AHRS_ORIENTATION``) and before any calibration. A driver's own fixed

@@ -18,9 +18,10 @@ What is read:
   or the older ``MAG``, ``MAG2``, ``MAG3`` without it. Instance 0 is ``compass1``, as the
   parameters number it (``COMPASS_OFS_X`` is compass1's, ``COMPASS_OFS2_X`` compass2's).
   Field and offsets in milligauss, cast to int16 as logged (truncated toward zero:
-  ``Compass::Write_Compass_instance``, ``libraries/AP_Compass/AP_Compass_Logging.cpp``), so a
-  value read carries up to 1 mGauss of that cut. ``Health`` 0 marks a sample the firmware did
-  not trust.
+  ``Compass::Write_Compass_instance``, ``libraries/AP_Compass/AP_Compass_Logging.cpp``): a
+  value read as logged carries up to 1 mGauss of that cut, and raw readings are recovered from
+  the middle of each unit (:func:`magalign.io.logs.raw.untruncated`). ``Health`` 0 marks a
+  sample the firmware did not trust.
 - ``PARM``: every parameter with the time it was logged (changes during the log included).
 - ``ATT``: roll, pitch, yaw (degrees), turned into the body-to-NED quaternion
   ``Rz(yaw) Ry(pitch) Rx(roll)`` (ArduPilot's 321 Euler angles).
