@@ -64,7 +64,11 @@ class CompassAgreement:
 
 
 def _corrected(table: LogTable, content: LogContent) -> dict[str, NDArray[np.float64]]:
-    """Each compass as its firmware corrects it, on the table's rows, in the table's unit."""
+    """Each compass as its firmware corrects it, on the table's rows, in the table's unit.
+
+    With the parameters in force at the table's first row: a calibration changed during the
+    log (rare, and said by ``info``'s parameters line) is judged as it was at the start.
+    """
     from magalign.autopilots.ardupilot import ArduPilotCompass
     from magalign.autopilots.px4 import PX4Magnetometer
 
