@@ -615,7 +615,9 @@ def test_damaged_ulog_without_its_magnetometers_refused(tmp_path: Path) -> None:
     data = path.read_bytes()
     damaged = tmp_path / "damaged.ulg"
     damaged.write_bytes(data[:400] + bytes(len(data) - 400))
-    with pytest.raises(ValueError, match=r"is damaged: pyulog skipped damaged data|holds no magn"):
+    # pyulog 1.3 skips the damage and says so; older ones stop at it (pymavlink's wording).
+    damaged = r"is damaged: pyulog skipped damaged data|holds no magn|not a readable ULog file"
+    with pytest.raises(ValueError, match=damaged):
         read_log(damaged)
 
 
