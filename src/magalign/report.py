@@ -122,7 +122,9 @@ def advice_lines(alignment: Alignment) -> list[str]:
     return lines
 
 
-def _interference_lines(alignment: Alignment, stderr: NDArray[np.float64] | None) -> list[str]:
+def _interference_lines(
+    alignment: Alignment | Intrinsic, stderr: NDArray[np.float64] | None
+) -> list[str]:
     """The current's interference per axis with its standard error, and its largest effect."""
     if alignment.current_name is None:
         return []
@@ -272,8 +274,9 @@ def intrinsic_summary(intrinsic: Intrinsic) -> str:
         "unit magnitude" if intrinsic.field is None else f"{intrinsic.field:g} {intrinsic.unit}"
     )
     offset = ", ".join(f"{value:+.3f}" for value in intrinsic.offset)
+    removed = "offset" if intrinsic.current_name is None else "offset - k · current"
     lines = [
-        f"Intrinsic calibration: {intrinsic.model} model, calibrated = M @ (raw - offset), "
+        f"Intrinsic calibration: {intrinsic.model} model, calibrated = M @ (raw - {removed}), "
         f"to {target}",
         f"  samples used: {intrinsic.n_samples}; converged: {intrinsic.converged} "
         f"after {intrinsic.iterations} iteration(s)",
@@ -284,6 +287,7 @@ def intrinsic_summary(intrinsic: Intrinsic) -> str:
         f"  coverage of the sphere of directions: {intrinsic.coverage:.0%}",
         f"  condition number: {intrinsic.condition_number:.3g}",
         _covariance_line(intrinsic),
+        *_interference_lines(intrinsic, intrinsic.stderr),
     ]
     lines += [f"  warning: {warning}" for warning in intrinsic.warnings]
     return "\n".join(lines)

@@ -1,13 +1,16 @@
 """One sensor's intrinsic calibration: ``calibrated = matrix @ (raw - offset)``.
 
 An :class:`Intrinsic` removes a sensor's own errors (offset or hard iron, gains,
-non-orthogonality, soft iron). It is made by :func:`magalign.fit_intrinsic` and carries its
-residuals, covariance, excitation, coverage of the sphere of directions and convergence.
+non-orthogonality, soft iron), and where it was fitted with a current the field that current
+adds, ``calibrated = matrix @ (raw - offset - interference * current)``. It is made by
+:func:`magalign.fit_intrinsic` and carries its residuals, covariance, excitation, coverage of
+the sphere of directions and convergence.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from typing import Any, ClassVar
 
 import numpy as np
@@ -18,7 +21,8 @@ from magalign._version import __version__
 from magalign.calibration._text import summary_of
 from magalign.calibration.document import CalibrationDocument, ParameterEstimate, register
 from magalign.calibration.schema import INTRINSIC, validate
-from magalign.models import INTRINSIC_PARAMETER_NAMES, intrinsic_parameters
+from magalign.errors import option
+from magalign.models import INTERFERENCE_NAMES, INTRINSIC_PARAMETER_NAMES, intrinsic_parameters
 from magalign.units import normalise_unit, scale_between
 
 __all__ = ["Intrinsic"]
@@ -101,6 +105,16 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
         Independent readings the covariance is worth: :attr:`n_samples` for independent
         residuals, fewer where they are correlated; None in files written before it was
         recorded.
+    interference : numpy.ndarray
+        ``k``, shape ``(3,)``, in :attr:`unit` per unit of the current: the field a current
+        adds to the raw reading, taken off with the offset (ArduPilot's compassmot, PX4's
+        ``CAL_MAGn_XCOMP``). Zeros where no current was fitted.
+    current_name : str or None
+        The current (a column of the data) whose interference was fitted; None where none was,
+        which is how a calibration without a current is told apart.
+    current_peak : float or None
+        The largest magnitude of the current in the fitted data, in its unit; None where no
+        current was fitted.
     """
 
     TYPE: ClassVar[str] = "intrinsic"
@@ -126,10 +140,15 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
     n_outliers: int | None = None
     covariance_kind: str = "independent"
     effective_samples: float | None = None
+    interference: NDArray[np.float64] = dataclass_field(default_factory=lambda: np.zeros(3))
+    current_name: str | None = None
+    current_peak: float | None = None
 
     def __repr__(self) -> str:
         name = "" if self.sensor_name is None else f" {self.sensor_name!r}"
         target = "unit magnitude" if self.field is None else f"{self.field:g} {self.unit}"
+        if self.current_name is not None:
+            target += f", interference of {self.current_name!r}"
         return (
             f"<Intrinsic{name}: {self.model} to {target}, {self.n_samples} samples, "
             f"magnitude spread {self.magnitude_spread:.3g}, coverage {self.coverage:.0%}>"
@@ -141,13 +160,34 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
 
     @property
     def parameter_names(self) -> tuple[str, ...]:
-        """Names of the estimated parameters, in the order of :attr:`covariance`."""
-        return INTRINSIC_PARAMETER_NAMES[self.model]
+        """Names of the estimated parameters, in the order of :attr:`covariance`.
+
+        The model's, then ``k1 k2 k3`` where a current's interference was fitted.
+        """
+        names = INTRINSIC_PARAMETER_NAMES[self.model]
+        return names if self.current_name is None else (*names, *INTERFERENCE_NAMES)
 
     @property
     def parameters(self) -> NDArray[np.float64]:
         """Estimated parameter values, in the order of :attr:`parameter_names`."""
-        return intrinsic_parameters(self.model, self.offset, self.matrix)
+        values = intrinsic_parameters(self.model, self.offset, self.matrix)
+        if self.current_name is not None:
+            values = np.concatenate([values, self.interference])
+        return values
+
+    def interference_in(self, unit: str | None) -> NDArray[np.float64]:
+        """:attr:`interference` in ``unit`` per unit of the current (default :attr:`unit`).
+
+        Converted as the offset is (:meth:`in_unit`).
+
+        Raises
+        ------
+        ValueError
+            For an unknown unit, or between ``counts`` and a physical unit.
+        """
+        if unit is None:
+            return self.interference
+        return self.interference / scale_between(normalise_unit(unit), self.unit)
 
     def in_unit(self, unit: str | None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``(matrix, offset)`` that calibrate raw readings in ``unit`` (default :attr:`unit`).
@@ -169,16 +209,25 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
             return self.matrix * into_calibration, offset
         return self.matrix, offset
 
-    def apply(self, raw: ArrayLike, *, unit: str | None = None) -> NDArray[np.float64]:
+    def apply(
+        self, raw: ArrayLike, *, unit: str | None = None, current: ArrayLike | None = None
+    ) -> NDArray[np.float64]:
         """Calibrate raw readings: ``matrix @ (raw - offset)``.
+
+        With a current's interference fitted, ``matrix @ (raw - offset - interference *
+        current)``.
 
         Parameters
         ----------
         raw : array_like
             Raw readings of the sensor, shape ``(N, 3)`` or ``(3,)``, in ``unit``.
         unit : str, optional
-            Unit of ``raw`` (default :attr:`unit`); another physical unit converts the offset,
-            ``counts`` against a physical unit (either way) is refused.
+            Unit of ``raw`` (default :attr:`unit`); another physical unit converts the offset
+            and the interference, ``counts`` against a physical unit (either way) is refused.
+        current : array_like, optional
+            The current at each reading, shape ``(N,)`` (or a number for one ``(3,)``
+            reading), in the unit of the fitted current: required by a calibration with an
+            interference (:attr:`current_name`), refused by one without.
 
         Returns
         -------
@@ -189,12 +238,33 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
         Raises
         ------
         ValueError
-            For readings of the wrong shape or not finite, an unknown unit, or counts against
-            a physical unit.
+            For readings of the wrong shape or not finite, an unknown unit, counts against
+            a physical unit, a current missing or not wanted, or of the wrong shape.
         """
         matrix, offset = self.in_unit(unit)
         readings = as_vector_or_vectors(raw, "raw")
-        return (readings - offset) @ matrix.T
+        if self.current_name is None:
+            if current is not None:
+                raise ValueError(
+                    f"This calibration was fitted without a current, so {option('current')} "
+                    "has nothing to correct; leave it out, or refit with the current."
+                )
+            return (readings - offset) @ matrix.T
+        if current is None:
+            raise ValueError(
+                f"This calibration corrects the interference of the current "
+                f"{self.current_name!r}; give it as {option('current')}, one value per reading."
+            )
+        values = np.asarray(current, dtype=np.float64)
+        if values.shape != readings.shape[:-1]:
+            raise ValueError(
+                f"Expected {option('current')} to have shape {readings.shape[:-1]}, one value "
+                f"per reading, got {values.shape}."
+            )
+        if not np.all(np.isfinite(values)):
+            raise ValueError(f"{option('current')} holds NaN or inf values.")
+        interference = np.multiply.outer(values, self.interference_in(unit))
+        return (readings - offset - interference) @ matrix.T
 
     def to_dict(self) -> dict[str, Any]:
         """The fields as plain JSON-ready values, with ``type`` and ``format_version``."""
@@ -223,7 +293,18 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
             "covariance": None if self.covariance is None else self.covariance.tolist(),
             "covariance_kind": self.covariance_kind,
             "effective_samples": self.effective_samples,
+            **self._current_fields(),
             "warnings": list(self.warnings),
+        }
+
+    def _current_fields(self) -> dict[str, Any]:
+        """The interference's fields: null where no current was fitted."""
+        if self.current_name is None:
+            return {"current_name": None, "interference": None, "current_peak": None}
+        return {
+            "current_name": self.current_name,
+            "interference": self.interference.tolist(),
+            "current_peak": self.current_peak,
         }
 
     @classmethod
@@ -240,6 +321,11 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
             For the first field that the schema refuses; the message names it.
         """
         values = validate(document, INTRINSIC)
+        if values["current_name"] is not None and values["interference"] is None:
+            raise ValueError(
+                "Calibration field 'interference' is missing, but 'current_name' is given: a "
+                "fit with a current records its interference."
+            )
         return cls(
             matrix=values["matrix"],
             offset=values["offset"],
@@ -262,4 +348,10 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
             # "independent" in files written before it was recorded.
             covariance_kind=values["covariance_kind"] or "independent",
             effective_samples=values["effective_samples"],
+            # Zeros and None in files written before, or fitted without a current.
+            interference=(
+                np.zeros(3) if values["interference"] is None else values["interference"]
+            ),
+            current_name=values["current_name"],
+            current_peak=values["current_peak"],
         )

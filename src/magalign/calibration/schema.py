@@ -765,6 +765,7 @@ INTRINSIC = DocumentSchema(
     type="intrinsic",
     version=1,
     parameters=INTRINSIC_PARAMETER_NAMES,
+    appended=_APPENDED,
     fields=(
         *_header("intrinsic", 1, "calibrated = matrix @ (raw - offset)"),
         Field("model", "string", values=INTRINSIC_MODELS),
@@ -796,7 +797,41 @@ INTRINSIC = DocumentSchema(
         Field("iterations", "integer", minimum=0),
         Field("loss", "string", required=False, null=True, values=ROBUST_LOSSES),
         Field("n_outliers", "integer", required=False, null=True, minimum=0),
-        *_common_tail(INTRINSIC_PARAMETER_NAMES),
+        Field(
+            "current_name",
+            "string",
+            required=False,
+            null=True,
+            nonempty=True,
+            rule="not empty",
+        ),
+        Field(
+            "interference",
+            "numbers",
+            required=False,
+            null=True,
+            shape=(3,),
+            minimum=-LARGEST_VALUE,
+            maximum=LARGEST_VALUE,
+            rule="null where current_name is; raw unit per unit of the current, taken off "
+            "with the offset",
+            check=_with_current,
+        ),
+        Field(
+            "current_peak",
+            "number",
+            required=False,
+            null=True,
+            minimum=0.0,
+            rule="null where current_name is",
+            check=_with_current,
+        ),
+        *_common_tail(
+            INTRINSIC_PARAMETER_NAMES,
+            _APPENDED,
+            "the model's parameter names, in order, then `k1`, `k2`, `k3` where current_name "
+            "is given",
+        ),
     ),
 )
 """The ``"intrinsic"`` document (:class:`magalign.Intrinsic`)."""

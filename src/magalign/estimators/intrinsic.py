@@ -82,6 +82,25 @@ the source of chunks (:class:`magalign.reductions.refinement.RefinementSums`), a
 move the parameters by less than :data:`STEP_TOLERANCE` of their standard errors (or by less
 than the rounding of float64).
 
+Current interference. The wires that feed a drone's motors add to the compass's reading a
+field that grows with their current (ArduPilot's compassmot: the "Advanced Compass Setup" page
+of ardupilot.org, section CompassMot; PX4's "Compass Power Compensation" page of docs.px4.io).
+With a current :math:`c` given (``current=...``) the model is
+
+.. math::
+
+    c_{cal} = M (x - o - k c), \qquad k \in \mathbb{R}^3 \ \text{(raw unit per current unit)},
+
+the current's field taken off the raw reading with the offset, as PX4 applies
+``CAL_MAGn_XCOMP`` (``src/lib/sensor_calibration/Magnetometer.hpp``, ``Magnetometer::Correct``).
+The algebraic start ignores the current (:math:`k = 0`); the refinement gains the three
+parameters of :math:`k` after the matrix's (:math:`\partial r / \partial k = -c\, u^T M`), and
+the covariance and the jackknife include them. A current that does not vary (an offset) or that
+varies in step with the raw reading (an offset and a gain) cannot be told from the rest and is
+refused, one whose part not explained by the readings is small warned, by the alignment's rule
+(:func:`magalign.estimators.alignment.require_current_excitation`, on the moments of
+:math:`[x, 1, c]` from one more pass).
+
 Uncertainty. For residuals independent from reading to reading, the covariance of
 :math:`\theta` is :math:`C_0 = \hat\sigma^2 (J^T W J)^{-1}` at the solution with
 :math:`\hat\sigma^2 = \sum w r^2 / (n - p)`: the Gauss-Newton approximation, to first order
@@ -156,6 +175,7 @@ from magalign._validation import (
 from magalign.calibration.intrinsic import Intrinsic
 from magalign.calibration.robust import RobustFit
 from magalign.errors import CalibrationWarning, DegenerateDataError, FitError, option
+from magalign.estimators.alignment import require_current_excitation
 from magalign.estimators.excitation import (
     DEGENERATE_EXCITATION_RATIO,
     WEAK_EXCITATION_RATIO,
@@ -183,6 +203,7 @@ from magalign.models import (
     intrinsic_parameters,
 )
 from magalign.reductions.engine import reduce
+from magalign.reductions.linear import LinearMoments
 from magalign.reductions.quadric import QuadricScatter
 from magalign.reductions.refinement import COVERAGE_CELLS, RefinementSums, jacobian
 from magalign.reductions.sources import DEFAULT_CHUNK_ROWS, ArraySource, Chunk, ChunkSource
@@ -240,6 +261,7 @@ _EXACT_RESIDUAL = 1e-13
 POOR_COVERAGE = 0.5
 
 _MODEL_PARAMETERS = {model: len(names) for model, names in INTRINSIC_PARAMETER_NAMES.items()}
+_CURRENT_NAME = "current"
 
 
 # --- The public fit --------------------------------------------------------------------------
@@ -256,6 +278,8 @@ def fit_intrinsic(
     sensor_name: str | None = None,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     time_ordered: bool = True,
+    current: ArrayLike | None = None,
+    current_name: str | None = None,
 ) -> Intrinsic:
     r"""Estimate a sensor's offset and matrix from readings taken while it turns in a uniform field.
 
@@ -296,6 +320,14 @@ def fit_intrinsic(
         residuals correlated in time (the jackknife over batches, where the data show such a
         correlation; see the module's notes). False reports the covariance of independent
         residuals, of kind ``"independent (rows not in time order)"``.
+    current : array_like, optional
+        A motor current (or throttle) at each reading, shape ``(N,)``, finite, in any unit:
+        fits ``calibrated = matrix @ (raw - offset - k * current)`` with the interference ``k``
+        (shape ``(3,)``, unit of ``readings`` per unit of the current) as three more
+        parameters of the refinement (module notes). Default: no current, ``k`` not fitted.
+    current_name : str, optional
+        The current's name (a column of the data), recorded in the result; default
+        ``"current"`` where a current is given.
 
     Returns
     -------
@@ -307,11 +339,13 @@ def fit_intrinsic(
     ------
     ValueError
         For readings of the wrong shape, NaN or inf, a field that is not a positive number, an
-        unknown model, loss or unit, or invalid weights.
+        unknown model, loss or unit, invalid weights, or a current of the wrong shape or not
+        finite.
     DegenerateDataError
         If the readings do not determine the model: fewer readings than parameters, readings
         all in one plane (a turn about one axis only), or a combination of parameters that the
         directions seen leave free; the message says which, and the motion that is missing.
+        Also for a current that does not vary, or varies in step with the readings.
     FitError
         If no ellipsoid fits the readings (they lie on a hyperboloid, say), or the refinement
         ends on an unbounded or not positive-definite matrix: such a fit is never returned.
@@ -320,8 +354,8 @@ def fit_intrinsic(
     -----
     CalibrationWarning
         For weak excitation, poor coverage of the sphere of directions (below
-        :data:`POOR_COVERAGE`), a refinement that did not converge, or no degree of freedom
-        left for the covariance.
+        :data:`POOR_COVERAGE`), a refinement that did not converge, no degree of freedom
+        left for the covariance, or a current that varies mostly in step with the readings.
 
     Examples
     --------
@@ -348,6 +382,8 @@ def fit_intrinsic(
             sensor_name=sensor_name,
             chunk_rows=chunk_rows,
             time_ordered=time_ordered,
+            current=current,
+            current_name=current_name,
         ).result
     source, options = _array_source(
         readings,
@@ -359,10 +395,14 @@ def fit_intrinsic(
         chunk_rows,
         check_finite=False,
         time_ordered=time_ordered,
+        current=current,
+        current_name=current_name,
     )
 
     def refuse_non_finite() -> None:
         require_finite(source.arrays["readings"], "readings")
+        if "current" in source.arrays:
+            require_finite(source.arrays["current"], "current")
 
     return _fit(source, non_finite=refuse_non_finite, chunk_rows=chunk_rows, **options)
 
@@ -378,14 +418,37 @@ def _array_source(
     *,
     check_finite: bool,
     time_ordered: bool,
+    current: ArrayLike | None = None,
+    current_name: str | None = None,
 ) -> tuple[ArraySource, dict[str, Any]]:
     """Every option and the readings checked, as a source and the keywords of :func:`_fit`."""
     options = _options(field, model, unit, sensor_name, chunk_rows, time_ordered)
     raw = as_vectors(readings, "readings", check_finite=check_finite)
     weight_array = as_weights(weights, raw.shape[0])
     count = raw.shape[0] if weight_array is None else int(np.count_nonzero(weight_array))
-    _require_count(count, model)
-    return ArraySource({"readings": raw}, weight_array), options
+    _require_count(count, model, current is not None)
+    arrays = {"readings": raw}
+    if current is not None:
+        arrays["current"] = _as_current(current, raw.shape[0], check_finite=check_finite)
+        options.update(current=True, current_name=_current_name(current_name))
+    return ArraySource(arrays, weight_array), options
+
+
+def _as_current(value: ArrayLike, n: int, *, check_finite: bool) -> NDArray[np.float64]:
+    """``value`` as a float64 current of shape ``(n,)``, one value per reading."""
+    array = np.asarray(value, dtype=np.float64)
+    if array.shape != (n,):
+        raise ValueError(
+            f"Expected {option('current')} to have shape ({n},), one value per reading, got "
+            f"{array.shape}."
+        )
+    if check_finite:
+        require_finite(array, "current")
+    return array
+
+
+def _current_name(name: str | None) -> str:
+    return as_name(name, "current_name") or _CURRENT_NAME
 
 
 def _options(
@@ -407,9 +470,9 @@ def _options(
     }
 
 
-def _require_count(count: int, model: str) -> None:
+def _require_count(count: int, model: str, current: bool = False) -> None:
     """Refuse fewer readings than parameters plus one: no degree of freedom for the noise."""
-    n_parameters = _MODEL_PARAMETERS[model]
+    n_parameters = _MODEL_PARAMETERS[model] + (3 if current else 0)
     if count < n_parameters:
         raise DegenerateDataError(
             f"The {model} model has {n_parameters} parameters and needs at least as many "
@@ -434,6 +497,8 @@ def fit_intrinsic_source(
     sensor_name: str | None = None,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     time_ordered: bool = True,
+    current: bool = False,
+    current_name: str | None = None,
 ) -> Intrinsic:
     """:func:`fit_intrinsic` of the rows of any source of chunks: one pass, then one per step.
 
@@ -441,15 +506,23 @@ def fit_intrinsic_source(
     ----------
     source : ChunkSource
         Chunks holding a ``"readings"`` array ``(m, 3)``, finite, in ``unit``, with optional
-        weights; in time order (chunk after chunk) unless ``time_ordered`` is False.
+        weights; in time order (chunk after chunk) unless ``time_ordered`` is False. With
+        ``current``, a ``"current"`` array ``(m,)`` too, finite.
     field, model, loss, unit, sensor_name, chunk_rows, time_ordered
         As for :func:`fit_intrinsic`.
+    current : bool, optional
+        Fit the interference of the chunks' ``"current"`` arrays (as ``current=`` of
+        :func:`fit_intrinsic`); one more pass checks that the current can be told apart.
+    current_name : str, optional
+        The current's name, recorded in the result (default ``"current"``).
 
     Returns
     -------
     Intrinsic
     """
     options = _options(field, model, unit, sensor_name, chunk_rows, time_ordered)
+    if current:
+        options.update(current=True, current_name=_current_name(current_name))
     if loss is not None:
         return fit_intrinsic_robust_source(
             source, loss=loss, chunk_rows=chunk_rows, **options
@@ -474,6 +547,8 @@ def _fit(
     chunk_rows: int,
     time_ordered: bool,
     non_finite: Callable[[], None],
+    current: bool = False,
+    current_name: str | None = None,
 ) -> Intrinsic:
     """The algebraic start from one pass, refined by Levenberg-Marquardt passes."""
     target = 1.0 if field is None else field
@@ -487,7 +562,7 @@ def _fit(
         raise ValueError("No readings to fit: the source yielded none.")
     if not scatter.is_finite():
         non_finite()
-    _require_count(scatter.count, model)
+    _require_count(scatter.count, model, current)
     largest = float(np.max(np.abs([scatter.low, scatter.high])))
     if not (largest <= LARGEST_VALUE and scatter.scale >= SMALLEST_VALUE):
         raise ValueError(
@@ -497,6 +572,11 @@ def _fit(
         )
     _require_spread(scatter, model, unit)
     start = _algebraic_fit(scatter, model, target)
+    current_scale: float | None = None
+    current_note: str | None = None
+    if current:
+        current_scale, current_note = _current_excitation(source, chunk_rows, current_name)
+        start = np.concatenate([start, np.zeros(3)])  # the start ignores the current: k = 0
 
     def refinement_pass(parameters: NDArray[np.float64]) -> RefinementSums:
         sums = reduce(
@@ -506,6 +586,7 @@ def _fit(
                 model=model,
                 parameters=parameters,
                 target=target,
+                current=chunk["current"] if current else None,
             ),
             source,
             chunk_rows=chunk_rows,
@@ -514,7 +595,9 @@ def _fit(
             raise ValueError("No readings to fit: the source yielded none.")
         return sums
 
-    parameters, sums, converged, iterations = _refine(refinement_pass, model, start, target)
+    parameters, sums, converged, iterations = _refine(
+        refinement_pass, model, start, target, current_scale
+    )
     return _result(
         model,
         parameters,
@@ -526,13 +609,53 @@ def _fit(
         converged,
         iterations,
         time_ordered,
+        current_name if current else None,
+        current_note,
     )
 
 
+def _current_excitation(
+    source: ChunkSource, chunk_rows: int, name: str | None
+) -> tuple[float, str | None]:
+    """One pass of the moments of ``[x, 1, c]``: the current's RMS, and its refusal or warning.
+
+    A current that does not vary is an offset; one that is an affine function of the raw
+    readings is an offset and a gain (the ellipsoid's matrix takes ``k bᵀ`` exactly): the
+    alignment's rule on the same Gram matrix (:func:`require_current_excitation`).
+    """
+    linear = reduce(
+        lambda chunk, **hints: LinearMoments.from_chunk(
+            chunk["readings"],
+            chunk["readings"],
+            chunk.weights,
+            intercept=True,
+            current=chunk["current"],
+            **hints,
+        ),
+        source,
+        chunk_rows=chunk_rows,
+    )
+    if linear is None:
+        raise ValueError("No readings to fit: the source yielded none.")
+    if not np.all(np.isfinite(linear.gram)):
+        raise ValueError(
+            f"The current is too large to be summed in float64; check {option('current')}."
+        )
+    note = require_current_excitation(linear, name)
+    last = linear.gram.shape[0] - 1
+    return float(np.sqrt(linear.gram[last, last] / linear.weight)), note
+
+
 def intrinsic_residuals(intrinsic: Intrinsic, chunk: Chunk) -> NDArray[np.float64]:
-    """``|calibrated| - field`` of each row of a chunk, ``(m,)``: the magnitude's residual."""
+    """``|calibrated| - field`` of each row of a chunk, ``(m,)``: the magnitude's residual.
+
+    For a fit with a current, the chunk's ``"current"`` interference is taken off as well.
+    """
     target = 1.0 if intrinsic.field is None else intrinsic.field
-    calibrated = (chunk["readings"] - intrinsic.offset) @ intrinsic.matrix.T
+    raw = chunk["readings"]
+    if intrinsic.current_name is not None:
+        raw = raw - np.multiply.outer(chunk["current"], intrinsic.interference)
+    calibrated = (raw - intrinsic.offset) @ intrinsic.matrix.T
     magnitude = np.sqrt(np.einsum("ij,ij->i", calibrated, calibrated))
     return np.asarray(magnitude - target, dtype=np.float64)
 
@@ -548,6 +671,8 @@ def fit_intrinsic_robust(
     sensor_name: str | None = None,
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     time_ordered: bool = True,
+    current: ArrayLike | None = None,
+    current_name: str | None = None,
 ) -> RobustFit[Intrinsic]:
     """Intrinsic calibration with a robust loss on ``|M (x - o)| - field``, and its outliers.
 
@@ -557,7 +682,7 @@ def fit_intrinsic_robust(
     ----------
     readings : array_like
         Raw readings ``(N, 3)``, in ``unit``.
-    field, model, unit, sensor_name, chunk_rows, time_ordered
+    field, model, unit, sensor_name, chunk_rows, time_ordered, current, current_name
         As for :func:`fit_intrinsic`.
     weights : array_like, optional
         Prior weights ``(N,)``, multiplied by the robust ones.
@@ -581,6 +706,8 @@ def fit_intrinsic_robust(
         chunk_rows,
         check_finite=True,
         time_ordered=time_ordered,
+        current=current,
+        current_name=current_name,
     )
     return fit_intrinsic_robust_source(
         source, loss=loss, chunk_rows=chunk_rows, rows=source.rows, **options
@@ -598,6 +725,8 @@ def fit_intrinsic_robust_source(
     chunk_rows: int = DEFAULT_CHUNK_ROWS,
     rows: int | None = None,
     time_ordered: bool = True,
+    current: bool = False,
+    current_name: str | None = None,
 ) -> RobustFit[Intrinsic]:
     """:func:`fit_intrinsic_robust` of the rows of any source of chunks.
 
@@ -607,6 +736,8 @@ def fit_intrinsic_robust_source(
         As for :func:`fit_intrinsic_source`.
     field, model, loss, unit, sensor_name, chunk_rows, time_ordered
         As for :func:`fit_intrinsic_robust`.
+    current, current_name
+        As for :func:`fit_intrinsic_source`.
     rows : int, optional
         The source's number of rows where it is held in memory: the weights and outlier flags
         are then returned as arrays (None: only counted, as for a file).
@@ -617,6 +748,8 @@ def fit_intrinsic_robust_source(
     """
     as_choice(loss, "loss", ROBUST_LOSSES)
     options = _options(field, model, unit, sensor_name, chunk_rows, time_ordered)
+    if current:
+        options.update(current=True, current_name=_current_name(current_name))
     return reweight(
         source,
         lambda weighted: fit_intrinsic_source(weighted, chunk_rows=chunk_rows, **options),
@@ -786,12 +919,24 @@ def _refuse_non_ellipsoid(scatter: NDArray[np.float64], coefficients: NDArray[np
 # --- Refinement (Levenberg-Marquardt) --------------------------------------------------------
 
 
-def _scales(model: str, parameters: NDArray[np.float64], target: float) -> NDArray[np.float64]:
-    """Natural size of each parameter: the data's radius for the offset, |M| for the matrix."""
-    matrix = intrinsic_matrix(model, parameters[3:])
+def _scales(
+    model: str,
+    parameters: NDArray[np.float64],
+    target: float,
+    current_scale: float | None = None,
+) -> NDArray[np.float64]:
+    """Natural size of each parameter: the data's radius for the offset, |M| for the matrix.
+
+    With a current of RMS ``current_scale``, the radius per that RMS for the interference.
+    """
+    n_model = _MODEL_PARAMETERS[model]
+    matrix = intrinsic_matrix(model, parameters[3:n_model])
     singular = np.linalg.svd(matrix, compute_uv=False)
     radius = target / singular[-1] if singular[-1] > 0 else np.inf
-    return np.concatenate([np.full(3, radius), np.full(parameters.size - 3, singular[0])])
+    scales = [np.full(3, radius), np.full(n_model - 3, singular[0])]
+    if current_scale is not None:
+        scales.append(np.full(3, radius / current_scale))
+    return np.concatenate(scales)
 
 
 def _step_is_negligible(
@@ -816,10 +961,12 @@ def _refine(
     model: str,
     start: NDArray[np.float64],
     target: float,
+    current_scale: float | None = None,
 ) -> tuple[NDArray[np.float64], RefinementSums, bool, int]:
     """Levenberg-Marquardt from ``start``: parameters, their sums, converged, passes made.
 
-    ``refinement_pass(parameters)`` is one pass over the readings at those parameters.
+    ``refinement_pass(parameters)`` is one pass over the readings at those parameters;
+    ``current_scale`` the current's RMS where the parameters end with its interference.
     """
     n_parameters = start.size
     parameters = start
@@ -831,7 +978,7 @@ def _refine(
     damping = INITIAL_DAMPING
     iterations = 0
     while iterations < MAX_ITERATIONS:
-        scales = _scales(model, parameters, target)
+        scales = _scales(model, parameters, target, current_scale)
         gauss_newton = solve_scaled(sums.normal, -sums.gradient)
         if _step_is_negligible(gauss_newton, sums, scales, n_parameters):
             return parameters, sums, True, iterations
@@ -852,7 +999,7 @@ def _refine(
                 return parameters, sums, stalled_at_minimum, iterations
     gauss_newton = solve_scaled(sums.normal, -sums.gradient)
     converged = _step_is_negligible(
-        gauss_newton, sums, _scales(model, parameters, target), n_parameters
+        gauss_newton, sums, _scales(model, parameters, target, current_scale), n_parameters
     )
     return parameters, sums, converged, iterations
 
@@ -890,12 +1037,24 @@ def _excitation(
     target: float,
     coverage: float,
 ) -> tuple[float, float]:
-    """Condition number and weakest ratio of the information; refuse what is not determined."""
-    matrix = intrinsic_matrix(model, parameters[3:])
+    """Condition number and weakest ratio of the information; refuse what is not determined.
+
+    Of the model's parameters; with a current's interference fitted, the information left to
+    them once ``k`` is estimated too (the Schur complement of its block).
+    """
+    n_model = _MODEL_PARAMETERS[model]
+    matrix = intrinsic_matrix(model, parameters[3:n_model])
     uniform = _uniform_information(model, matrix, sums.weight, target)
     scale = 1.0 / np.sqrt(np.diag(uniform))
+    information = sums.normal
+    if information.shape[0] > n_model:
+        block = information[n_model:, n_model:]
+        mixed = information[:n_model, n_model:]
+        information = symmetric(
+            information[:n_model, :n_model] - mixed @ solve_scaled(block, mixed.T)
+        )
     eigenvalues, eigenvectors = scipy.linalg.eigh(
-        sums.normal * scale[:, None] * scale[None, :], uniform * scale[:, None] * scale[None, :]
+        information * scale[:, None] * scale[None, :], uniform * scale[:, None] * scale[None, :]
     )
     eigenvalues = np.clip(eigenvalues, 0.0, None)
     strongest = eigenvalues[-1]
@@ -933,11 +1092,14 @@ def _result(
     converged: bool,
     iterations: int,
     time_ordered: bool,
+    current_name: str | None = None,
+    current_note: str | None = None,
 ) -> Intrinsic:
-    n_parameters = _MODEL_PARAMETERS[model]
+    n_model = _MODEL_PARAMETERS[model]
+    n_parameters = parameters.size  # the model's, then k1 k2 k3 with a current
     if not (np.all(np.isfinite(parameters)) and np.isfinite(sums.cost)):
         raise FitError("The refinement diverged to non-finite parameters: no calibration.")
-    offset, matrix = parameters[:3].copy(), intrinsic_matrix(model, parameters[3:])
+    offset, matrix = parameters[:3].copy(), intrinsic_matrix(model, parameters[3:n_model])
     eigenvalues = np.linalg.eigvalsh(matrix)
     if not eigenvalues[0] > 0.0:
         raise FitError(
@@ -953,7 +1115,7 @@ def _result(
             f"(more than {MAX_AXIS_RATIO:g}), beyond any sensor; the readings do not constrain "
             "the ellipsoid's extent along some direction."
         )
-    notes = []
+    notes = [] if current_note is None else [current_note]
     if ratio < WEAK_EXCITATION_RATIO:
         notes.append(
             f"Weak excitation: some combination of the parameters gets only {1 / condition:.2g} "
@@ -1000,7 +1162,21 @@ def _result(
         warnings=tuple(notes),
         covariance_kind=long_run.kind,
         effective_samples=long_run.effective_samples,
+        **_current_fields(parameters, n_model, sums, current_name),
     )
+
+
+def _current_fields(
+    parameters: NDArray[np.float64], n_model: int, sums: RefinementSums, name: str | None
+) -> dict[str, Any]:
+    """The interference's fields of the result: none without a current."""
+    if name is None:
+        return {}
+    return {
+        "interference": parameters[n_model : n_model + 3].copy(),
+        "current_name": name,
+        "current_peak": sums.current_peak,
+    }
 
 
 def _long_run(

@@ -8,6 +8,11 @@ The refinement of :mod:`magalign.estimators.intrinsic` minimises
 all sums that merge by addition; and which cells of an equal-area grid on the sphere of
 directions the calibrated readings fall into, for the coverage.
 
+With a current :math:`c` (a motor's, whose wires add :math:`k c` to the raw reading, ArduPilot's
+compassmot) the residual is :math:`r_i = \lVert M (x_i - o - k c_i) \rVert - F`, the
+parameters gain the three of :math:`k` after the matrix's, and
+:math:`\partial r / \partial k = -c\, u^T M`: the offset's columns times the current.
+
 The same sums are kept per block of consecutive rows (:class:`RefinementBlocks`): the normal
 matrix :math:`N_b = J_b^T W_b J_b` and gradient :math:`g_b = J_b^T W_b r_b` of each block, from
 which the fit forms a covariance that holds when the residuals are correlated in time (the
@@ -176,6 +181,9 @@ class RefinementSums(NoHints):
     blocks : RefinementBlocks
         The same sums per block of consecutive rows, in row order (those of chunks merged in
         the order of their rows).
+    current_peak : float
+        The largest magnitude of the current among the readings of positive weight, in its
+        unit; 0 without a current.
     """
 
     count: int
@@ -186,6 +194,7 @@ class RefinementSums(NoHints):
     gradient: NDArray[np.float64]
     hits: NDArray[np.bool_]
     blocks: RefinementBlocks
+    current_peak: float = 0.0
 
     @classmethod
     def from_chunk(
@@ -196,16 +205,23 @@ class RefinementSums(NoHints):
         model: str,
         parameters: NDArray[np.float64],
         target: float,
+        current: NDArray[np.float64] | None = None,
     ) -> RefinementSums:
         """Sums over one chunk of readings ``(m, 3)`` and optional weights ``(m,)``.
 
-        The chunk is read in blocks of :data:`REFINEMENT_BLOCK_ROWS` rows.
+        With a ``current`` ``(m,)``, ``parameters`` end with the interference ``k`` ``(3,)``
+        (raw unit per current unit), taken off the readings before the offset. The chunk is
+        read in blocks of :data:`REFINEMENT_BLOCK_ROWS` rows.
         """
         if weights is not None:
             keep = weights > 0.0
             readings, weights = readings[keep], weights[keep]
-        offset, matrix = parameters[:3], intrinsic_matrix(model, parameters[3:])
-        n_parameters = len(INTRINSIC_PARAMETER_NAMES[model])
+            if current is not None:
+                current = current[keep]
+        n_model = len(INTRINSIC_PARAMETER_NAMES[model])
+        offset, matrix = parameters[:3], intrinsic_matrix(model, parameters[3:n_model])
+        n_parameters = n_model if current is None else n_model + 3
+        interference = parameters[n_model : n_model + 3]
         # Blocks of the long-run covariance: fine in a chunk short enough that its blocks are
         # few (FINE_CHUNK_ROWS / FINE_BLOCK_ROWS = 1024), coarse in a longer one.
         block_rows = FINE_BLOCK_ROWS if readings.shape[0] <= FINE_CHUNK_ROWS else BLOCK_ROWS
@@ -215,6 +231,8 @@ class RefinementSums(NoHints):
         for start in range(0, readings.shape[0], REFINEMENT_BLOCK_ROWS):
             stop = start + REFINEMENT_BLOCK_ROWS
             centred = readings[start:stop] - offset
+            if current is not None:
+                centred -= np.multiply.outer(current[start:stop], interference)
             calibrated = centred @ matrix.T
             magnitude = np.sqrt(np.einsum("ij,ij->i", calibrated, calibrated))
             # A reading exactly at the offset has no direction: its residual is -F, its
@@ -230,6 +248,10 @@ class RefinementSums(NoHints):
             # arithmetic).
             columns = np.empty((centred.shape[0], n_parameters + 1))
             jacobian(model, directions, centred, matrix, out=columns)
+            if current is not None:  # ∂r/∂k = c ∂r/∂o
+                np.multiply(
+                    columns[:, :3], current[start:stop, None], out=columns[:, n_model:n_parameters]
+                )
             np.subtract(magnitude, target, out=columns[:, n_parameters])
             weighted = columns if weights is None else columns * weights[start:stop, None]
             parts.append(_block_products(weighted, columns, block_rows))
@@ -253,6 +275,9 @@ class RefinementSums(NoHints):
             gradient=products[:-1, -1].copy(),
             hits=hits,
             blocks=RefinementBlocks(rows, block_weight, block_products),
+            current_peak=(
+                float(np.max(np.abs(current))) if current is not None and current.size else 0.0
+            ),
         )
 
     def merge(self, other: RefinementSums) -> RefinementSums:
@@ -266,6 +291,7 @@ class RefinementSums(NoHints):
             self.gradient + other.gradient,
             self.hits | other.hits,
             self.blocks.then(other.blocks),
+            max(self.current_peak, other.current_peak),
         )
 
     __add__ = merge
