@@ -130,5 +130,6 @@ def test_array_and_intrinsic_refuse_a_current(tmp_path, capsys):
     assert main(["fit", str(data), "--array", "--current", "current", *out]) == 2
     assert "not --array yet" in capsys.readouterr().err
     one = ["fit", str(data), "--sensor", "b", "--intrinsic", "ellipsoid", "--current", "current"]
-    assert main([*one, *out]) == 2
-    assert "`--current` is an alignment's" in capsys.readouterr().err
+    # One sensor's own calibration fits the current's interference now.
+    assert main([*one, *out]) == 0
+    assert ma.load(tmp_path / "cal.json").current_name == "current"

@@ -8,7 +8,10 @@ it) to a corrected one, an affine map with an optional current (or throttle) ter
 
 - an :class:`~magalign.Intrinsic`: :math:`y = M (r - o)`, so :math:`A = M`, :math:`b = -M o`,
   in the compass's own axes: it holds no mounting rotation, so the one in force is kept
-  (:math:`A = R M`, exact in both firmwares; none without ``reference_parameters``);
+  (:math:`A = R M`, exact in both firmwares; none without ``reference_parameters``); fitted
+  with a current, :math:`y = M (r - o - k_i c)`, so :math:`k = -M k_i` (:math:`-R M k_i`
+  turned), which ArduPilot's ``COMPASS_MOTn`` takes as it is and PX4's ``CAL_MAGn_XCOMP``
+  as :math:`A^{-1} k = -k_i`;
 - an :class:`~magalign.Alignment` of the compass to a reference: :math:`y = H r + o + k c`, the
   map that carries its raw readings into the reference's frame. What the firmware makes of the
   reference is the reference's own corrected output, so where the reference's parameters in
@@ -246,11 +249,17 @@ def compass_map(calibration: Any, *, sensor: str | None = None) -> CompassMap:
         unit = _physical(calibration.unit)
         if calibration.field is None:
             raise _unit_magnitude(calibration.sensor_name)
+        compensation = _compensation(calibration.current_name)
+        # y = M (r - o - k c): the current's term in the corrected frame is -M k.
         return CompassMap(
             matrix=calibration.matrix.copy(),
             offset=-calibration.matrix @ calibration.offset,
-            interference=np.zeros(3),
-            compensation=None,
+            interference=(
+                -calibration.matrix @ calibration.interference
+                if compensation is not None
+                else np.zeros(3)
+            ),
+            compensation=compensation,
             unit=unit,
             sensor_name=calibration.sensor_name or sensor,
             reference_name=None,

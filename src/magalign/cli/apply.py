@@ -91,7 +91,7 @@ def add_parser(commands: Any) -> None:
     command.add_argument(
         "--current",
         metavar="COL",
-        help="for an alignment fitted with a current (fit --current): the column of the data "
+        help="for a calibration fitted with a current (fit --current): the column of the data "
         "holding it, in the fitted current's unit, whose interference is removed (default: the "
         "calibration's own current column; a row without a current is kept with missing "
         "corrected values, like one without the sensor's)",

@@ -5,7 +5,8 @@ Python API:
 
 - the alignment of ``--sensor`` to ``--reference`` (the default): one pass;
 - ``--current COL``: the same, with the interference of a current column (rows with the
-  current missing skipped and counted); with ``--robust`` too, not yet with the paths below;
+  current missing skipped and counted); with ``--robust`` too, and with ``--intrinsic`` (one
+  sensor's own calibration), not yet with the other paths below;
 - ``--robust LOSS``: reweighted passes that set spikes aside;
 - ``--time T --sensor-time T``: the sensor resampled onto the reference's instants on the fly;
 - ``--fit-delay``: a constant delay of the sensor, jointly with the alignment;
@@ -148,7 +149,6 @@ _CONFLICTS = (
     ("one_sensor", "fit_delay", f"{_ONE_SENSOR}; `--fit-delay` needs a reference: drop it."),
     ("one_sensor", "time", f"{_ONE_SENSOR}; `--time` needs a reference: drop it."),
     ("one_sensor", "sensor_time", f"{_ONE_SENSOR}; `--sensor-time` needs a reference: drop it."),
-    ("one_sensor", "current", f"{_ONE_SENSOR}; `--current` is an alignment's, not yet: drop it."),
 )
 # An option counts as given when it differs from this (None or False otherwise).
 _UNSET = {"method": DEFAULT_METHOD}
@@ -239,8 +239,9 @@ def add_parser(commands: Any) -> None:
         help="a column of motor current (or throttle, e.g. current or throttle in a drone "
         "log's table): fit its interference k as well, reference ≈ H @ sensor + offset + "
         "k · current, per axis with its standard error (models linear and affine, methods "
-        "lstsq and tls; not with --array, --intrinsic, --fit-delay or --sensor-time); rows "
-        "with a missing current are skipped and counted",
+        "lstsq and tls); with --sensor S --intrinsic MODEL, the one compass's own "
+        "calibrated = M @ (raw - offset - k · current); not with --array, --fit-delay or "
+        "--sensor-time; rows with a missing current are skipped and counted",
     )
     command.add_argument(
         "--unordered",
@@ -667,11 +668,14 @@ def _fit_intrinsic(arguments: argparse.Namespace, unit: str, progress: ProgressL
         "sensor_name": arguments.sensor,
         "time_ordered": not arguments.unordered,
     }
+    if arguments.current is not None:
+        options.update(current=True, current_name=arguments.current)
     extra: dict[str, Any] = {}
     with sensor_source(
         arguments.data,
         {"readings": arguments.sensor},
         columns=columns_of(arguments),
+        single=None if arguments.current is None else {"current": arguments.current},
         **table_options(arguments),
         progress=progress,
     ) as file:

@@ -311,7 +311,8 @@ def _correctors(
     """For each sensor the calibration corrects, a map from its raw values to corrected ones.
 
     Values come and go in the data's unit (the calibration's ``apply`` with ``unit=``); the
-    current is only an alignment's (its interference), None for any other.
+    current is only an alignment's or an intrinsic calibration's (its interference), None for
+    an array's.
     """
     if isinstance(calibration, ArrayCalibration):
         if data_unit is not None:
@@ -355,7 +356,9 @@ def _correctors(
                 CalibrationWarning,
                 stacklevel=3,
             )
-        return {name: lambda values, current: intrinsic.apply(values, unit=data_unit)}
+        return {
+            name: lambda values, current: intrinsic.apply(values, unit=data_unit, current=current)
+        }
     alignment = calibration
     alignment.offset_in(data_unit)  # refuses counts against nT, at once
     return {
@@ -372,7 +375,7 @@ def _current_of(
     path: str,
 ) -> str | None:
     """The column of the current to correct the interference with; None: no interference."""
-    fitted = calibration.current_name if isinstance(calibration, Alignment) else None
+    fitted = calibration.current_name if isinstance(calibration, Alignment | Intrinsic) else None
     if fitted is None:
         if current is not None:
             raise ValueError(
@@ -556,10 +559,10 @@ def apply_file(
         ``path`` a drone log only: raw or as logged; its table is read in ``unit`` (default:
         the calibration's) and written with the corrected sensors (never as a log).
     current : str, optional
-        For an alignment fitted with a current: the column holding it, in the unit of the
-        fitted current (default: the calibration's ``current_name``, where the data have that
-        column; a drone log's is ``current``, A). Refused for a calibration without one. The
-        column itself is written through unchanged.
+        For an alignment or an intrinsic calibration fitted with a current: the column holding
+        it, in the unit of the fitted current (default: the calibration's ``current_name``,
+        where the data have that column; a drone log's is ``current``, A). Refused for a
+        calibration without one. The column itself is written through unchanged.
 
     Returns
     -------
@@ -626,7 +629,7 @@ def apply_file(
                 for name, triplet in triplets.items():
                     values = numeric_columns(batch, triplet) if shifted is None else shifted
                     good = np.isfinite(values).all(axis=1)
-                    if amps is not None:  # only an alignment's one sensor has a current
+                    if amps is not None:  # only one sensor's calibration has a current
                         without = good & ~np.isfinite(amps)
                         rows_current_missing += int(np.count_nonzero(without))
                         good &= ~without
