@@ -217,3 +217,51 @@ def test_export_replays_to_the_truth(flown, tmp_path, capsys, firmware):
     # ... and reproduces the truth within the fit's stated errors.
     z = (replayed - flight.body_field) / _stated_error(fit, raw, flight.current)
     assert float(np.max(np.abs(z))) < Z_BOUND
+
+
+def test_robust_fit_with_a_current(flown, tmp_path, capsys):
+    _, log, _, field = flown
+    out = tmp_path / "robust.json"
+    command = ["fit", str(log), "--sensor", "compass1", "--intrinsic", "ellipsoid"]
+    command += ["--current", "current", "--field", f"{field:.6f}", "--robust", "huber"]
+    assert main([*command, "-o", str(out)]) == 0
+    fit = ma.load(out)
+    assert fit.loss == "huber"
+    assert fit.stderr is not None
+    assert np.all(np.abs(fit.interference - INTERFERENCE) < Z_BOUND * fit.stderr[-3:])
+    assert "reweighted passes" in capsys.readouterr().out
+
+
+# simulate_flight's current follows its throttle exactly: 4 A + 30 A per 0.6 of throttle above
+# 0.05, so the interference per unit of throttle is k times this many amperes.
+AMPERES_PER_THROTTLE = 30.0 / 0.6
+
+
+@pytest.mark.parametrize("firmware", ["ardupilot", "px4"])
+def test_a_throttle_exports_as_throttle_compensation(flown, tmp_path, firmware):
+    _, log, flight, field = flown
+    calibration = tmp_path / "throttle.json"
+    command = ["fit", str(log), "--sensor", "compass1", "--intrinsic", "ellipsoid"]
+    command += ["--current", "throttle", "--field", f"{field:.6f}", "-o", str(calibration)]
+    assert main(command) == 0
+    fit = ma.load(calibration)
+    assert fit.current_name == "throttle"
+    assert fit.stderr is not None
+    z = (fit.interference - AMPERES_PER_THROTTLE * INTERFERENCE) / fit.stderr[-3:]
+    assert np.all(np.abs(z) < Z_BOUND), z
+    out = tmp_path / ("own.parm" if firmware == "ardupilot" else "own.params")
+    command = ["export", str(calibration), "--format", firmware, "-o", str(out)]
+    assert main([*command, "--instance", "1" if firmware == "ardupilot" else "0"]) == 0
+    written = read_parameters(out)
+    raw = _clean_raw(flight)
+    if firmware == "ardupilot":
+        assert written["COMPASS_MOTCT"] == 1
+        compass = ArduPilotCompass.from_parameters({**IN_FORCE, **written}, 1)
+        replayed = compass.correct(raw / NT_PER_MG, throttle=flight.throttle) * NT_PER_MG
+    else:
+        assert written["CAL_MAG_COMP_TYP"] == 1
+        magnetometer = PX4Magnetometer.from_parameters(written, 0)
+        replayed = magnetometer.correct(raw / NT_PER_GAUSS, power=flight.throttle) * NT_PER_GAUSS
+    np.testing.assert_allclose(
+        replayed, fit.apply(raw, current=flight.throttle), rtol=0, atol=1e-5 * field
+    )
