@@ -168,6 +168,8 @@ def test_source_and_arrays_agree() -> None:
     assert streamed.current_name == "current"
     named = fit_intrinsic_source(source, field=field, current=True, current_name="CURR.Curr")
     assert named.current_name == "CURR.Curr"
+    with pytest.raises(ValueError, match="no 'current' array"):
+        fit_intrinsic_source(ArraySource({"readings": raw}), field=field, current=True)
 
 
 @pytest.mark.parametrize("loss", ["huber", "tukey"])

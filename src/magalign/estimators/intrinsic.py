@@ -623,18 +623,23 @@ def _current_excitation(
     readings is an offset and a gain (the ellipsoid's matrix takes ``k bᵀ`` exactly): the
     alignment's rule on the same Gram matrix (:func:`require_current_excitation`).
     """
-    linear = reduce(
-        lambda chunk, **hints: LinearMoments.from_chunk(
+
+    def moments(chunk: Chunk, **hints: Any) -> LinearMoments:
+        if "current" not in chunk.arrays:
+            raise ValueError(
+                f"{option('current')} is asked for, but the source's chunks hold no "
+                "'current' array; give one per reading, or fit without it."
+            )
+        return LinearMoments.from_chunk(
             chunk["readings"],
             chunk["readings"],
             chunk.weights,
             intercept=True,
             current=chunk["current"],
             **hints,
-        ),
-        source,
-        chunk_rows=chunk_rows,
-    )
+        )
+
+    linear = reduce(moments, source, chunk_rows=chunk_rows)
     if linear is None:
         raise ValueError("No readings to fit: the source yielded none.")
     if not np.all(np.isfinite(linear.gram)):
