@@ -497,3 +497,23 @@ def test_an_ardupilot_rotation_without_the_parameters_in_force_says_it_assumes_e
         rotation, firmware="ardupilot", instance=2, reference_parameters={"COMPASS_EXTERN2": 1.0}
     )
     assert told.caveats == ()
+
+
+def test_an_export_in_the_compass_own_axes_says_what_it_takes_for_the_mounting():
+    import magalign as ma
+
+    sim = ma.simulate_array(3000, sensors=2, noise=0.5, rng=0)
+    array = ma.fit_array(sim.readings, reference="s1", field=50_000.0)
+    intrinsic = array.intrinsics["s2"]
+    for firmware, instance, name in (
+        ("ardupilot", 1, "COMPASS_ORIENT"),
+        ("px4", 0, "CAL_MAG0_ROT"),
+    ):
+        alone = export_parameters(intrinsic, firmware=firmware, instance=instance)
+        assert any(f"Writes {name} = 0" in caveat for caveat in alone.caveats), alone.caveats
+        told = export_parameters(
+            intrinsic, firmware=firmware, instance=instance, reference_parameters={name: 0}
+        )
+        assert not any("Writes" in caveat for caveat in told.caveats)
+    member = export_parameters(array, firmware="ardupilot", instance=2, sensor="s2")
+    assert any("reference s1 as mounted straight" in caveat for caveat in member.caveats)

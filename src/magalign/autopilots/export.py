@@ -706,6 +706,22 @@ def export_parameters(
             f"{compass.names()['orientation']}; the parameters in force "
             f"({option('reference_parameters')}) say which it is."
         )
+    given = option("reference_parameters")
+    if isinstance(calibration, Intrinsic) and reference_parameters is None:
+        # An intrinsic calibration holds no mounting: the rotation in force is kept, and
+        # without the parameters in force the only one known is none.
+        rotation_name = compass.names()["orientation" if firmware == "ardupilot" else "rotation"]
+        caveats.append(
+            f"Writes {rotation_name} = {_rotation_value(compass)}, the mounting in force being "
+            "unknown: right for a compass mounted straight; otherwise give the parameters in "
+            f"force ({given}), so that its mounting is kept."
+        )
+    elif isinstance(calibration, ArrayCalibration) and reference_parameters is None:
+        caveats.append(
+            f"Takes the array's reference {calibration.reference} as mounted straight (its "
+            f"axes the vehicle's), its mounting in force being unknown; otherwise give the "
+            f"parameters in force ({given}), so that the corrected readings are the vehicle's."
+        )
     note = None
     raw_reference = reference_parameters is None and isinstance(calibration, Alignment)
     if mounting is not None and isinstance(calibration, Alignment) and not raw_reference:
@@ -735,6 +751,13 @@ def export_parameters(
         mounting_note=note,
         caveats=tuple(caveats),
     )
+
+
+def _rotation_value(compass: ArduPilotCompass | PX4Magnetometer) -> int:
+    """The rotation code a compass's parameters write (COMPASS_ORIENTn or CAL_MAGn_ROT)."""
+    if isinstance(compass, ArduPilotCompass):
+        return compass.orientation
+    return compass.rotation
 
 
 def _approximate_option() -> str:
