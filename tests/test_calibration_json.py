@@ -204,7 +204,8 @@ def test_file_is_versioned_json(fit, tmp_path):
     document = json.loads(path.read_text(encoding="utf-8"))
     assert document["type"] == "alignment"
     assert isinstance(document["format_version"], int)
-    assert document["format_version"] == ma.Alignment.FORMAT_VERSION
+    # Version 1: the fit has no current's interference, the one thing version 2 adds.
+    assert document["format_version"] == fit.format_version == 1
     assert document["matrix"] == fit.matrix.tolist()
     assert document["parameter_names"] == list(ma.PARAMETER_NAMES["affine"])
     assert len(document["covariance"]) == len(ma.PARAMETER_NAMES["affine"])
@@ -238,8 +239,12 @@ def test_unknown_type_is_refused(fit, tmp_path):
     ("version", "expected"),
     [
         # Only a newer version asks for a newer magalign.
-        (ma.Alignment.FORMAT_VERSION + 1, r"format_version 2;.*upgrade magalign or refit"),
-        (0, r"format_version 0, which no magalign wrote: 'alignment' files have format_version 1"),
+        (ma.Alignment.FORMAT_VERSION + 1, r"format_version 3;.*upgrade magalign or refit"),
+        (
+            0,
+            r"format_version 0, which no magalign wrote: 'alignment' files have format_version 1 "
+            r"or 2",
+        ),
         ("1", r"format_version '1', which is not an integer"),
         (None, r"no `format_version` field: it is not a magalign calibration, or was edited"),
     ],

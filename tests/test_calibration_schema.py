@@ -29,6 +29,7 @@ from hypothesis import strategies as st
 import magalign as ma
 from magalign._validation import LARGEST_VALUE
 from magalign.calibration import document as document_module
+from magalign.calibration.document import check_header
 from magalign.calibration.schema import (
     ALIGNMENT,
     ARRAY_CALIBRATION,
@@ -38,7 +39,10 @@ from magalign.calibration.schema import (
     READING_RANGE,
     ROTATION_TOLERANCE,
     SCHEMAS,
+    DocumentSchema,
+    FormatVersion,
     markdown_rows,
+    version_rows,
 )
 from magalign.cli import main
 from magalign.estimators.long_run import FEW_BATCHES, UNORDERED
@@ -421,7 +425,8 @@ def test_every_field_of_every_type_is_checked_against_the_schema(
 ):
     checked = 0
     for schema, document in _documents(alignment_document, intrinsic_document, array_document):
-        assert set(document) == {field.name for field in schema.fields}
+        # A document of the first version: every field but those later versions add.
+        assert set(document) == {field.name for field in schema.fields} - _later(schema)
         load_text(json.dumps(document), tmp_path)  # the valid document loads
         for field in schema.fields:
             wrong = edited(document, **{field.name: WRONG_TYPE[field.kind]})
@@ -442,6 +447,11 @@ def test_every_field_of_every_type_is_checked_against_the_schema(
                     load_text(json.dumps(edited(document, **{field.name: below})), tmp_path)
             checked += 1
     assert checked == sum(len(schema.fields) for schema in SCHEMAS.values())
+
+
+def _later(schema: DocumentSchema) -> set[str]:
+    """The fields a schema's versions after its first add."""
+    return {name for version in schema.versions[1:] for name in version.adds}
 
 
 def _doc_tables(text: str) -> dict[str, list[str]]:
@@ -469,6 +479,58 @@ def test_docs_field_tables_are_the_schema():
             f"docs/calibration-format.md's table of {kind!r} is not the schema; its first four "
             "columns should read:\n" + "\n".join(markdown_rows(schema))
         )
+
+
+def test_docs_versions_table_is_the_schema():
+    text = FORMAT_DOC.read_text(encoding="utf-8")
+    table = re.search(r"\| type \| format_version \|.*?\n\|[-|]+\|\n((?:\|.*\n)+)", text)
+    assert table is not None, "docs/calibration-format.md has no table of versions"
+    documented = [row.replace("|  |", "| |") for row in table.group(1).splitlines()]
+    expected = [row for schema in SCHEMAS.values() for row in version_rows(schema)]
+    assert documented == [row.replace("|  |", "| |") for row in expected], "\n".join(expected)
+
+
+def test_the_version_of_a_document_is_the_newest_whose_fields_it_gives():
+    schema = DocumentSchema(
+        type="example",
+        fields=(),
+        parameters={},
+        versions=(FormatVersion(1), FormatVersion(2, ("a",), "a"), FormatVersion(3, ("b", "c"))),
+    )
+    assert schema.reads == (1, 2, 3)
+    assert schema.version == 3
+    assert schema.version_of({}) == 1
+    assert schema.version_of({"a": None, "b": None}) == 1  # null is not given
+    assert schema.version_of({"a": 0.0}) == 2
+    assert schema.version_of({"c": "x"}) == 3
+    assert schema.version_of({"a": 1, "b": 1}) == 3
+    schema.check_version(2, {"a": 1})
+    with pytest.raises(ValueError, match=r"format_version 1 but gives 'a'.*set format_version 2"):
+        schema.check_version(1, {"a": 1})
+    with pytest.raises(ValueError, match=r"format_version 2 but gives 'c', which only format_v"):
+        schema.check_version(2, {"a": 1, "c": 1})
+    with pytest.raises(ValueError, match=r"format_version 3 but gives none of 'b', 'c'"):
+        schema.check_version(3, {"a": 1})
+
+
+def test_only_the_alignment_and_the_intrinsic_have_a_version_2(array_document, tmp_path):
+    assert ALIGNMENT.reads == INTRINSIC.reads == (1, 2)
+    assert ARRAY_CALIBRATION.reads == (1,)
+    assert ma.ArrayCalibration.FORMAT_VERSIONS == (1,)
+    assert array_document["format_version"] == 1
+    refused(
+        edited(array_document, format_version=2),
+        tmp_path,
+        r"reads 'array_calibration' "
+        r"version 1: upgrade magalign or refit",
+    )
+
+
+def test_a_version_1_file_still_loads_and_a_version_1_reader_reads_it():
+    # good-cal.json was written before version 2 existed.
+    assert GOOD_ALIGNMENT["format_version"] == 1
+    assert check_header(GOOD_ALIGNMENT, versions=(1,)) is GOOD_ALIGNMENT
+    assert ma.Alignment.from_dict(GOOD_ALIGNMENT).format_version == 1
 
 
 def test_the_documented_example_loads():
@@ -590,7 +652,8 @@ def test_missing_format_version_says_it_is_missing_not_upgrade(
     assert "no `format_version` field" in err
     assert "upgrade" not in err
     # Only a newer version asks for an upgrade.
-    refused(edited(GOOD_ALIGNMENT, format_version=2), tmp_path, r"upgrade magalign or refit")
+    refused(edited(GOOD_ALIGNMENT, format_version=3), tmp_path, r"upgrade magalign or refit")
+    refused(edited(GOOD_ALIGNMENT, format_version=2), tmp_path, r"gives none of 'current_name'")
     for version in (0, -1, 1.0, True, "1"):
         with pytest.raises(ValueError, match=r"format_version") as refusal:
             load_text(json.dumps(edited(GOOD_ALIGNMENT, format_version=version)), tmp_path)

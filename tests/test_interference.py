@@ -24,6 +24,7 @@ from scipy import stats
 
 import magalign as ma
 from magalign.calibration.alignment import Alignment
+from magalign.calibration.document import check_header
 from magalign.errors import DegenerateDataError
 from magalign.estimators.alignment import (
     CURRENT_EXCITATION_RATIO,
@@ -81,6 +82,12 @@ def fit(sim, **options):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ma.MisfitWarning)  # Table 1's matrix is no rotation
         return ma.fit_alignment(sim.reference, sim.sensor, current=sim.current, **options)
+
+
+def fit_without_current(sim):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ma.MisfitWarning)
+        return ma.fit_alignment(sim.reference, sim.sensor, model="affine", method="lstsq")
 
 
 def chi_square_interval(dof):
@@ -276,6 +283,7 @@ def test_older_files_load_without_the_interference():
     document = json.loads(result.to_json())
     for name in ("current_name", "interference", "current_peak"):
         document.pop(name)
+    document["format_version"] = 1  # as written before the interference existed
     document["parameter_names"] = list(ma.PARAMETER_NAMES["affine"])
     document["covariance"] = np.asarray(document["covariance"])[:12, :12].tolist()
     old = Alignment.from_dict(document)
@@ -292,6 +300,46 @@ def test_interference_names_without_a_current_are_refused():
     document["interference"] = None
     document["current_peak"] = None
     with pytest.raises(ValueError, match=r"'parameter_names' is .*; model 'affine' has"):
+        Alignment.from_dict(document)
+
+
+def test_an_alignment_with_an_interference_is_format_version_2():
+    result = fit(simulation(SEED), model="affine", method="lstsq", current_name="CURR.Curr")
+    plain = fit_without_current(simulation(SEED))
+    assert result.format_version == 2
+    assert plain.format_version == 1
+    document = json.loads(result.to_json())
+    assert document["format_version"] == 2
+    assert Alignment.from_json(result.to_json()) == result
+    # Without a current the document is the one written before the interference existed:
+    # version 1, and none of the fields version 2 adds.
+    older = json.loads(plain.to_json())
+    assert older["format_version"] == 1
+    assert not {"current_name", "interference", "current_peak"} & set(older)
+    assert Alignment.from_json(plain.to_json()) == plain
+
+
+def test_an_older_magalign_refuses_an_alignment_with_an_interference():
+    result = fit(simulation(SEED), model="affine", method="lstsq")
+    document = json.loads(result.to_json())
+    # A magalign that reads version 1 only: it would ignore the interference's fields.
+    with pytest.raises(ValueError, match=r"reads 'alignment' version 1: upgrade magalign or refit"):
+        check_header(document, versions=(1,))
+    # Version 1 with the interference (edited, or not magalign's) is refused, naming the fix.
+    document["format_version"] = 1
+    with pytest.raises(ValueError, match=r"format_version 1 but gives 'current_name'.*set forma"):
+        Alignment.from_dict(document)
+
+
+def test_a_version_2_alignment_without_an_interference_is_refused():
+    plain = fit_without_current(simulation(SEED))
+    document = json.loads(plain.to_json())
+    document["format_version"] = 2
+    with pytest.raises(ValueError, match=r"format_version 2 but gives none of 'current_name'"):
+        Alignment.from_dict(document)
+    # Nulls are no interference either.
+    document.update(current_name=None, interference=None, current_peak=None)
+    with pytest.raises(ValueError, match=r"format_version 2 but gives none of"):
         Alignment.from_dict(document)
 
 

@@ -25,6 +25,7 @@ import pytest
 from scipy import stats
 
 import magalign as ma
+from magalign.calibration.document import check_header
 from magalign.calibration.intrinsic import Intrinsic
 from magalign.errors import CalibrationWarning, DegenerateDataError
 from magalign.estimators.intrinsic import (
@@ -134,8 +135,9 @@ def test_the_fit_without_a_current_is_unchanged() -> None:
     assert plain.parameter_names == ma.fit_intrinsic(raw, field=field).parameter_names
     assert len(plain.parameter_names) == 9
     document = plain.to_dict()
-    assert document["current_name"] is None
-    assert document["interference"] is None
+    # Written as before the interference existed: version 1, without the fields 2 adds.
+    assert document["format_version"] == 1
+    assert not {"current_name", "interference", "current_peak"} & set(document)
     # The refinement's sums at k = 0 with a current of zeros are those without one, bit for
     # bit, in the model's block: the current's columns only add to them.
     parameters = plain.parameters
@@ -271,6 +273,10 @@ def test_json_round_trip() -> None:
 def test_older_files_load_and_partial_fields_are_refused() -> None:
     fit, raw, _, field = _fitted()
     older = ma.fit_intrinsic(raw, field=field).to_dict()
+    # A file written while the fields were null (an earlier draft of version 1) loads too.
+    older.update(current_name=None, interference=None, current_peak=None)
+    loaded = Intrinsic.from_dict(older)
+    assert loaded.current_name is None
     for name in ("current_name", "interference", "current_peak"):
         del older[name]
     loaded = Intrinsic.from_dict(older)
@@ -284,6 +290,26 @@ def test_older_files_load_and_partial_fields_are_refused() -> None:
     document["current_name"] = None
     with pytest.raises(ValueError, match="current_name"):
         Intrinsic.from_dict(json.loads(json.dumps(document)))
+
+
+def test_an_intrinsic_with_an_interference_is_format_version_2() -> None:
+    fit, raw, _, field = _fitted()
+    document = json.loads(fit.to_json())
+    assert document["format_version"] == fit.format_version == 2
+    assert Intrinsic.from_json(fit.to_json()) == fit
+    # A magalign that reads version 1 only (which would ignore the interference) refuses it.
+    with pytest.raises(ValueError, match=r"reads 'intrinsic' version 1: upgrade magalign or re"):
+        check_header(document, versions=(1,))
+    with pytest.raises(ValueError, match=r"reads 'intrinsic' versions 1 and 2: upgrade magalign"):
+        check_header({**document, "format_version": 3})
+    edited = {**document, "format_version": 1}
+    with pytest.raises(ValueError, match=r"format_version 1 but gives 'current_name'"):
+        Intrinsic.from_dict(edited)
+    plain = ma.fit_intrinsic(raw, field=field)
+    assert plain.format_version == 1
+    assert Intrinsic.from_json(plain.to_json()) == plain
+    with pytest.raises(ValueError, match=r"format_version 2 but gives none of 'current_name'"):
+        Intrinsic.from_dict({**plain.to_dict(), "format_version": 2})
 
 
 def test_apply_with_and_without_a_current() -> None:

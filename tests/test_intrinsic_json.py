@@ -211,8 +211,8 @@ def test_other_types_and_versions_are_refused(fits, tmp_path):
     fit = fits["ellipsoid"]
     with pytest.raises(ValueError, match="holds a 'alignment', not an 'intrinsic'"):
         ma.Intrinsic.from_json(edited(fit, type="alignment"))
-    with pytest.raises(ValueError, match=r"format_version 2.*upgrade magalign or refit"):
-        ma.Intrinsic.from_json(edited(fit, format_version=2))
+    with pytest.raises(ValueError, match=r"format_version 3.*upgrade magalign or refit"):
+        ma.Intrinsic.from_json(edited(fit, format_version=3))
     path = tmp_path / "intrinsic.json"
     path.write_text(edited(fit, format_version="1"), encoding="utf-8")
     with pytest.raises(ValueError, match="format_version '1'"):

@@ -138,7 +138,10 @@ class Alignment(ParameterEstimate, CalibrationDocument):
     """
 
     TYPE: ClassVar[str] = "alignment"
-    FORMAT_VERSION: ClassVar[int] = 1
+    # 2 for a calibration with a current's interference, which an older magalign must refuse
+    # rather than apply without it; 1 otherwise (:data:`magalign.calibration.schema.ALIGNMENT`).
+    FORMAT_VERSION: ClassVar[int] = ALIGNMENT.version
+    FORMAT_VERSIONS: ClassVar[tuple[int, ...]] = ALIGNMENT.reads
 
     matrix: NDArray[np.float64]
     offset: NDArray[np.float64]
@@ -314,7 +317,7 @@ class Alignment(ParameterEstimate, CalibrationDocument):
         """The fields as plain JSON-ready values, with ``type`` and ``format_version``."""
         return {
             "type": self.TYPE,
-            "format_version": self.FORMAT_VERSION,
+            "format_version": self.format_version,
             "magalign_version": __version__,
             "direction": "reference = matrix @ sensor + offset",
             "model": self.model,
@@ -352,10 +355,19 @@ class Alignment(ParameterEstimate, CalibrationDocument):
             "warnings": list(self.warnings),
         }
 
+    @property
+    def format_version(self) -> int:
+        """The ``format_version`` written: 2 with a current's interference, else 1."""
+        return ALIGNMENT.version_of(self._current_fields())
+
     def _current_fields(self) -> dict[str, Any]:
-        """The interference's fields: null where no current was fitted."""
+        """The interference's fields; none where no current was fitted.
+
+        Left out rather than null, so that a calibration without a current is written as
+        format_version 1 was before the interference existed, byte for byte.
+        """
         if self.current_name is None:
-            return {"current_name": None, "interference": None, "current_peak": None}
+            return {}
         return {
             "current_name": self.current_name,
             "interference": self.interference.tolist(),

@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 import os
 import re
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -155,15 +155,37 @@ def read_json(path: str | os.PathLike[str]) -> Any:
     return parse(read_text(path))
 
 
-def check_header(document: Any, expected_type: str | None = None) -> dict[str, Any]:
+def _listed(versions: tuple[int, ...]) -> str:
+    """``1``, ``1 or 2``, ``1, 2 or 3``: the versions a type has, for messages."""
+    words = [str(number) for number in versions]
+    return words[0] if len(words) == 1 else ", ".join(words[:-1]) + " or " + words[-1]
+
+
+def check_header(
+    document: Any,
+    expected_type: str | None = None,
+    *,
+    versions: Collection[int] | None = None,
+) -> dict[str, Any]:
     """Check a parsed document's ``type`` and ``format_version``; return the document.
+
+    Parameters
+    ----------
+    document : object
+        The parsed JSON document.
+    expected_type : str, optional
+        The ``type`` it must have (default: any registered type).
+    versions : collection of int, optional
+        The ``format_version`` values read (default: the type's ``FORMAT_VERSIONS``, from its
+        schema's :attr:`~magalign.calibration.schema.DocumentSchema.versions`). A reader of
+        fewer versions is how an older magalign meets a newer file.
 
     Raises
     ------
     ValueError
         For a document that is no object, has no ``type`` or one this magalign does not read
         (or not ``expected_type``), and for a ``format_version`` that is missing, not an
-        integer, or not the type's (a newer one asks for a newer magalign).
+        integer, or none of the type's (a newer one asks for a newer magalign).
     """
     if not isinstance(document, dict) or "type" not in document:
         raise ValueError("Calibration file has no `type` field: it is not a magalign calibration.")
@@ -178,28 +200,31 @@ def check_header(document: Any, expected_type: str | None = None) -> dict[str, A
     if kind not in _TYPES:
         known = ", ".join(repr(name) for name in sorted(_TYPES))
         raise ValueError(f"Unknown calibration type {kind!r}; this magalign reads {known}.")
-    supported = _TYPES[kind].FORMAT_VERSION
+    supported = tuple(sorted(_TYPES[kind].FORMAT_VERSIONS if versions is None else versions))
+    listed = _listed(supported)
     if "format_version" not in document:
         raise ValueError(
             "Calibration file has no `format_version` field: it is not a magalign calibration, "
-            f"or was edited (magalign writes {kind!r} files with format_version {supported})."
+            f"or was edited (magalign writes {kind!r} files with format_version {listed})."
         )
     version = document["format_version"]
     if type(version) is not int:
         raise ValueError(
             f"Calibration file has format_version {version!r}, which is not an integer: it is "
             f"not a magalign calibration, or was edited ({kind!r} files have format_version "
-            f"{supported})."
+            f"{listed})."
         )
-    if version > supported:
+    if version > supported[-1]:
+        plural = "s" if len(supported) > 1 else ""
         raise ValueError(
             f"Calibration file has format_version {version!r}; this magalign ({__version__}) "
-            f"reads {kind!r} version {supported}: upgrade magalign or refit."
+            f"reads {kind!r} version{plural} {listed.replace(' or ', ' and ')}: upgrade "
+            "magalign or refit."
         )
-    if version != supported:
+    if version not in supported:
         raise ValueError(
             f"Calibration file has format_version {version!r}, which no magalign wrote: "
-            f"{kind!r} files have format_version {supported} (the file was edited, or is not a "
+            f"{kind!r} files have format_version {listed} (the file was edited, or is not a "
             "magalign calibration)."
         )
     return document
@@ -257,12 +282,26 @@ def _same(first: Any, second: Any) -> bool:
 class CalibrationDocument:
     """What every saved result shares: its JSON text, written and read, and its equality.
 
-    Subclasses are frozen dataclasses that define ``TYPE``, ``FORMAT_VERSION``, ``to_dict``
-    and ``from_dict``. Two documents are equal when every field is (arrays compared exactly).
+    Subclasses are frozen dataclasses that define ``TYPE``, ``FORMAT_VERSION`` (the newest
+    version written), ``FORMAT_VERSIONS`` (every version read: ``(FORMAT_VERSION,)`` unless
+    given), ``to_dict`` and ``from_dict``; a type of several versions says which one each
+    document is written with (:attr:`format_version`). Two documents are equal when every
+    field is (arrays compared exactly).
     """
 
     TYPE: ClassVar[str]
     FORMAT_VERSION: ClassVar[int]
+    FORMAT_VERSIONS: ClassVar[tuple[int, ...]]
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if "FORMAT_VERSION" in cls.__dict__ and "FORMAT_VERSIONS" not in cls.__dict__:
+            cls.FORMAT_VERSIONS = (cls.FORMAT_VERSION,)
+
+    @property
+    def format_version(self) -> int:
+        """The ``format_version`` this document is written with."""
+        return self.FORMAT_VERSION
 
     def to_dict(self) -> dict[str, Any]:
         """The fields as plain JSON-ready values, with ``type`` and ``format_version``."""

@@ -118,7 +118,10 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
     """
 
     TYPE: ClassVar[str] = "intrinsic"
-    FORMAT_VERSION: ClassVar[int] = 1
+    # 2 for a calibration with a current's interference, which an older magalign must refuse
+    # rather than apply without it; 1 otherwise (:data:`magalign.calibration.schema.INTRINSIC`).
+    FORMAT_VERSION: ClassVar[int] = INTRINSIC.version
+    FORMAT_VERSIONS: ClassVar[tuple[int, ...]] = INTRINSIC.reads
 
     matrix: NDArray[np.float64]
     offset: NDArray[np.float64]
@@ -270,7 +273,7 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
         """The fields as plain JSON-ready values, with ``type`` and ``format_version``."""
         return {
             "type": self.TYPE,
-            "format_version": self.FORMAT_VERSION,
+            "format_version": self.format_version,
             "magalign_version": __version__,
             "direction": "calibrated = matrix @ (raw - offset)",
             "model": self.model,
@@ -297,10 +300,19 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
             "warnings": list(self.warnings),
         }
 
+    @property
+    def format_version(self) -> int:
+        """The ``format_version`` written: 2 with a current's interference, else 1."""
+        return INTRINSIC.version_of(self._current_fields())
+
     def _current_fields(self) -> dict[str, Any]:
-        """The interference's fields: null where no current was fitted."""
+        """The interference's fields; none where no current was fitted.
+
+        Left out rather than null, so that a calibration without a current is written as
+        format_version 1 was before the interference existed, byte for byte.
+        """
         if self.current_name is None:
-            return {"current_name": None, "interference": None, "current_peak": None}
+            return {}
         return {
             "current_name": self.current_name,
             "interference": self.interference.tolist(),

@@ -49,6 +49,7 @@ from magalign.units import UNITS
 __all__ = [
     "ALIGNMENT",
     "ARRAY_CALIBRATION",
+    "FIRST_VERSION",
     "INTRINSIC",
     "MAX_GAIN",
     "MAX_MATRIX_CONDITION",
@@ -58,6 +59,7 @@ __all__ = [
     "SCHEMAS",
     "DocumentSchema",
     "Field",
+    "FormatVersion",
     "HugeInteger",
     "describe",
     "markdown_rows",
@@ -66,6 +68,7 @@ __all__ = [
     "require_sane_gain",
     "shown",
     "validate",
+    "version_rows",
 ]
 
 # The magnitude of the readings whose corrections the rules keep finite (module notes).
@@ -177,6 +180,35 @@ class Field:
 
 
 @dataclass(frozen=True)
+class FormatVersion:
+    """One ``format_version`` of a calibration type, and what it adds to the one before.
+
+    A document is written with the lowest version that holds what it carries, so that a
+    calibration that needs nothing new stays readable by every older magalign; and it is read
+    only with that version, so that an older magalign, which ignores fields it does not know,
+    never loads a calibration it would apply wrongly.
+
+    Attributes
+    ----------
+    number : int
+        The ``format_version``.
+    adds : tuple of str
+        The fields this version adds: a document of this version gives (not null) at least one
+        of them, and a document of an earlier version none. Empty for a type's first version.
+    meaning : str
+        What the version adds, in words, for the documentation and the messages.
+    """
+
+    number: int
+    adds: tuple[str, ...] = ()
+    meaning: str = "the first version"
+
+
+FIRST_VERSION = FormatVersion(1)
+"""The first ``format_version`` of a type, which adds nothing."""
+
+
+@dataclass(frozen=True)
 class DocumentSchema:
     """The fields of one calibration type, in the order they are checked and documented.
 
@@ -184,8 +216,6 @@ class DocumentSchema:
     ----------
     type : str
         The ``type`` field's value.
-    version : int
-        The ``format_version`` this magalign reads and writes.
     fields : tuple of Field
         Every field; those another depends on (``model``) come first.
     parameters : mapping of str to tuple of str
@@ -194,13 +224,68 @@ class DocumentSchema:
     appended : mapping of str to tuple of str
         Parameter names appended after the model's where the field of that name is present
         and not null (an alignment's ``current_name``: the interference ``k1 k2 k3``).
+    versions : tuple of FormatVersion
+        The ``format_version`` values this magalign reads and writes, oldest first, each with
+        the fields it adds (:meth:`version_of` says which one a document is written with).
     """
 
     type: str
-    version: int
     fields: tuple[Field, ...]
     parameters: Mapping[str, tuple[str, ...]]
     appended: Mapping[str, tuple[str, ...]] = dataclasses.field(default_factory=dict)
+    versions: tuple[FormatVersion, ...] = (FIRST_VERSION,)
+
+    @property
+    def version(self) -> int:
+        """The newest ``format_version`` of the type."""
+        return self.versions[-1].number
+
+    @property
+    def reads(self) -> tuple[int, ...]:
+        """Every ``format_version`` of the type, oldest first."""
+        return tuple(version.number for version in self.versions)
+
+    def version_of(self, values: Mapping[str, Any]) -> int:
+        """The ``format_version`` of a document of ``values``: the newest whose fields it gives.
+
+        A field counts as given where it is present and not null; a document that gives none
+        of any version's added fields is of the first version.
+        """
+        number = self.versions[0].number
+        for version in self.versions[1:]:
+            if any(values.get(name) is not None for name in version.adds):
+                number = version.number
+        return number
+
+    def check_version(self, declared: int, values: Mapping[str, Any]) -> None:
+        """Refuse a document whose ``format_version`` is not that of what it holds.
+
+        Raises
+        ------
+        ValueError
+            For a document of a version that gives a later version's fields (edited, or not
+            magalign's), or of a later version that gives none of the fields it adds.
+        """
+        actual = self.version_of(values)
+        if actual == declared:
+            return
+        if actual > declared:
+            later = next(version for version in self.versions if version.number == actual)
+            given = next(name for name in later.adds if values.get(name) is not None)
+            raise ValueError(
+                f"Calibration file has format_version {declared} but gives {given!r}, which only "
+                f"format_version {actual} files hold ({later.meaning}): the file was edited, or "
+                f"is not a magalign calibration; set format_version {actual}, or remove the "
+                "field."
+            )
+        claimed = next(version for version in self.versions if version.number == declared)
+        fields = ", ".join(repr(name) for name in claimed.adds)
+        raise ValueError(
+            f"Calibration file has format_version {declared} but gives none of {fields}, which "
+            f"every format_version {declared} file holds ({claimed.meaning}): the file was "
+            f"edited, or is not a magalign calibration; a calibration without them has "
+            f"format_version {actual}."
+        )
 
     def parameter_names(self, values: Mapping[str, Any]) -> tuple[str, ...]:
         """The parameter names of a document from the fields validated so far."""
@@ -429,6 +514,8 @@ def validate(document: Mapping[str, Any], schema: DocumentSchema) -> dict[str, A
         if field.check is not None:
             field.check(converted, values)
         values[field.name] = converted
+    if values.get("format_version") is not None:
+        schema.check_version(values["format_version"], values)
     return values
 
 
@@ -598,14 +685,21 @@ _GAIN_RULE = (
 )
 
 
-def _header(kind: str, version: int, direction: str) -> tuple[Field, ...]:
+def _header(
+    kind: str, direction: str, versions: tuple[FormatVersion, ...] = (FIRST_VERSION,)
+) -> tuple[Field, ...]:
+    later = "".join(
+        f"; {version.number} where {' or '.join(f'`{name}`' for name in version.adds)} is given, "
+        f"else {version.number - 1}"
+        for version in versions[1:]
+    )
     return (
         Field("type", "string", values=(kind,)),
         Field(
             "format_version",
             "integer",
-            values=(version,),
-            rule="a newer version asks for a newer magalign",
+            values=tuple(version.number for version in versions),
+            rule="a newer version asks for a newer magalign" + later,
         ),
         Field("magalign_version", "string", required=False, rule="information only"),
         Field("direction", "string", values=(direction,)),
@@ -647,14 +741,25 @@ def _common_tail(
 
 
 _APPENDED = {"current_name": INTERFERENCE_NAMES}
+# A calibration with a current's interference must not be read by a magalign that would apply
+# it without the interference (an older one ignores the fields it does not know): it is
+# written with format_version 2, which an older magalign refuses; one without stays version 1.
+_WITH_CURRENT = (
+    FIRST_VERSION,
+    FormatVersion(
+        2,
+        adds=("current_name", "interference", "current_peak"),
+        meaning="a current's interference",
+    ),
+)
 
 ALIGNMENT = DocumentSchema(
     type="alignment",
-    version=1,
     parameters=PARAMETER_NAMES,
     appended=_APPENDED,
+    versions=_WITH_CURRENT,
     fields=(
-        *_header("alignment", 1, "reference = matrix @ sensor + offset"),
+        *_header("alignment", "reference = matrix @ sensor + offset", _WITH_CURRENT),
         Field("model", "string", values=tuple(PARAMETER_NAMES)),
         Field("method", "string", values=METHODS),
         Field("unit", "string", values=tuple(UNITS)),
@@ -763,11 +868,11 @@ ALIGNMENT = DocumentSchema(
 
 INTRINSIC = DocumentSchema(
     type="intrinsic",
-    version=1,
     parameters=INTRINSIC_PARAMETER_NAMES,
     appended=_APPENDED,
+    versions=_WITH_CURRENT,
     fields=(
-        *_header("intrinsic", 1, "calibrated = matrix @ (raw - offset)"),
+        *_header("intrinsic", "calibrated = matrix @ (raw - offset)", _WITH_CURRENT),
         Field("model", "string", values=INTRINSIC_MODELS),
         Field("unit", "string", values=tuple(UNITS)),
         Field("field", "number", null=True, minimum=SMALLEST_VALUE, maximum=LARGEST_VALUE),
@@ -838,12 +943,10 @@ INTRINSIC = DocumentSchema(
 
 ARRAY_CALIBRATION = DocumentSchema(
     type="array_calibration",
-    version=1,
     parameters={},
     fields=(
         *_header(
             "array_calibration",
-            1,
             "corrected = alignment.matrix @ intrinsic.matrix @ (raw - offset)",
         ),
         Field(
@@ -927,3 +1030,12 @@ def markdown_rows(schema: DocumentSchema) -> list[str]:
     return [
         "| " + " | ".join((f"`{field.name}`", *describe(field))) + " |" for field in schema.fields
     ]
+
+
+def version_rows(schema: DocumentSchema) -> list[str]:
+    """The documentation's rows of ``schema``'s versions: type, format_version, what it adds."""
+    rows = []
+    for version in schema.versions:
+        added = ", ".join(f"`{name}`" for name in version.adds)
+        rows.append(f"| `{schema.type}` | {version.number} | {added} | {version.meaning} |")
+    return rows

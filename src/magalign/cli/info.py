@@ -179,7 +179,7 @@ def run(arguments: argparse.Namespace) -> int:
         print(json.dumps(calibration.to_dict(), indent=2))
         return EXIT_OK
     print(
-        f"{arguments.calibration}: {calibration.TYPE}, format version {calibration.FORMAT_VERSION}"
+        f"{arguments.calibration}: {calibration.TYPE}, format version {calibration.format_version}"
     )
     if isinstance(calibration, ArrayCalibration):
         print(array_summary(calibration))
