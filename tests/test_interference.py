@@ -303,11 +303,15 @@ def test_interference_names_without_a_current_are_refused():
         Alignment.from_dict(document)
 
 
-def test_an_alignment_with_an_interference_is_format_version_2():
+def test_an_alignment_with_an_interference_is_format_version_2(tmp_path):
     result = fit(simulation(SEED), model="affine", method="lstsq", current_name="CURR.Curr")
     plain = fit_without_current(simulation(SEED))
     assert result.format_version == 2
     assert plain.format_version == 1
+    for calibration in (result, plain):
+        path = tmp_path / f"version-{calibration.format_version}.json"
+        ma.save(calibration, path)
+        assert ma.load(path) == calibration
     document = json.loads(result.to_json())
     assert document["format_version"] == 2
     assert Alignment.from_json(result.to_json()) == result

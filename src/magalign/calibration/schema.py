@@ -275,8 +275,8 @@ class DocumentSchema:
             raise ValueError(
                 f"Calibration file has format_version {declared} but gives {given!r}, which only "
                 f"format_version {actual} files hold ({later.meaning}): the file was edited, or "
-                f"is not a magalign calibration; set format_version {actual}, or remove the "
-                "field."
+                f"is not a magalign calibration; set format_version {actual} if it is meant, or "
+                "refit."
             )
         claimed = next(version for version in self.versions if version.number == declared)
         fields = ", ".join(repr(name) for name in claimed.adds)
