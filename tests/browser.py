@@ -76,10 +76,10 @@ _FLAGS = (
 )
 
 BROWSER_SERVICES = re.compile(
-    r"^(CONNECT |GET http://)([\w.-]+\.)?(google\.com|gstatic\.com|googleapis\.com)[:/]"
+    r"^[A-Z]+ (http://)?([\w.-]+\.)?(google\.com|gstatic\.com|googleapis\.com)[:/]"
 )
 """Requests the browser makes for itself on any page, an empty one too (sign-in, time and update
-checks to Google's hosts, which no flag of Chromium 150 turns all off): not the page's."""
+checks to Google's hosts, which no flag of Chromium 150 or 156 turns all off): not the page's."""
 
 # A console line of Chromium's log: [pid:tid:date:LEVEL:CONSOLE(line)] "message", source: url (n)
 _CONSOLE = re.compile(r":CONSOLE[:(]\d*\)?\]\s*\"(?P<message>.*)\", source: (?P<source>.*)$")
