@@ -46,7 +46,16 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ),
     ("autopilots", ("magalign.autopilots",)),
     ("io", ("magalign.io",)),
-    ("presentation", ("magalign.report", "magalign.figures", "magalign.progress", "magalign.demo")),
+    (
+        "presentation",
+        (
+            "magalign.report",
+            "magalign.figures",
+            "magalign.progress",
+            "magalign.demo",
+            "magalign.html",
+        ),
+    ),
     ("cli", ("magalign.cli", "magalign.__main__")),
 )
 # Modules that may import nothing of a layer above their own, whatever their folder.

@@ -25,6 +25,7 @@ __all__ = [
     "array_summary",
     "intrinsic_summary",
     "simulation_truth_summary",
+    "write_html",
 ]
 
 _DIRECTIONS = {
@@ -448,6 +449,16 @@ def simulation_truth_summary(document: Mapping[str, Any]) -> str:
         lines += _matrix_lines(matrix, None)
         lines.append("    offset: (" + ", ".join(f"{value:+.4f}" for value in offset) + ") nT")
     return "\n".join(lines)
+
+
+def write_html(path: Any, data: Any, calibration: Any, **options: Any) -> str:
+    """Write one self-contained HTML report; see :func:`magalign.html.page.write_html`.
+
+    Imported on first use, so that the text summaries do not load the page's code.
+    """
+    from magalign.html.page import write_html as write_page
+
+    return write_page(path, data, calibration, **options)
 
 
 # Each result's summary() is the text above (magalign.calibration._text).

@@ -310,6 +310,12 @@ def add_parser(commands: Any) -> None:
     )
     command.add_argument("--force", action="store_true", help="replace an existing CAL.json")
     command.add_argument(
+        "--report",
+        metavar="FILE",
+        help="also write an HTML page of the calibration against the recording "
+        "(as `magalign report`); --force replaces it too",
+    )
+    command.add_argument(
         "--output",
         choices=("text", "json"),
         default="text",
@@ -366,7 +372,8 @@ def _check_options(arguments: argparse.Namespace) -> None:
 def run(arguments: argparse.Namespace) -> int:
     """Fit by the path the options choose, write the calibration, print the summary."""
     # Before the fit, not after it; never the recording (magalign._atomic: the output contract).
-    check_outputs([arguments.out], inputs=[arguments.data], force=arguments.force)
+    outputs = [arguments.out] + ([arguments.report] if arguments.report else [])
+    check_outputs(outputs, inputs=[arguments.data], force=arguments.force)
     _check_options(arguments)
     unit = as_unit(arguments.unit)
     progress = progress_line("fit", arguments)
@@ -388,6 +395,10 @@ def run(arguments: argparse.Namespace) -> int:
 def _save(calibration: CalibrationDocument, arguments: argparse.Namespace) -> None:
     """Write the calibration to ``--out``; an existing one (even new) only with ``--force``."""
     write_text_atomically(arguments.out, calibration.to_json(), replace=arguments.force)
+    if arguments.report:
+        from magalign.cli.report import write_report
+
+        write_report(arguments.report, arguments.data, calibration, arguments)
 
 
 def _print_document(document: dict[str, Any], rows: tuple[int, int, int], **extra: Any) -> None:

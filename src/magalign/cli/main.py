@@ -31,7 +31,7 @@ import warnings
 from collections.abc import Sequence
 
 from magalign._version import __version__
-from magalign.cli import apply, demo, example, export, fit, info, simulate
+from magalign.cli import apply, demo, example, export, fit, info, report, simulate
 from magalign.cli.common import EXIT_BAD_INPUT, EXIT_FIT_FAILED, EXIT_OK, FLAGS, Parser
 from magalign.errors import (
     CalibrationWarning,
@@ -99,7 +99,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="on an error, print its traceback too (for a bug report)",
     )
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=Parser)
-    for command in (demo, simulate, example, fit, apply, info, export):
+    for command in (demo, simulate, example, fit, apply, info, export, report):
         command.add_parser(commands)
     for subparser in commands.choices.values():
         # Also after the command; SUPPRESS keeps the value given before it.

@@ -255,12 +255,13 @@ def _array_views(
                     (p for p in consistency.pairs if view.name in (p.first, p.second)),
                     key=lambda p: p.angle_degrees,
                 )
+                other = worst_pair.second if worst_pair.first == view.name else worst_pair.first
                 reason = Reason(
                     FAIL,
                     "disagrees",
                     f"{view.name} disagrees with the other sensors: calibrated, it is turned "
-                    f"{worst_pair.angle_degrees:.2f}° from {worst_pair.second if worst_pair.first == view.name else worst_pair.first} "
-                    f"(scale ratio {worst_pair.scale_ratio:.4f}); the calibration no longer fits it.",
+                    f"{worst_pair.angle_degrees:.2f}° from {other} (scale ratio "
+                    f"{worst_pair.scale_ratio:.4f}): the calibration no longer fits it.",
                     f"Check {view.name}'s mounting and wiring, or leave it out of the array.",
                 )
                 view.verdict = Verdict(FAIL, (reason, *view.verdict.reasons))
