@@ -369,7 +369,7 @@ window.addEventListener('unhandledrejection',function(event){report('rejection: 
 var data=JSON.parse(document.getElementById('sphere-data').textContent);
 var canvas=document.getElementById('sphere'),context=canvas.getContext('2d');
 var choice=document.getElementById('sphere-sensor'),current=0;
-var yaw=0.6,pitch=-0.4;
+var yaw=0.6,pitch=0.45;
 function turn(v){var cy=Math.cos(yaw),sy=Math.sin(yaw),cp=Math.cos(pitch),sp=Math.sin(pitch);
 var x=cy*v[0]-sy*v[1],y=sy*v[0]+cy*v[1],z=v[2];return[x,cp*y-sp*z,sp*y+cp*z];}
 function cell(b,s){var nb=data.bands,ns=data.sectors,pts=[],k;
@@ -465,7 +465,7 @@ def _readings(
             if array.ndim != 2 or array.shape[1] != 3:
                 raise ValueError(f"data[{name!r}] must have shape (N, 3), not {array.shape}.")
             readings[name] = array
-        return readings, unit, attitude, "arrays"
+        return readings, unit, attitude, ""
     from magalign.io.recording import read_sensors
 
     recording = read_sensors(data, unit=unit, **read_options)
@@ -577,7 +577,7 @@ def build_html(
         if headings
         else ""
     )
-    page_title = title or f"magalign report: {source}"
+    page_title = title or ("magalign report: " + source if source else "magalign report")
     html = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
 <meta name="viewport" content="width=device-width, initial-scale=1">
