@@ -289,8 +289,9 @@ def heading_error_degrees(
 
     ``vectors`` ``(N, 3)`` are in the body frame x forward, y right, z down; ``attitude``
     ``(N, 3)`` is roll, pitch, yaw in radians. The heading is tilt-compensated with roll and
-    pitch (the levelling of ArduPilot's ``Compass::calculate_heading``,
-    ``libraries/AP_Compass/AP_Compass.cpp``); the mean removed stands for the declination.
+    pitch, as ArduPilot's ``Compass::calculate_heading`` (``libraries/AP_Compass/AP_Compass.cpp``)
+    turns the body field into the earth frame by a roll-and-pitch-only rotation and takes
+    ``atan2(-headY, headX)``; the mean removed stands for the declination.
     """
     roll, pitch, yaw = attitude[:, 0], attitude[:, 1], attitude[:, 2]
     x, y, z = vectors[:, 0], vectors[:, 1], vectors[:, 2]

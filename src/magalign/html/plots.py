@@ -69,7 +69,7 @@ def _frame(
     """The SVG's opening, axes, ticks and labels."""
     width, height = _WIDTH - _LEFT - _RIGHT, _HEIGHT - _TOP - _BOTTOM
     parts = [
-        f'<svg id="{escape(element_id)}" class="plot" xmlns="http://www.w3.org/2000/svg" '
+        f'<svg id="{escape(element_id)}" class="plot" '
         f'viewBox="0 0 {_WIDTH} {_HEIGHT}" role="img" aria-label="{escape(title)}">',
         f'<text x="{_LEFT}" y="14" class="title">{escape(title)}</text>',
         f'<rect x="{_LEFT}" y="{_TOP}" width="{width}" height="{height}" class="axes"/>',
