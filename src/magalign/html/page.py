@@ -90,13 +90,14 @@ def _triplet(values: NDArray[np.float64], digits: str = ".4g") -> str:
 def _common_numbers(
     matrix: NDArray[np.float64], offset: NDArray[np.float64], unit: str, condition: float
 ) -> list[tuple[str, str]]:
-    euler = matrix_to_euler(matrix, degrees=True)
-    return [
-        ("matrix", _matrix_text(matrix)),
-        (f"offset ({unit})", _triplet(offset)),
-        ("Euler angles of the nearest rotation (°)", _triplet(euler, "+.4f")),
-        ("condition number", f"{condition:.4g}"),
-    ]
+    rows = [("matrix", _matrix_text(matrix)), (f"offset ({unit})", _triplet(offset))]
+    if not np.allclose(matrix, matrix.T):
+        # A symmetric matrix (an intrinsic's soft iron) turns nothing: its nearest rotation is
+        # the identity, so its angles would say nothing.
+        euler = matrix_to_euler(matrix, degrees=True)
+        rows.append(("Euler angles of the nearest rotation (°)", _triplet(euler, "+.4f")))
+    rows.append(("condition number", f"{condition:.4g}"))
+    return rows
 
 
 def _intrinsic_view(name: str, raw: NDArray[np.float64], intrinsic: Intrinsic, unit: str) -> _View:
@@ -229,6 +230,8 @@ def _array_views(
     views = []
     for name in calibration.sensors:
         view = _intrinsic_view(name, chosen[name], calibration.intrinsics[name], unit)
+        # The heading needs the array's frame (a compass mounted turned reads another heading).
+        view.calibrated = calibrated[name]
         alignment = calibration.alignments.get(name)
         if alignment is not None and name != reference:
             view.before = chosen[reference] - chosen[name]

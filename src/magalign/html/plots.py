@@ -152,16 +152,19 @@ def histogram_svg(
 ) -> str:
     """An SVG of the histograms of ``series`` (name, values ``(N,)``, the full data) on shared bins.
 
-    The bins span the 0.5th to 99.5th percentile of all values, so that a few spikes do not
-    squeeze the rest into one bar; counts are normalised to each series' own total.
+    The bins span the 0.5th to 99.5th percentile of the last series (the residual after
+    calibration), widened threefold: before calibration the residual is mostly the offset,
+    tens of times wider, and shared bins over both would show the result as one bar. The share
+    of each series' rows outside the bins is given in its legend; counts are normalised to each
+    series' own total.
     """
     finite = [values[np.isfinite(values)] for _, values in series]
-    pooled = np.concatenate(finite) if finite else np.zeros(0)
-    if pooled.size == 0:
-        pooled = np.zeros(1)
-    low, high = (float(v) for v in np.percentile(pooled, [0.5, 99.5]))
+    last = finite[-1] if finite and finite[-1].size else np.zeros(1)
+    low, high = (float(v) for v in np.percentile(last, [0.5, 99.5]))
     if not high > low:
         low, high = low - 1.0, high + 1.0
+    middle, half = (low + high) / 2.0, 1.5 * (high - low)
+    low, high = middle - half, middle + half
     edges = np.linspace(low, high, bins + 1)
     densities = [np.histogram(v, bins=edges)[0] / max(v.size, 1) for v in finite]
     top = max((float(d.max()) for d in densities), default=1.0) or 1.0
@@ -179,6 +182,10 @@ def histogram_svg(
             f'<polyline fill="{colour}" fill-opacity="0.25" stroke="{colour}" '
             f'points="{" ".join(points)}"/>'
         )
-    parts += _legend([n for n, _ in series], colours, [False] * len(series))
+    names = []
+    for (name, _), values in zip(series, finite, strict=True):
+        outside = float(np.mean((values < low) | (values > high))) if values.size else 0.0
+        names.append(f"{name} ({100 * outside:.0f}% outside)" if outside >= 0.005 else name)
+    parts += _legend(names, colours, [False] * len(series))
     parts.append("</svg>")
     return "".join(parts)
