@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 from magalign.cli.main import main
@@ -65,6 +67,20 @@ def test_report_of_a_drone_log_has_a_heading(data, tmp_path, capsys):
     assert main(["report", str(data / "flight.bin"), "-c", str(calibration), "-o", str(page)]) == 0
     text = _page(page)
     assert 'id="heading"' in text  # the log's table holds roll, pitch and yaw
+    # Each compass's heading, in the array's frame, is nearer the log's yaw once calibrated
+    # (compass2 is mounted turned 180°: before, its heading is off by about that).
+    found = re.findall(
+        r"(compass\d): heading error \(°\), RMS ([\d.]+) before, ([\d.]+) after", text
+    )
+    assert {name for name, _, _ in found} == {"compass1", "compass2"}
+    assert all(float(after) < float(before) for _, before, after in found)
+
+
+def test_report_of_a_px4_log_leaves_out_missing_rows(data, tmp_path, capsys):
+    calibration, page = tmp_path / "px4.json", tmp_path / "px4.html"
+    fit = ["fit", str(data / "flight.ulg"), "--array", "-o", str(calibration), "--quiet"]
+    assert main([*fit, "--report", str(page)]) == 0
+    assert "with a missing value left out" in _page(page)
 
 
 def test_intrinsic_report(data, tmp_path, capsys):

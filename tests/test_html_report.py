@@ -187,3 +187,12 @@ def test_broad_trial_shows_its_misfit():
     share = 100 * float(np.linalg.norm(alignment.residual_rms)) / alignment.field_rms
     assert f"residual {share:.2g}% of the field" in misfit[0].text
     assert "% of the field" in html
+
+
+def test_rows_with_a_missing_value_are_left_out_and_counted(good):
+    readings, calibration = good
+    holes = {name: values[:5_000].copy() for name, values in readings.items()}
+    holes["s2"][[3, 10, 4_000], 1] = np.nan
+    html, views, _ = build_html(holes, calibration)
+    assert "(3 with a missing value left out)" in html
+    assert all(len(view.before) == 5_000 - 3 for view in views)

@@ -477,6 +477,33 @@ def _readings(
     return recording.sensors, data_unit, _attitude(recording.others), Path(data).name
 
 
+def _complete_rows(
+    readings: dict[str, NDArray[np.float64]],
+    attitude: NDArray[np.float64] | None,
+    calibration: Calibration,
+) -> tuple[dict[str, NDArray[np.float64]], NDArray[np.float64] | None, int]:
+    """The rows where every sensor the calibration uses has a value, and how many were not.
+
+    A drone log's table holds a compass's missing samples as NaN; the calibrations refuse
+    them, and ``fit`` skips such rows too.
+    """
+    if isinstance(calibration, ArrayCalibration):
+        names = list(calibration.sensors)
+    elif isinstance(calibration, Alignment):
+        names = [calibration.reference_name or "", calibration.sensor_name or ""]
+    else:
+        names = [calibration.sensor_name or ""]
+    present = [name for name in names if name in readings]
+    if not present:
+        return readings, attitude, 0
+    keep = np.all([np.isfinite(readings[name]).all(axis=1) for name in present], axis=0)
+    dropped = int(keep.size - np.count_nonzero(keep))
+    if dropped == 0:
+        return readings, attitude, 0
+    kept = {name: values[keep] for name, values in readings.items()}
+    return kept, None if attitude is None else attitude[keep], dropped
+
+
 def build_html(
     data: str | os.PathLike[str] | Mapping[str, ArrayLike],
     calibration: Calibration,
@@ -487,6 +514,7 @@ def build_html(
 ) -> tuple[str, list[_View], str]:
     """The page's HTML, the sensors' views and the overall verdict (see :func:`write_html`)."""
     readings, data_unit, attitude, source = _readings(data, unit, read_options)
+    readings, attitude, dropped = _complete_rows(readings, attitude, calibration)
     consistency = None
     if isinstance(calibration, ArrayCalibration):
         views, consistency = _array_views(readings, calibration, data_unit)
@@ -581,6 +609,7 @@ def build_html(
         if headings
         else ""
     )
+    left_out = f" ({dropped} with a missing value left out)" if dropped else ""
     page_title = title or ("magalign report: " + source if source else "magalign report")
     html = f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8">
@@ -589,7 +618,7 @@ def build_html(
 <body>
 <h1>{escape(page_title)}</h1>
 <p class="note">magalign {escape(__version__)} · {count} rows · {len(views)} sensor(s) · plots show
-every {step}th row ({rows.size} of {count}); every statistic uses all rows.</p>
+every {step}th row ({rows.size} of {count}); every statistic uses all rows{left_out}.</p>
 <section id="verdict" data-level="{escape(overall)}"><h2>Verdict: {escape(overall)}</h2>
 {"".join(verdicts)}</section>
 <section><h2>Coverage of directions</h2>
