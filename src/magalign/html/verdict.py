@@ -242,8 +242,8 @@ delay_samples, delay_stderr_samples
             Reason(
                 PASS,
                 "time offset",
-                f"a delay of {delay_samples:.3g}{error} samples between the sensors was fitted "
-                "and removed.",
+                f"a delay of {delay_samples:.3g}{error} samples between the sensors was fitted; "
+                "the plots here show the rows as recorded, not shifted by it.",
             )
         )
     if matrix is not None and offset is not None:
