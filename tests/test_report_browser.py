@@ -4,7 +4,7 @@ The browser is Debian's ``chromium`` driven through its command line (``tests/br
 where none is installed every test here skips and says how to get one. Each page is read twice:
 its DOM after its scripts ran (the report's own ``<pre id="errors">`` is filled by its
 ``window.onerror`` and ``unhandledrejection`` handlers, and the browser's console log is read as
-well), and a screenshot, which must not be blank.
+well), and a screenshot, which must not be blank and must hold colour (the sphere, the plots).
 
 The first tests open small pages written here, one that works and some that break in the ways
 the checks must catch (a script that throws, a page that fetches, a blank page), so that a pass
@@ -57,7 +57,11 @@ def _browser() -> str:
 
 
 def _page(tmp_path: Path, name: str, script: str, body: str = "") -> Path:
-    """A page shaped as the report is: error handlers first, a sphere canvas, ready when drawn."""
+    """A page shaped as the report is: error handlers first, a sphere canvas, ready when drawn.
+
+    Ready is set by a timer, which the browser's virtual time runs before the DOM is read (an
+    animation frame is not waited for: with ``--dump-dom`` it runs in about half the runs).
+    """
     html = f"""<!DOCTYPE html>
 <html><head><meta charset="utf-8"><title>{name}</title>
 <script>
@@ -82,7 +86,7 @@ _DRAW = """
 var context = document.getElementById("sphere").getContext("2d");
 context.fillStyle = "#3070b0";
 context.beginPath(); context.arc(200, 200, 150, 0, 2 * Math.PI); context.fill();
-requestAnimationFrame(function () { document.body.dataset.ready = "1"; });
+setTimeout(function () { document.body.dataset.ready = "1"; }, 50);
 """
 
 
