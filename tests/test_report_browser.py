@@ -228,9 +228,28 @@ def _planar_turn(path: Path, seed: int) -> None:
     np.savetxt(path, np.stack(columns, axis=1), delimiter=",", header=header, comments="")
 
 
+BAD_SCALE = 1.3
+"""Scale error of the bad sensor's x axis after its calibration (a gain that changed)."""
+
+BAD_OFFSET_NT = 5000.0
+"""Offset of the bad sensor's y axis after its calibration, nT (a magnetised part nearby)."""
+
+
+def _one_bad_sensor(good: Path, path: Path) -> None:
+    """The good array's recording with s3 changed since its calibration: x gain, y offset."""
+    with open(good, encoding="utf-8") as file:
+        header = file.readline().strip()
+    table = np.loadtxt(good, delimiter=",", skiprows=1)
+    names = header.split(",")
+    table[:, names.index("s3_x")] *= BAD_SCALE
+    table[:, names.index("s3_y")] += BAD_OFFSET_NT
+    np.savetxt(path, table, delimiter=",", header=header, comments="")
+
+
 @pytest.fixture(scope="module")
 def reports(tmp_path_factory):
-    """name -> report.html of a good simulated array, a planar turn and the example flight."""
+    """name -> report.html of a good simulated array, a planar turn, the same array with one bad
+    sensor (all three against the good array's calibration) and the example flight."""
     missing = _report_missing()
     if missing:
         pytest.skip(missing)
@@ -241,6 +260,8 @@ def reports(tmp_path_factory):
     _magalign("fit", array, "--array", "-o", calibration, "--quiet")
     planar = folder / "planar.csv"
     _planar_turn(planar, seed=2)
+    bad = folder / "bad.csv"
+    _one_bad_sensor(array, bad)
     example = folder / "example"
     _magalign("example", example)
     flight, compasses = example / "flight.bin", folder / "compasses.json"
@@ -249,6 +270,7 @@ def reports(tmp_path_factory):
     for name, data, cal in (
         ("array", array, calibration),
         ("planar", planar, calibration),
+        ("bad", bad, calibration),
         ("flight", flight, compasses),
     ):
         made[name] = folder / f"{name}.html"
@@ -262,7 +284,7 @@ def loaded(reports):
     return {name: browser.load(path, _browser()) for name, path in reports.items()}
 
 
-NAMES = ("array", "planar", "flight")
+NAMES = ("array", "planar", "bad", "flight")
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -306,6 +328,21 @@ def test_the_planar_turn_is_not_a_pass_and_names_the_missing_motion(loaded):
     words = " ".join(loaded["planar"].element("verdict").text.lower().split())
     assert "coverage" in words or "gap" in words or "unseen" in words, words
     assert "turn" in words or "tilt" in words or "nose" in words, words
+
+
+def test_the_bad_sensor_is_named_and_the_others_are_not(loaded):
+    words = " ".join(loaded["bad"].element("verdict").text.lower().split())
+    assert "s3:" in words, words
+    before, after = words.split("s3:", 1)
+    assert "disagree" in after, words
+    assert "disagree" not in before, words
+    assert after.split()[0].startswith("fail"), words
+
+
+def test_the_good_array_passes(loaded):
+    words = " ".join(loaded["array"].element("verdict").text.lower().split())
+    assert "fail" not in words, words
+    assert "disagree" not in words, words
 
 
 @pytest.mark.parametrize("name", NAMES)
