@@ -35,7 +35,7 @@ from magalign.errors import option
 from magalign.estimators.consistency import CompassConsistency, compare_compasses
 from magalign.html import plots
 from magalign.html.sphere import COVERAGE_BANDS, COVERAGE_SECTORS, Coverage, coverage
-from magalign.html.verdict import FAIL, PASS, Reason, Verdict, judge, worst
+from magalign.html.verdict import FAIL, PASS, Reason, Verdict, judge, remedies_for, worst
 from magalign.rotation import matrix_to_euler
 from magalign.units import scale_between
 
@@ -121,6 +121,7 @@ def _intrinsic_view(name: str, raw: NDArray[np.float64], intrinsic: Intrinsic, u
         n_outliers=intrinsic.n_outliers,
         matrix=intrinsic.matrix,
         offset=offset,
+        remedies=remedies_for("affine", intrinsic.loss, True),  # its model has an offset
     )
     numbers = _common_numbers(intrinsic.matrix, offset, intrinsic.unit, intrinsic.condition_number)
     numbers += [
@@ -159,6 +160,7 @@ def _alignment_reasons(alignment: Alignment, cover: Coverage | None) -> Verdict:
         n_outliers=alignment.n_outliers,
         delay_samples=alignment.delay_samples,
         delay_stderr_samples=alignment.delay_stderr_samples,
+        remedies=remedies_for(alignment.model, alignment.loss, alignment.delay_samples is not None),
     )
 
 

@@ -19,6 +19,7 @@ from magalign.autopilots.ardupilot import (
     CALIBRATOR_OFFDIAGONAL,
     OFFSETS_MAX_DEFAULT,
 )
+from magalign.errors import option
 from magalign.estimators.excitation import WEAK_EXCITATION_RATIO
 from magalign.estimators.misfit import MISFIT_FRACTION, noise_multiple
 from magalign.html.sphere import Coverage
@@ -28,6 +29,7 @@ __all__ = [
     "CAVEAT",
     "COVERAGE_CAVEAT_GAPS",
     "COVERAGE_FAIL_GAPS",
+    "DEFAULT_REMEDIES",
     "FAIL",
     "LEVELS",
     "MISFIT_CAVEAT_FRACTION",
@@ -37,6 +39,7 @@ __all__ = [
     "Reason",
     "Verdict",
     "judge",
+    "remedies_for",
     "worst",
 ]
 
@@ -62,6 +65,26 @@ NOISE_CAVEAT_MULTIPLE = 10.0
 
 OUTLIER_CAVEAT_FRACTION = 0.05
 """A robust fit that set aside more than 5% of the rows is a caveat: interference, not spikes."""
+
+
+DEFAULT_REMEDIES = ("try a robust loss", "the affine model", "a delay fit")
+"""What to try against a residual far above the noise, where the fit's options are not known."""
+
+
+def remedies_for(model: str, loss: str | None, delay_fitted: bool) -> tuple[str, ...]:
+    """The remedies of :data:`DEFAULT_REMEDIES` that a fit of ``model`` and ``loss`` has not used.
+
+    As :func:`magalign.report.advice_lines`: a robust loss against spikes and interference, the
+    affine model against a constant offset between the sensors, a delay fit against a lag.
+    """
+    chosen = []
+    if loss is None:
+        chosen.append(f"try a robust loss ({option('loss', repr('tukey'), flag_value='tukey')})")
+    if model != "affine":
+        chosen.append(f"the affine model ({option('model', repr('affine'), flag_value='affine')})")
+    if not delay_fitted:
+        chosen.append(f"a delay fit ({option('fit_delay')})")
+    return tuple(chosen)
 
 
 @dataclass(frozen=True)
@@ -152,6 +175,7 @@ def judge(
     delay_stderr_samples: float | None = None,
     matrix: NDArray[np.float64] | None = None,
     offset: NDArray[np.float64] | None = None,
+    remedies: tuple[str, ...] = DEFAULT_REMEDIES,
 ) -> Verdict:
     """The verdict on one sensor's calibration.
 
@@ -171,6 +195,9 @@ delay_samples, delay_stderr_samples
     matrix, offset : numpy.ndarray, optional
         A raw-to-calibrated map ``(3, 3)`` and its offset ``(3,)``: checked against the bounds of
         ArduPilot's calibrator.
+    remedies : tuple of str, optional
+        What to try where the residual is too large, in words: only the options the fit did not
+        already use (default :data:`DEFAULT_REMEDIES`).
 
     Returns
     -------
@@ -215,12 +242,8 @@ delay_samples, delay_stderr_samples
         )
         if level == PASS and multiple is not None and multiple > NOISE_CAVEAT_MULTIPLE:
             level = CAVEAT
-        action = (
-            "The model misses something: try a robust loss, the affine model, or a delay fit; "
-            "check for interference (motors, current)."
-            if level != PASS
-            else ""
-        )
+        tries = "; ".join((*remedies, "check for interference (motors, a current)"))
+        action = f"The model misses something: {tries}." if level != PASS else ""
         reasons.append(Reason(level, "misfit", words + ".", action))
     if (
         n_outliers is not None
