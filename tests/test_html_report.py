@@ -186,6 +186,8 @@ def test_broad_trial_shows_its_misfit():
     assert misfit
     share = 100 * float(np.linalg.norm(alignment.residual_rms)) / alignment.field_rms
     assert f"residual {share:.2g}% of the field" in misfit[0].text
+    # The fit is already affine: the advice does not offer the model it used.
+    assert "affine model" not in misfit[0].action
     assert "% of the field" in html
 
 
@@ -196,3 +198,12 @@ def test_rows_with_a_missing_value_are_left_out_and_counted(good):
     html, views, _ = build_html(holes, calibration)
     assert "(3 with a missing value left out)" in html
     assert all(len(view.before) == 5_000 - 3 for view in views)
+
+
+@pytest.mark.parametrize("span", [1.0, 2.5, 7.0, 8_500.0, 123_456.0])
+def test_axes_get_three_to_seven_ticks(span):
+    from magalign.html.plots import _ticks
+
+    ticks = _ticks(-0.45 * span, 0.55 * span)
+    assert 3 <= len(ticks) <= 7
+    assert all(-0.45 * span <= t <= 0.55 * span for t in ticks)

@@ -38,7 +38,7 @@ def _tick_text(value: float) -> str:
 def _ticks(low: float, high: float) -> list[float]:
     if not high > low:
         return [low]
-    raw = (high - low) / 6.0  # a step of 1, 2 or 5 at least this: four to seven ticks
+    raw = (high - low) / 6.0  # a step of 1, 2 or 5 at least this: three to seven ticks
     magnitude = 10.0 ** math.floor(math.log10(raw))
     step = min((m * magnitude for m in (1, 2, 5, 10) if m * magnitude >= raw), default=raw)
     first = math.ceil(low / step) * step
