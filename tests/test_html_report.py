@@ -207,3 +207,13 @@ def test_axes_get_three_to_seven_ticks(span):
     ticks = _ticks(-0.45 * span, 0.55 * span)
     assert 3 <= len(ticks) <= 7
     assert all(-0.45 * span <= t <= 0.55 * span for t in ticks)
+
+
+def test_the_decimation_note_reads_as_english():
+    from magalign.html.page import _every
+
+    assert [_every(n) for n in (1, 2, 3, 4, 11, 12, 13, 21, 22, 23, 111)] == [
+        "every row", "every 2nd row", "every 3rd row", "every 4th row", "every 11th row",
+        "every 12th row", "every 13th row", "every 21st row", "every 22nd row", "every 23rd row",
+        "every 111th row",
+    ]  # fmt: skip

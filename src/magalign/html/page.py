@@ -620,7 +620,7 @@ def build_html(
 <body>
 <h1>{escape(page_title)}</h1>
 <p class="note">magalign {escape(__version__)} · {count} rows · {len(views)} sensor(s) · plots show
-every {step}th row ({rows.size} of {count}); every statistic uses all rows{left_out}.</p>
+{_every(step)} ({rows.size} of {count}); every statistic uses all rows{left_out}.</p>
 <section id="verdict" data-level="{escape(overall)}"><h2>Verdict: {escape(overall)}</h2>
 {"".join(verdicts)}</section>
 <section><h2>Coverage of directions</h2>
@@ -747,3 +747,12 @@ def _save(figure: Any, path: Path, plt: Any) -> Path:
 
 
 _ = math
+
+
+def _every(step: int) -> str:
+    """``"every row"``, ``"every 2nd row"``, ``"every 3rd row"``, ``"every 11th row"``..."""
+    if step <= 1:
+        return "every row"
+    tens = step % 100
+    suffix = "th" if 11 <= tens <= 13 else {1: "st", 2: "nd", 3: "rd"}.get(step % 10, "th")
+    return f"every {step}{suffix} row"
