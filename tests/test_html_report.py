@@ -87,6 +87,12 @@ def test_sensor_moved_since_calibration_is_named(good):
     assert all(by_name[name].verdict.level == PASS for name in ("s1", "s2", "s4"))
     assert "The sensor that disagrees: <b>s3</b>" in html
     assert 'class="disagrees"' in html
+    # The alignment's misfit is that of the data shown (5° is 8.7% of the field), not the one
+    # the calibration recorded when it was fitted.
+    misfit = [r for r in by_name["s3"].verdict.reasons if r.topic == "alignment: misfit"]
+    assert misfit
+    share = float(misfit[0].text.split("residual ")[1].split("%")[0])
+    assert 5.0 < share < 12.0, misfit[0].text
 
 
 def _planar(rows: int, seed: int) -> dict[str, np.ndarray]:

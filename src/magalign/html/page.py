@@ -146,11 +146,22 @@ def _intrinsic_view(name: str, raw: NDArray[np.float64], intrinsic: Intrinsic, u
     )
 
 
-def _alignment_reasons(alignment: Alignment, cover: Coverage | None) -> Verdict:
+def _alignment_reasons(
+    alignment: Alignment,
+    cover: Coverage | None,
+    residual: NDArray[np.float64],
+    reference: NDArray[np.float64],
+) -> Verdict:
+    # The misfit of the data shown, which need not be those the calibration was fitted on.
+    rows = np.isfinite(residual).all(axis=1) & np.isfinite(reference).all(axis=1)
+    residual_rms = np.sqrt(np.mean(residual[rows] ** 2, axis=0)) if rows.any() else None
+    field_rms = (
+        float(np.sqrt(np.mean(np.sum(reference[rows] ** 2, axis=1)))) if rows.any() else None
+    )
     return judge(
         coverage=cover,
-        residual_rms=alignment.residual_rms,
-        field_rms=alignment.field_rms,
+        residual_rms=alignment.residual_rms if residual_rms is None else residual_rms,
+        field_rms=alignment.field_rms if field_rms is None else field_rms,
         unit=alignment.unit,
         warnings=alignment.warnings,
         excitation_ratio=alignment.excitation_ratio,
@@ -210,7 +221,7 @@ def _alignment_view(
         np.linalg.norm(reference, axis=1),
         cover,
         calibrated,
-        _alignment_reasons(alignment, cover),
+        _alignment_reasons(alignment, cover, reference - calibrated, reference),
         _alignment_numbers(alignment),
         calibrated,
         sensor,
@@ -238,7 +249,7 @@ def _array_views(
         if alignment is not None and name != reference:
             view.before = chosen[reference] - chosen[name]
             view.after = calibrated[reference] - calibrated[name]
-            aligned = _alignment_reasons(alignment, None)
+            aligned = _alignment_reasons(alignment, None, view.after, calibrated[reference])
             reasons = view.verdict.reasons + tuple(
                 Reason(r.level, f"alignment: {r.topic}", r.text, r.action) for r in aligned.reasons
             )
