@@ -57,6 +57,16 @@ def test_report_of_an_alignment_with_figures(data, tmp_path, capsys):
     assert main(command) == 2
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert main([*command, "--force"]) == 0
+    # So are existing figures, refused before anything is written: the page is not replaced.
+    other = tmp_path / "other.html"
+    before = (figures / "mag2_figure3.png").read_bytes()
+    again = ["report", str(data / "turning.csv"), "-c", str(calibration), "-o", str(other)]
+    assert main([*again, "--figures", str(figures)]) == 2
+    assert "--force" in capsys.readouterr().err
+    assert not other.exists()
+    assert (figures / "mag2_figure3.png").read_bytes() == before
+    assert main([*again, "--figures", str(figures), "--force"]) == 0
+    assert not [p.name for p in figures.iterdir() if ".partial" in p.name]
 
 
 def test_report_of_a_drone_log_has_a_heading(data, tmp_path, capsys):

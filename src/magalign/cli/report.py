@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 from typing import Any
 
 from magalign._atomic import check_outputs
@@ -78,12 +79,34 @@ def write_report(
     )
 
 
+def check_figures(calibration: CalibrationDocument, arguments: argparse.Namespace) -> None:
+    """Refuse, before any work, PNG figures that exist (without --force) or are inputs."""
+    folder = getattr(arguments, "figures", None)
+    if folder is None:
+        return
+    from magalign.html.page import figure_paths
+
+    if not os.path.exists(folder):
+        return  # made by the figures' writer; nothing in it to replace
+    if not os.path.isdir(folder):
+        raise ValueError(f"--figures {folder!r} is a file, not a folder; name a folder.")
+    sensors = getattr(calibration, "sensors", None)
+    if sensors is None:  # an alignment or intrinsic: its sensor's name, as the page uses it
+        sensors = [getattr(calibration, "sensor_name", None) or "sensor"]
+    check_outputs(
+        figure_paths(folder, list(sensors)),
+        inputs=[arguments.data, arguments.calibration],
+        force=arguments.force,
+    )
+
+
 def run(arguments: argparse.Namespace) -> int:
     """Write the report and print its verdict."""
     check_outputs(
         [arguments.out], inputs=[arguments.data, arguments.calibration], force=arguments.force
     )
     calibration = load(arguments.calibration)
+    check_figures(calibration, arguments)
     verdict = write_report(arguments.out, arguments.data, calibration, arguments)
     print(f"{arguments.out}: {verdict}")
     return EXIT_OK

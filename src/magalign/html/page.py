@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from magalign._atomic import write_text_atomically
+from magalign._atomic import atomic_path, write_text_atomically
 from magalign._version import __version__
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
@@ -698,12 +698,18 @@ def write_html(
             figures,
             views,
             "counts" if unit == "counts" else unit if isinstance(data, Mapping) else "nT",
+            force=force,
         )
     return overall
 
 
-def write_figures(folder: str | os.PathLike[str], views: list[_View], unit: str) -> list[Path]:
-    """The page's figures as PNG in ``folder``: per sensor, residuals, magnitude, histograms."""
+def write_figures(
+    folder: str | os.PathLike[str], views: list[_View], unit: str, *, force: bool = True
+) -> list[Path]:
+    """The page's figures as PNG in ``folder``: per sensor, residuals, magnitude, histograms.
+
+    Each file is written atomically; with ``force`` False an existing one is refused.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -713,7 +719,7 @@ def write_figures(folder: str | os.PathLike[str], views: list[_View], unit: str)
     target.mkdir(parents=True, exist_ok=True)
     written = []
     for view in views:
-        safe = "".join(c if c.isalnum() or c in "-_" else "_" for c in view.name)
+        safe = _safe_name(view.name)
         rows, _ = plots.decimate(len(view.before), 4_000)
         figure, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
         for axis, (when, values) in zip(
@@ -724,7 +730,7 @@ def write_figures(folder: str | os.PathLike[str], views: list[_View], unit: str)
             axis.set_ylabel(f"residual {when} ({unit})")
             axis.legend(loc="upper right")
         axes[-1].set_xlabel("sample")
-        written.append(_save(figure, target / f"{safe}_figure3.png", plt))
+        written.append(_save(figure, target / f"{safe}_figure3.png", plt, force))
         figure, axis = plt.subplots(figsize=(8, 3.5))
         axis.plot(rows, view.magnitude_before[rows], lw=0.6, label="before")
         axis.plot(rows, view.magnitude_after[rows], lw=0.6, label="after")
@@ -738,7 +744,7 @@ def write_figures(folder: str | os.PathLike[str], views: list[_View], unit: str)
         axis.set_xlabel("sample")
         axis.set_ylabel(f"magnitude ({unit})")
         axis.legend(loc="upper right")
-        written.append(_save(figure, target / f"{safe}_magnitude.png", plt))
+        written.append(_save(figure, target / f"{safe}_magnitude.png", plt, force))
         figure, axes = plt.subplots(1, 3, figsize=(10, 3))
         for k, axis in enumerate(axes):
             for when, values in (("before", view.before), ("after", view.after)):
@@ -746,14 +752,32 @@ def write_figures(folder: str | os.PathLike[str], views: list[_View], unit: str)
                 axis.hist(column, bins=60, histtype="step", label=when)
             axis.set_xlabel(f"residual {'xyz'[k]} ({unit})")
         axes[0].legend()
-        written.append(_save(figure, target / f"{safe}_histograms.png", plt))
+        written.append(_save(figure, target / f"{safe}_histograms.png", plt, force))
     return written
 
 
-def _save(figure: Any, path: Path, plt: Any) -> Path:
+FIGURE_KINDS = ("figure3", "magnitude", "histograms")
+"""The PNG figures written per sensor, ``NAME_KIND.png``."""
+
+
+def _safe_name(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
+
+
+def figure_paths(folder: str | os.PathLike[str], sensors: list[str]) -> list[Path]:
+    """The PNG files :func:`write_figures` writes into ``folder`` for these sensors."""
+    return [
+        Path(folder) / f"{_safe_name(name)}_{kind}.png" for name in sensors for kind in FIGURE_KINDS
+    ]
+
+
+def _save(figure: Any, path: Path, plt: Any, force: bool) -> Path:
     figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
+    try:
+        with atomic_path(path, replace=force) as temporary:
+            figure.savefig(temporary, dpi=110, format="png")
+    finally:
+        plt.close(figure)
     return path
 
 
