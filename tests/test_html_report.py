@@ -223,3 +223,17 @@ def test_the_decimation_note_reads_as_english():
         "every 12th row", "every 13th row", "every 21st row", "every 22nd row", "every 23rd row",
         "every 111th row",
     ]  # fmt: skip
+
+
+def test_a_calibration_to_unit_magnitude_is_plotted_relative_to_the_field():
+    # Without a field the calibrated readings have magnitude 1: the plots must not call them nT,
+    # and the raw ones are shown on the same relative scale.
+    readings = _array(3000, seed=3)
+    calibration = ma.fit_array(readings, reference="s1")
+    html, views, _ = build_html(readings, calibration)
+    assert "residual after calibration (× field)" in html
+    assert "residual after calibration (nT)" not in html
+    for view in views:
+        assert np.nanmedian(view.magnitude_before) == pytest.approx(1.0, rel=0.1)
+        assert np.nanmedian(view.magnitude_after) == pytest.approx(1.0, rel=0.01)
+        assert np.nanmax(np.abs(view.before)) < 1.0  # relative, not thousands of nT

@@ -66,6 +66,9 @@ class _View:
     numbers: list[tuple[str, str]] = field(default_factory=list)
     calibrated: NDArray[np.float64] | None = None
     raw: NDArray[np.float64] | None = None
+    # The plots' unit where it is not the data's: a calibration to unit magnitude (no field)
+    # has its before and after both shown relative to the field.
+    unit_label: str | None = None
 
 
 def _radial(values: NDArray[np.float64], magnitude: float) -> NDArray[np.float64]:
@@ -130,11 +133,13 @@ def _intrinsic_view(name: str, raw: NDArray[np.float64], intrinsic: Intrinsic, u
         ("coverage (fit's own)", f"{intrinsic.coverage:.3g}"),
         ("converged", f"{intrinsic.converged} in {intrinsic.iterations} iterations"),
     ]
+    # Without a field the calibrated readings are of unit magnitude: the raw ones are shown
+    # relative to their median magnitude, so that before and after share one scale.
     return _View(
         name,
-        _radial(raw, scale_raw),
+        _radial(raw, scale_raw) / (scale_raw if intrinsic.field is None else 1.0),
         after,
-        np.linalg.norm(raw, axis=1),
+        np.linalg.norm(raw, axis=1) / (scale_raw if intrinsic.field is None else 1.0),
         np.linalg.norm(calibrated, axis=1),
         expected,
         cover,
@@ -143,6 +148,7 @@ def _intrinsic_view(name: str, raw: NDArray[np.float64], intrinsic: Intrinsic, u
         numbers,
         calibrated,
         raw,
+        unit_label=RELATIVE_UNIT if intrinsic.field is None else None,
     )
 
 
@@ -248,6 +254,10 @@ def _array_views(
         alignment = calibration.alignments.get(name)
         if alignment is not None and name != reference:
             view.before = chosen[reference] - chosen[name]
+            if view.unit_label is not None:  # calibrated to unit magnitude: before likewise
+                view.before = view.before / float(
+                    np.nanmedian(np.linalg.norm(chosen[reference], axis=1))
+                )
             view.after = calibrated[reference] - calibrated[name]
             aligned = _alignment_reasons(alignment, None, view.after, calibrated[reference])
             reasons = view.verdict.reasons + tuple(
@@ -322,6 +332,7 @@ def heading_error_degrees(
 
 
 def _figures_of(view: _View, rows: NDArray[np.int64], step: int, unit: str) -> dict[str, str]:
+    unit = view.unit_label or unit
     x = rows.astype(np.float64)
     axes = ("x", "y", "z")
     figure3 = "".join(
@@ -718,7 +729,9 @@ def write_figures(
     target = Path(folder)
     target.mkdir(parents=True, exist_ok=True)
     written = []
+    data_unit = unit
     for view in views:
+        unit = view.unit_label or data_unit
         safe = _safe_name(view.name)
         rows, _ = plots.decimate(len(view.before), 4_000)
         figure, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
@@ -755,6 +768,9 @@ def write_figures(
         written.append(_save(figure, target / f"{safe}_histograms.png", plt, force))
     return written
 
+
+RELATIVE_UNIT = "× field"
+"""The plots' unit for a calibration to unit magnitude (no field given): fractions of the field."""
 
 FIGURE_KINDS = ("figure3", "magnitude", "histograms")
 """The PNG figures written per sensor, ``NAME_KIND.png``."""
