@@ -18,10 +18,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from magalign._validation import as_vector_or_vectors
 from magalign._version import __version__
+from magalign.calibration._interference import (
+    checked_current,
+    current_fields,
+    interference_values,
+)
 from magalign.calibration._text import summary_of
 from magalign.calibration.document import CalibrationDocument, ParameterEstimate, register
 from magalign.calibration.schema import ALIGNMENT, validate
-from magalign.errors import option
 from magalign.models import alignment_parameter_names
 from magalign.rotation import matrix_to_euler
 from magalign.units import normalise_unit, scale_between
@@ -291,26 +295,9 @@ class Alignment(ParameterEstimate, CalibrationDocument):
         offset = self.offset_in(unit)
         readings = as_vector_or_vectors(sensor, "sensor")
         corrected = readings @ self.matrix.T + offset
-        if self.current_name is None:
-            if current is not None:
-                raise ValueError(
-                    f"This alignment was fitted without a current, so {option('current')} "
-                    "has nothing to correct; leave it out, or refit with the current."
-                )
+        values = checked_current(current, readings.shape[:-1], self.current_name, "alignment")
+        if values is None:
             return corrected
-        if current is None:
-            raise ValueError(
-                f"This alignment corrects the interference of the current "
-                f"{self.current_name!r}; give it as {option('current')}, one value per reading."
-            )
-        values = np.asarray(current, dtype=np.float64)
-        if values.shape != readings.shape[:-1]:
-            raise ValueError(
-                f"Expected {option('current')} to have shape {readings.shape[:-1]}, one value "
-                f"per reading, got {values.shape}."
-            )
-        if not np.all(np.isfinite(values)):
-            raise ValueError(f"{option('current')} holds NaN or inf values.")
         return corrected + np.multiply.outer(values, self.interference_in(unit))
 
     def to_dict(self) -> dict[str, Any]:
@@ -361,18 +348,7 @@ class Alignment(ParameterEstimate, CalibrationDocument):
         return ALIGNMENT.version_of(self._current_fields())
 
     def _current_fields(self) -> dict[str, Any]:
-        """The interference's fields; none where no current was fitted.
-
-        Left out rather than null, so that a calibration without a current is written as
-        format_version 1 was before the interference existed, byte for byte.
-        """
-        if self.current_name is None:
-            return {}
-        return {
-            "current_name": self.current_name,
-            "interference": self.interference.tolist(),
-            "current_peak": self.current_peak,
-        }
+        return current_fields(self.current_name, self.interference, self.current_peak)
 
     @classmethod
     def from_dict(cls, document: dict[str, Any]) -> Alignment:
@@ -388,11 +364,7 @@ class Alignment(ParameterEstimate, CalibrationDocument):
             For the first field that the schema refuses; the message names it.
         """
         values = validate(document, ALIGNMENT)
-        if values["current_name"] is not None and values["interference"] is None:
-            raise ValueError(
-                "Calibration field 'interference' is missing, but 'current_name' is given: a "
-                "fit with a current records its interference."
-            )
+        interference = interference_values(values)
         return cls(
             matrix=values["matrix"],
             offset=values["offset"],
@@ -421,10 +393,5 @@ class Alignment(ParameterEstimate, CalibrationDocument):
             delay_samples=values["delay_samples"],
             delay_stderr_samples=values["delay_stderr_samples"],
             delay_rate_hz=values["delay_rate_hz"],
-            # Zeros and None in files written before, or fitted without a current.
-            interference=(
-                np.zeros(3) if values["interference"] is None else values["interference"]
-            ),
-            current_name=values["current_name"],
-            current_peak=values["current_peak"],
+            **interference,
         )

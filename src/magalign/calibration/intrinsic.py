@@ -18,10 +18,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from magalign._validation import as_vector_or_vectors
 from magalign._version import __version__
+from magalign.calibration._interference import (
+    checked_current,
+    current_fields,
+    interference_values,
+)
 from magalign.calibration._text import summary_of
 from magalign.calibration.document import CalibrationDocument, ParameterEstimate, register
 from magalign.calibration.schema import INTRINSIC, validate
-from magalign.errors import option
 from magalign.models import INTERFERENCE_NAMES, INTRINSIC_PARAMETER_NAMES, intrinsic_parameters
 from magalign.units import normalise_unit, scale_between
 
@@ -246,26 +250,9 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
         """
         matrix, offset = self.in_unit(unit)
         readings = as_vector_or_vectors(raw, "raw")
-        if self.current_name is None:
-            if current is not None:
-                raise ValueError(
-                    f"This calibration was fitted without a current, so {option('current')} "
-                    "has nothing to correct; leave it out, or refit with the current."
-                )
+        values = checked_current(current, readings.shape[:-1], self.current_name, "calibration")
+        if values is None:
             return (readings - offset) @ matrix.T
-        if current is None:
-            raise ValueError(
-                f"This calibration corrects the interference of the current "
-                f"{self.current_name!r}; give it as {option('current')}, one value per reading."
-            )
-        values = np.asarray(current, dtype=np.float64)
-        if values.shape != readings.shape[:-1]:
-            raise ValueError(
-                f"Expected {option('current')} to have shape {readings.shape[:-1]}, one value "
-                f"per reading, got {values.shape}."
-            )
-        if not np.all(np.isfinite(values)):
-            raise ValueError(f"{option('current')} holds NaN or inf values.")
         interference = np.multiply.outer(values, self.interference_in(unit))
         return (readings - offset - interference) @ matrix.T
 
@@ -306,18 +293,7 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
         return INTRINSIC.version_of(self._current_fields())
 
     def _current_fields(self) -> dict[str, Any]:
-        """The interference's fields; none where no current was fitted.
-
-        Left out rather than null, so that a calibration without a current is written as
-        format_version 1 was before the interference existed, byte for byte.
-        """
-        if self.current_name is None:
-            return {}
-        return {
-            "current_name": self.current_name,
-            "interference": self.interference.tolist(),
-            "current_peak": self.current_peak,
-        }
+        return current_fields(self.current_name, self.interference, self.current_peak)
 
     @classmethod
     def from_dict(cls, document: dict[str, Any]) -> Intrinsic:
@@ -333,11 +309,7 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
             For the first field that the schema refuses; the message names it.
         """
         values = validate(document, INTRINSIC)
-        if values["current_name"] is not None and values["interference"] is None:
-            raise ValueError(
-                "Calibration field 'interference' is missing, but 'current_name' is given: a "
-                "fit with a current records its interference."
-            )
+        interference = interference_values(values)
         return cls(
             matrix=values["matrix"],
             offset=values["offset"],
@@ -360,10 +332,5 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
             # "independent" in files written before it was recorded.
             covariance_kind=values["covariance_kind"] or "independent",
             effective_samples=values["effective_samples"],
-            # Zeros and None in files written before, or fitted without a current.
-            interference=(
-                np.zeros(3) if values["interference"] is None else values["interference"]
-            ),
-            current_name=values["current_name"],
-            current_peak=values["current_peak"],
+            **interference,
         )
