@@ -81,6 +81,7 @@ from magalign.io._csvtext import (
     read_head,
 )
 from magalign.io.columns import list_columns
+from magalign.io.datasets import is_dataset
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -550,6 +551,8 @@ class TableReader:
         if self.format == "log" and self.log is not None and row < self.log.table.num_rows:
             time = self.log.table.column("time")[row].as_py()
             return f"row {row + 1} (time {time:.6f} s)"
+        if self.format == "parquet" and hasattr(self._parquet, "line_of"):  # a dataset
+            return str(self._parquet.line_of(row))
         return f"row {row + 1}"
 
     def _csv_error(self, error: Exception, floats: list[str], rows_before: int) -> ValueError:
@@ -719,6 +722,9 @@ def open_table(
     given_delimiter = as_delimiter(delimiter)
     codec = as_encoding(encoding)
     file_path = Path(path)
+    if is_dataset(file_path):  # a folder of Parquet files, or a glob (magalign.io.datasets)
+        options = {"skip_rows": skip_rows, "delimiter": delimiter, "encoding": encoding}
+        return _open_dataset(file_path, int(batch_rows), options)
     _require_regular_file(file_path)
     kind = table_format(file_path)
     if not file_path.exists():
@@ -784,6 +790,27 @@ def _open_log(path: Path, batch_rows: int, log: LogReading | None) -> TableReade
         batch_rows=batch_rows,
         block_bytes=0,
         log=content,
+    )
+
+
+def _open_dataset(path: Path, batch_rows: int, csv_options: dict[str, Any]) -> TableReader:
+    """A dataset (a folder or a glob of Parquet files) as one Parquet table."""
+    from magalign.io.datasets import open_dataset
+
+    for name, value in csv_options.items():
+        if value:
+            raise ValueError(
+                f"{option(name)} applies to CSV files only; {_quoted(path)} is a Parquet dataset."
+            )
+    dataset = open_dataset(path)
+    return TableReader(
+        path,
+        "parquet",
+        dataset.schema_arrow,
+        skip_rows=0,
+        batch_rows=batch_rows,
+        block_bytes=0,
+        parquet=dataset,
     )
 
 
