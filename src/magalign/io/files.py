@@ -36,11 +36,13 @@ from magalign.calibration.intrinsic import Intrinsic
 from magalign.errors import CalibrationWarning, option
 from magalign.estimators.alignment import difference_rms, reduce_alignment, solve_alignment
 from magalign.io.columns import convention_columns, list_columns, sensor_columns
+from magalign.io.datasets import DatasetWriter, input_files, is_dataset, open_dataset_writer
 from magalign.io.logs.table import LogReading, reading_for
 from magalign.io.sources import FileSource
 from magalign.io.tables import (
     DEFAULT_BATCH_ROWS,
     TableReader,
+    TableWriter,
     numeric_columns,
     open_table,
     open_writer,
@@ -529,7 +531,9 @@ def apply_file(
         intrinsic one); or an array calibration, which corrects every sensor it names; or the
         path of a calibration file holding one (read with :func:`magalign.load`).
     out : str or os.PathLike
-        Output file; its extension chooses the format. Written atomically.
+        Output file; its extension chooses the format. Written atomically. From a dataset (a
+        folder or a glob of Parquet files), a folder of parts ``part-00000.parquet``, ... in
+        the order of the rows (:class:`magalign.io.datasets.DatasetWriter`).
     unit : str, optional
         Unit of the data (default: the calibration's). A physical unit other than the
         calibration's is converted; ``counts`` against a physical unit is refused.
@@ -619,7 +623,10 @@ def apply_file(
             else:
                 output_fields.append(field)
         output_schema = pa.schema(output_fields)
-        with open_writer(out, output_schema, force=force, inputs=[path]) as writer:
+        # A dataset in, a dataset out: part-00000.parquet, ... (magalign.io.datasets).
+        writer_of: Callable[..., TableWriter | DatasetWriter]
+        writer_of = open_dataset_writer if is_dataset(path) else open_writer
+        with writer_of(out, output_schema, force=force, inputs=input_files(path)) as writer:
             batches = table.batches(float_columns=list(owner), column_types=text)
             for batch, shifted, outside in _delayed(batches, calibration, delayed, triplets):
                 corrected, valid = {}, {}
