@@ -293,9 +293,12 @@ class ParquetDataset:
     def iter_batches(
         self, *, batch_size: int, columns: Sequence[str] | None = None
     ) -> Iterator[pa.RecordBatch]:
-        """Every file's batches in turn, ``columns`` only, in the order of :attr:`files`.
+        """The rows of every file in turn, ``columns`` only, in batches of ``batch_size`` rows.
 
-        A batch never spans two files, so the last one of a file may be short.
+        As from one file of the same rows: every batch but the last holds ``batch_size`` rows,
+        running on from one file into the next, so that a dataset is read in the same chunks
+        as the file its parts were cut from (and a fit of it equals that file's to rounding).
+        At most one batch of rows is held beyond the batch being given.
 
         Raises
         ------
@@ -304,10 +307,33 @@ class ParquetDataset:
             opened; the message names the file.
         """
         import pyarrow as pa
-        import pyarrow.parquet as pq
 
         if self._closed:
             raise ValueError(f"{_quoted(self.path)} is closed.")
+        pending: list[Any] = []  # the rows not yet given, fewer than batch_size
+        held = 0
+        for batch in self._file_batches(batch_size, columns):
+            if not pending and batch.num_rows == batch_size:
+                yield batch  # on the grid already: no copy
+                continue
+            pending.append(batch)
+            held += batch.num_rows
+            while held >= batch_size:
+                rows = pa.Table.from_batches(pending).combine_chunks()
+                yield rows.slice(0, batch_size).to_batches()[0]
+                rest = rows.slice(batch_size)
+                pending, held = rest.to_batches(), rest.num_rows
+        if held:
+            yield pa.Table.from_batches(pending).combine_chunks().to_batches()[0]
+
+    def _file_batches(
+        self, batch_size: int, columns: Sequence[str] | None
+    ) -> Iterator[pa.RecordBatch]:
+        """Every file's batches in turn, the columns in the order asked for."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        wanted = list(self.schema_arrow.names) if columns is None else list(columns)
         for file in self.files:
             try:
                 # pre_buffer=False: row groups streamed as read, memory independent of the file.
@@ -322,7 +348,9 @@ class ParquetDataset:
                         f"{difference}."
                     )
                 try:
-                    yield from parquet.iter_batches(batch_size=batch_size, columns=columns)
+                    for batch in parquet.iter_batches(batch_size=batch_size, columns=wanted):
+                        if batch.num_rows:
+                            yield batch if batch.schema.names == wanted else batch.select(wanted)
                 except (pa.ArrowException, OSError) as error:
                     raise ValueError(f"Cannot read {_quoted(file)}: {_one_line(error)}.") from None
             finally:
@@ -441,6 +469,11 @@ def check_dataset_output(
     for given in inputs:
         if not given:
             continue
+        if os.path.isdir(given) and resolved.startswith(os.path.realpath(given) + os.sep):
+            raise ValueError(
+                f"Output {_quoted(path)} lies in the input folder {_quoted(given)}, whose dataset "
+                "it would join; write it to another folder."
+            )
         for source in input_files(given):
             where = os.path.realpath(source)
             if where == resolved or where.startswith(resolved + os.sep):
