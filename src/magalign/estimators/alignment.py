@@ -146,8 +146,10 @@ from magalign.models import (
     by_row_order,
 )
 from magalign.reductions.alignment import AlignmentMoments
+from magalign.reductions.dask import DaskSource, lazy_source
 from magalign.reductions.engine import reduce
 from magalign.reductions.linear import LinearMoments
+from magalign.reductions.partitioned import is_lazy
 from magalign.reductions.sources import DEFAULT_CHUNK_ROWS, ArraySource, Chunk, ChunkSource
 from magalign.rotation import matrix_to_euler, turn_information, turn_to_euler
 
@@ -402,7 +404,10 @@ def fit_alignment(
             current=current,
             current_name=current_name,
         ).result
-    source, options = _array_source(
+    make_source = (
+        _lazy_source if any(map(is_lazy, (reference, sensor, weights, current))) else _array_source
+    )
+    source, options = make_source(
         reference,
         sensor,
         weights,
@@ -422,10 +427,11 @@ def fit_alignment(
         moments = _reduce(source, model, method, chunk_rows, current is not None)
     if not moments.is_finite():
         # A NaN or inf in the data makes the moments non-finite: find it for the message.
-        require_finite(source.arrays["reference"], "reference")
-        require_finite(source.arrays["sensor"], "sensor")
-        if current is not None:
-            require_finite(source.arrays["current"], "current")
+        names = ("reference", "sensor") + (("current",) if current is not None else ())
+        if isinstance(source, DaskSource):
+            source.require_finite(*names)
+        for name in names if isinstance(source, ArraySource) else ():
+            require_finite(source.arrays[name], name)
         raise ValueError(
             "The readings are too large for their squares to be summed in float64; "
             "express them in a larger unit."
@@ -451,16 +457,9 @@ def _array_source(
     current_name: str | None = None,
 ) -> tuple[ArraySource, dict[str, Any]]:
     """Every option and array checked, as a source and the keywords of :func:`solve_alignment`."""
-    _check_options(model, method, noise_ratio, loss, current is not None)
-    options: dict[str, Any] = {
-        "model": model,
-        "method": method,
-        "noise_ratio": noise_ratio,
-        "unit": as_unit(unit),
-        "reference_name": as_name(reference_name, "reference_name"),
-        "sensor_name": as_name(sensor_name, "sensor_name"),
-    }
-    as_count(chunk_rows, "chunk_rows")
+    options = _options(
+        model, method, noise_ratio, loss, unit, reference_name, sensor_name, chunk_rows, current
+    )
     reference_array = as_vectors(reference, "reference", check_finite=check_finite)
     sensor_array = as_vectors(sensor, "sensor", check_finite=check_finite)
     require_same_rows(reference_array, sensor_array, ("reference", "sensor"))
@@ -473,6 +472,67 @@ def _array_source(
     options["current_name"] = as_name(current_name, "current_name") or _CURRENT_NAME
     arrays = {"reference": reference_array, "sensor": sensor_array, "current": current_array}
     return ArraySource(arrays, weight_array), options
+
+
+def _options(
+    model: str,
+    method: str,
+    noise_ratio: float | None,
+    loss: str | None,
+    unit: str,
+    reference_name: str | None,
+    sensor_name: str | None,
+    chunk_rows: int,
+    current: object | None,
+) -> dict[str, Any]:
+    """Every option checked, as the keywords of :func:`solve_alignment`."""
+    _check_options(model, method, noise_ratio, loss, current is not None)
+    as_count(chunk_rows, "chunk_rows")
+    return {
+        "model": model,
+        "method": method,
+        "noise_ratio": noise_ratio,
+        "unit": as_unit(unit),
+        "reference_name": as_name(reference_name, "reference_name"),
+        "sensor_name": as_name(sensor_name, "sensor_name"),
+    }
+
+
+def _lazy_source(
+    reference: Any,
+    sensor: Any,
+    weights: Any | None,
+    model: str,
+    method: str,
+    noise_ratio: float | None,
+    loss: str | None,
+    unit: str,
+    reference_name: str | None,
+    sensor_name: str | None,
+    chunk_rows: int,
+    *,
+    check_finite: bool,
+    current: Any | None = None,
+    current_name: str | None = None,
+) -> tuple[DaskSource, dict[str, Any]]:
+    """:func:`_array_source` of inputs of which one at least is a Dask collection.
+
+    Shapes, dtypes, lengths and weights are checked as for arrays (the weights in one pass);
+    finiteness by the moments (or, with ``check_finite``, in one pass of its own).
+    """
+    options = _options(
+        model, method, noise_ratio, loss, unit, reference_name, sensor_name, chunk_rows, current
+    )
+    arrays = {"reference": reference, "sensor": sensor}
+    if current is not None:
+        arrays["current"] = current
+        options["current_name"] = as_name(current_name, "current_name") or _CURRENT_NAME
+    source = lazy_source(arrays, weights, widths={"current": None})
+    source.check_weights()
+    if check_finite:
+        source.require_finite(*arrays)
+    _require_samples(source.rows, model, method)
+    return source, options
 
 
 def _as_current(value: ArrayLike, n: int, *, check_finite: bool) -> NDArray[np.float64]:
@@ -708,7 +768,8 @@ def fit_alignment_robust(
         ``result`` is an :class:`~magalign.Alignment`; ``weights`` and ``outliers`` give each
         sample's final weight and whether it was set aside.
     """
-    source, options = _array_source(
+    lazy = any(map(is_lazy, (reference, sensor, weights, current)))
+    source, options = (_lazy_source if lazy else _array_source)(
         reference,
         sensor,
         weights,
@@ -728,7 +789,8 @@ def fit_alignment_robust(
         source,
         loss=loss,
         chunk_rows=chunk_rows,
-        rows=source.rows,
+        # Dask collections: the final weights are counted, not gathered (as for a file).
+        rows=None if lazy else source.rows,
         time_ordered=time_ordered,
         current=current is not None,
         **options,

@@ -3,8 +3,10 @@
 A pass reads a :class:`~magalign.reductions.sources.ChunkSource` chunk by chunk into a
 fixed-size sufficient statistic: each chunk gives its own (``from_chunk``), and statistics of
 two chunks merge by ``merge``. The estimator then solves a small system, or asks for another
-pass. Files, in-memory arrays and (later) distributed collections differ only in the source;
-memory does not grow with the number of samples.
+pass. Files, in-memory arrays and distributed collections differ only in the source; memory
+does not grow with the number of samples. A distributed source reduces each of its partitions
+by this loop where it lives and merges the statistics in a tree
+(:mod:`magalign.reductions.partitioned`).
 
 Some statistics take *hints* from the total so far into the next chunk (the linear moments'
 anchor, so that merging is a sum): :meth:`Statistic.hints`.
@@ -66,7 +68,10 @@ def reduce(
         those of the total so far (:meth:`Statistic.hints`), none for the first chunk.
     source : ChunkSource or iterable
         The rows. A source is asked for a new pass; an iterable (of chunks, or of windows or
-        anything ``from_chunk`` takes) is consumed.
+        anything ``from_chunk`` takes) is consumed. A source with a ``map_reduce`` method (a
+        :class:`~magalign.reductions.partitioned.PartitionedSource`, such as a Dask
+        collection's) is handed the pass: its partitions are reduced where they live, each by
+        this same loop, and their statistics merged in row order.
     chunk_rows : int, optional
         Rows per chunk asked of a source.
 
@@ -75,6 +80,10 @@ def reduce(
     Statistic or None
         The merged statistic, or None where the pass yielded no chunk at all.
     """
+    if hasattr(source, "map_reduce"):
+        # A partitioned source (a cluster's) reduces its partitions where they live and
+        # merges their statistics in a tree (magalign.reductions.partitioned).
+        return cast("StatisticT | None", source.map_reduce(from_chunk, chunk_rows))
     chunks = source.chunks(chunk_rows) if hasattr(source, "chunks") else source
     total: StatisticT | None = None
     hints: Mapping[str, Any] = {}

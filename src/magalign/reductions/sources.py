@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -27,6 +27,7 @@ __all__ = [
     "Chunk",
     "ChunkSource",
     "DerivedSource",
+    "DerivedStatistic",
     "Window",
     "windows",
 ]
@@ -130,6 +131,12 @@ class ArraySource:
 class DerivedSource:
     """A source made from another, chunk by chunk: new arrays, new weights, or both.
 
+    Where the source is partitioned (it has ``map_reduce``, as a Dask collection's
+    :class:`~magalign.reductions.dask.DaskSource` does), so is the derived source: its
+    ``arrays`` and ``weights`` functions are composed with each pass's ``from_chunk`` and run
+    where the partitions live (:mod:`magalign.reductions.partitioned`); they must then pickle
+    (closures do, through cloudpickle) and must not hold the source itself.
+
     Parameters
     ----------
     source : ChunkSource
@@ -144,6 +151,9 @@ class DerivedSource:
         The names of the derived arrays (default: the source's).
     """
 
+    # Set on the instance only where the source has it: ``hasattr`` tells a partitioned source.
+    map_reduce: Callable[[Callable[..., Any], int], Any]
+
     def __init__(
         self,
         source: ChunkSource,
@@ -156,15 +166,48 @@ class DerivedSource:
         self._arrays = arrays
         self._weights = weights
         self.names = source.names if names is None else names
+        if hasattr(source, "map_reduce"):
+            self.map_reduce = self._map_reduce
 
     def chunks(self, chunk_rows: int) -> Iterator[Chunk]:
         """The source's chunks, each mapped."""
         for chunk in self.source.chunks(chunk_rows):
-            yield Chunk(
-                chunk.arrays if self._arrays is None else self._arrays(chunk),
-                chunk.weights if self._weights is None else self._weights(chunk),
-                chunk.start,
-            )
+            yield _derive(chunk, self._arrays, self._weights)
+
+    def _map_reduce(self, from_chunk: Callable[..., Any], chunk_rows: int) -> Any:
+        """The source's ``map_reduce`` of ``from_chunk`` composed with this source's mapping."""
+        return self.source.map_reduce(  # type: ignore[attr-defined]
+            DerivedStatistic(from_chunk, self._arrays, self._weights), chunk_rows
+        )
+
+
+def _derive(
+    chunk: Chunk,
+    arrays: Callable[[Chunk], Mapping[str, NDArray[np.float64]]] | None,
+    weights: Callable[[Chunk], NDArray[np.float64] | None] | None,
+) -> Chunk:
+    return Chunk(
+        chunk.arrays if arrays is None else arrays(chunk),
+        chunk.weights if weights is None else weights(chunk),
+        chunk.start,
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class DerivedStatistic:
+    """``from_chunk`` of the derived chunk of a source's chunk: a derived pass's work.
+
+    The object shipped to where a partition lives: it holds the pass's ``from_chunk`` and the
+    derivation's functions, never the source.
+    """
+
+    from_chunk: Callable[..., Any]
+    arrays: Callable[[Chunk], Mapping[str, NDArray[np.float64]]] | None
+    weights: Callable[[Chunk], NDArray[np.float64] | None] | None
+
+    def __call__(self, chunk: Chunk, **hints: Any) -> Any:
+        """The statistic of the derived chunk."""
+        return self.from_chunk(_derive(chunk, self.arrays, self.weights), **hints)
 
 
 @dataclass(frozen=True, eq=False)
