@@ -54,6 +54,7 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
             "magalign.progress",
             "magalign.demo",
             "magalign.html",
+            "magalign.online",
         ),
     ),
     ("cli", ("magalign.cli", "magalign.__main__")),

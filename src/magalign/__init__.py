@@ -45,6 +45,7 @@ from magalign.gradient import baseline_gradients, gradient_tensor, uniform_gradi
 from magalign.io import Recording, read_sensors
 from magalign.io.logs import read_log
 from magalign.models import PARAMETER_NAMES
+from magalign.online import OnlineAlignment, OnlineIntrinsic
 from magalign.resample import resample
 from magalign.rotation import euler_to_matrix, matrix_to_euler, nearest_rotation
 from magalign.simulation import (
@@ -67,6 +68,8 @@ __all__ = [
     "FitError",
     "Intrinsic",
     "MisfitWarning",
+    "OnlineAlignment",
+    "OnlineIntrinsic",
     "Recording",
     "RobustFit",
     "Simulation",
