@@ -33,6 +33,8 @@ from magalign.models import (
     INTRINSIC_MODELS,
     ROBUST_LOSSES,
 )
+from magalign.reductions.dask import lazy_source
+from magalign.reductions.partitioned import is_lazy
 from magalign.reductions.sources import (
     DEFAULT_CHUNK_ROWS,
     ArraySource,
@@ -103,12 +105,22 @@ def fit_array(
         )
     if len(readings) < 2:
         raise ValueError("An array needs at least two sensors.")
-    arrays = {name: as_vectors(values, f"readings[{name!r}]") for name, values in readings.items()}
-    lengths = {len(values) for values in arrays.values()}
-    if len(lengths) != 1:
-        raise ValueError("Every sensor's readings must have the same number of rows.")
+    source: ChunkSource
+    if any(map(is_lazy, readings.values())):
+        labels = {name: f"readings[{name!r}]" for name in readings}
+        lazy = lazy_source(readings, labels=labels)
+        lazy.require_finite(*lazy.names)
+        source = lazy
+    else:
+        arrays = {
+            name: as_vectors(values, f"readings[{name!r}]") for name, values in readings.items()
+        }
+        lengths = {len(values) for values in arrays.values()}
+        if len(lengths) != 1:
+            raise ValueError("Every sensor's readings must have the same number of rows.")
+        source = ArraySource(arrays)
     return fit_array_source(
-        ArraySource(arrays),
+        source,
         reference=reference,
         field=field,
         intrinsic_model=intrinsic_model,

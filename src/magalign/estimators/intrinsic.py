@@ -202,8 +202,10 @@ from magalign.models import (
     intrinsic_matrix,
     intrinsic_parameters,
 )
+from magalign.reductions.dask import DaskSource, lazy_source
 from magalign.reductions.engine import reduce
 from magalign.reductions.linear import LinearMoments
+from magalign.reductions.partitioned import is_lazy
 from magalign.reductions.quadric import QuadricScatter
 from magalign.reductions.refinement import COVERAGE_CELLS, RefinementSums, jacobian
 from magalign.reductions.sources import DEFAULT_CHUNK_ROWS, ArraySource, Chunk, ChunkSource
@@ -385,7 +387,8 @@ def fit_intrinsic(
             current=current,
             current_name=current_name,
         ).result
-    source, options = _array_source(
+    lazy = any(map(is_lazy, (readings, weights, current)))
+    source, options = (_lazy_source if lazy else _array_source)(
         readings,
         weights,
         field,
@@ -400,6 +403,9 @@ def fit_intrinsic(
     )
 
     def refuse_non_finite() -> None:
+        if isinstance(source, DaskSource):
+            source.require_finite(*source.names)
+            return
         require_finite(source.arrays["readings"], "readings")
         if "current" in source.arrays:
             require_finite(source.arrays["current"], "current")
@@ -432,6 +438,37 @@ def _array_source(
         arrays["current"] = _as_current(current, raw.shape[0], check_finite=check_finite)
         options.update(current=True, current_name=_current_name(current_name))
     return ArraySource(arrays, weight_array), options
+
+
+def _lazy_source(
+    readings: Any,
+    weights: Any | None,
+    field: float | None,
+    model: str,
+    unit: str,
+    sensor_name: str | None,
+    chunk_rows: int,
+    *,
+    check_finite: bool,
+    time_ordered: bool,
+    current: Any | None = None,
+    current_name: str | None = None,
+) -> tuple[DaskSource, dict[str, Any]]:
+    """:func:`_array_source` of inputs of which one at least is a Dask collection.
+
+    Shapes, dtypes, lengths and weights are checked as for arrays (the weights in one pass);
+    finiteness by the statistics (or, with ``check_finite``, in one pass of its own).
+    """
+    options = _options(field, model, unit, sensor_name, chunk_rows, time_ordered)
+    arrays = {"readings": readings}
+    if current is not None:
+        arrays["current"] = current
+        options.update(current=True, current_name=_current_name(current_name))
+    source = lazy_source(arrays, weights, widths={"current": None})
+    _require_count(source.check_weights(), model, current is not None)
+    if check_finite:
+        source.require_finite(*arrays)
+    return source, options
 
 
 def _as_current(value: ArrayLike, n: int, *, check_finite: bool) -> NDArray[np.float64]:
@@ -701,7 +738,8 @@ def fit_intrinsic_robust(
         reading's final weight and whether it was set aside.
     """
     as_choice(loss, "loss", ROBUST_LOSSES)
-    source, options = _array_source(
+    lazy = any(map(is_lazy, (readings, weights, current)))
+    source, options = (_lazy_source if lazy else _array_source)(
         readings,
         weights,
         field,
@@ -714,8 +752,10 @@ def fit_intrinsic_robust(
         current=current,
         current_name=current_name,
     )
+    # Dask collections: the final weights are counted, not gathered (as for a file).
+    rows = None if lazy else source.rows
     return fit_intrinsic_robust_source(
-        source, loss=loss, chunk_rows=chunk_rows, rows=source.rows, **options
+        source, loss=loss, chunk_rows=chunk_rows, rows=rows, **options
     )
 
 

@@ -348,13 +348,22 @@ class DaskSource:
                     f"first in row {first}; remove or interpolate them first."
                 )
 
-    def check_weights(self) -> None:
-        """Refuse weights that are not finite, negative or all zero, as for arrays: one pass."""
+    def check_weights(self) -> int:
+        """Refuse weights that are not finite, negative or all zero, as for arrays: one pass.
+
+        Returns
+        -------
+        int
+            The rows with a positive weight (``rows`` without weights).
+        """
         if self.weights is None:
-            return
+            return self.rows
         da = _dask_array()
-        finite, negative, total = _dask().compute(
-            da.isfinite(self.weights).all(), (self.weights < 0.0).any(), self.weights.sum()
+        finite, negative, total, positive = _dask().compute(
+            da.isfinite(self.weights).all(),
+            (self.weights < 0.0).any(),
+            self.weights.sum(),
+            (self.weights > 0.0).sum(),
         )
         if not finite:
             self.require_finite("weights")
@@ -362,6 +371,7 @@ class DaskSource:
             raise ValueError("`weights` must be non-negative; got negative values.")
         if not total > 0.0:
             raise ValueError("`weights` are all zero: no sample would be used.")
+        return int(positive)
 
 
 def _non_finite(block: NDArray[np.float64]) -> tuple[int, int]:
@@ -421,6 +431,7 @@ def lazy_source(
     weights: Any | None = None,
     *,
     widths: Mapping[str, int | None] | None = None,
+    labels: Mapping[str, str] | None = None,
 ) -> DaskSource:
     """The public fits' inputs, where any is a Dask collection, as a :class:`DaskSource`.
 
@@ -439,6 +450,8 @@ def lazy_source(
     widths : mapping of str to int or None, optional
         Each array's expected number of columns (None: a 1-D array); default 3 for every
         array. An array of another shape is refused with the fit's wording.
+    labels : mapping of str to str, optional
+        How the messages name an array (default: its name), e.g. ``readings['s1']``.
 
     Returns
     -------
@@ -472,6 +485,7 @@ def lazy_source(
                 value = da.from_array(array, chunks=chunks)
             else:
                 value = da.from_array(array)
-        converted[name] = _check_array(value, name, width)
+        label = name if labels is None else labels.get(name, name)
+        converted[name] = _check_array(value, label, width)
     weight_array = converted.pop("weights", None)
     return DaskSource(converted, weight_array)
