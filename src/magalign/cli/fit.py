@@ -35,6 +35,7 @@ from magalign._atomic import check_outputs, write_text_atomically
 from magalign._validation import as_unit
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.document import CalibrationDocument
+from magalign.cli.cluster import ClusterSource, add_cluster_options, cluster_source, requested
 from magalign.cli.common import (
     EXIT_OK,
     add_data_options,
@@ -63,7 +64,8 @@ from magalign.models import (
     ROBUST_LOSSES,
 )
 from magalign.progress import ProgressLine, expected_rows
-from magalign.reductions.sources import DEFAULT_CHUNK_ROWS, ChunkSource
+from magalign.reductions.engine import NoHints, reduce
+from magalign.reductions.sources import DEFAULT_CHUNK_ROWS, Chunk, ChunkSource
 from magalign.report import alignment_summary, array_summary, intrinsic_summary
 from magalign.resample import ResampledSource
 from magalign.units import scale_between
@@ -128,6 +130,18 @@ _CONFLICTS = (
     ),
     ("fit_delay", "exact", "`--exact` does not go with --fit-delay; drop it."),
     (
+        "cluster",
+        "fit_delay",
+        "`--fit-delay` needs neighbouring rows in one process; drop --workers or --scheduler "
+        "(the file streams here in constant memory).",
+    ),
+    (
+        "cluster",
+        "sensor_time",
+        "`--sensor-time` resamples neighbouring rows in one process; drop --workers or "
+        "--scheduler (the file streams here in constant memory).",
+    ),
+    (
         "fit_delay",
         "unordered",
         "`--fit-delay` needs rows in time order; drop --unordered.",
@@ -153,7 +167,10 @@ _CONFLICTS = (
 # An option counts as given when it differs from this (None or False otherwise).
 _UNSET = {"method": DEFAULT_METHOD}
 # Options that no flag sets, given by the flags that choose a path.
-_DERIVED = {"one_sensor": lambda arguments: bool(arguments.intrinsic and not arguments.array)}
+_DERIVED = {
+    "one_sensor": lambda arguments: bool(arguments.intrinsic and not arguments.array),
+    "cluster": requested,  # --workers or --scheduler (magalign.cli.cluster)
+}
 
 
 def _flag(name: str) -> str:
@@ -322,6 +339,7 @@ def add_parser(commands: Any) -> None:
         help="what standard output gets: text, a summary; json, the calibration and the rows "
         "read (default: text)",
     )
+    add_cluster_options(command)
     add_data_options(command)
     command.set_defaults(handler=run)
 
@@ -385,7 +403,7 @@ def run(arguments: argparse.Namespace) -> int:
             return _fit_intrinsic(arguments, unit, progress)
         if arguments.fit_delay:
             return _fit_delay(arguments, unit, progress)
-        if arguments.robust or arguments.sensor_time or arguments.current:
+        if arguments.robust or arguments.sensor_time or arguments.current or requested(arguments):
             return _fit_streamed(arguments, unit, progress)
         return _fit_alignment(arguments, unit, progress)
     finally:
@@ -443,13 +461,13 @@ def _fit_alignment(arguments: argparse.Namespace, unit: str, progress: ProgressL
 
 def _pair_source(
     arguments: argparse.Namespace, progress: ProgressLine, **options: Any
-) -> FileSource:
+) -> FileSource | ClusterSource:
     single: dict[str, str] = {}
     if arguments.sensor_time is not None:
         single = {"time": arguments.time, "sensor_time": arguments.sensor_time}
     if arguments.current is not None:
         single["current"] = arguments.current
-    return sensor_source(
+    file = sensor_source(
         arguments.data,
         {"reference": arguments.reference, "sensor": arguments.sensor},
         columns=columns_of(arguments),
@@ -458,6 +476,7 @@ def _pair_source(
         progress=progress,
         **options,
     )
+    return cluster_source(file, arguments)  # the file itself without --workers or --scheduler
 
 
 def _fit_streamed(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
@@ -519,14 +538,29 @@ def _fit_streamed(arguments: argparse.Namespace, unit: str, progress: ProgressLi
 def _difference_rms(source: ChunkSource) -> NDArray[np.float64]:
     """RMS of ``reference - sensor`` per component over a source's rows, ``(3,)``.
 
-    The misalignment before the fit, as the plain path reports it; one more pass.
+    The misalignment before the fit, as the plain path reports it; one more pass (on a
+    cluster, where the partitions are: :func:`magalign.reductions.engine.reduce`).
     """
-    total, count = np.zeros(3), 0
-    for chunk in source.chunks(DEFAULT_CHUNK_ROWS):
+    total = reduce(_SquaredDifference.of_chunk, source, chunk_rows=DEFAULT_CHUNK_ROWS)
+    if total is None:
+        return np.zeros(3)
+    return np.sqrt(total.sums / max(total.count, 1))
+
+
+@dataclasses.dataclass(frozen=True)
+class _SquaredDifference(NoHints):
+    """Sums of ``(reference - sensor)**2`` per component ``(3,)`` over ``count`` rows."""
+
+    sums: NDArray[np.float64]
+    count: int
+
+    @classmethod
+    def of_chunk(cls, chunk: Chunk) -> _SquaredDifference:
         difference = chunk["reference"] - chunk["sensor"]
-        total += np.sum(np.square(difference), axis=0)
-        count += chunk.rows
-    return np.sqrt(total / max(count, 1))
+        return cls(np.sum(np.square(difference), axis=0), chunk.rows)
+
+    def merge(self, other: _SquaredDifference) -> _SquaredDifference:
+        return _SquaredDifference(self.sums + other.sums, self.count + other.count)
 
 
 def _fit_delay(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
@@ -682,14 +716,15 @@ def _fit_intrinsic(arguments: argparse.Namespace, unit: str, progress: ProgressL
     if arguments.current is not None:
         options.update(current=True, current_name=arguments.current)
     extra: dict[str, Any] = {}
-    with sensor_source(
+    file_source = sensor_source(
         arguments.data,
         {"readings": arguments.sensor},
         columns=columns_of(arguments),
         single=None if arguments.current is None else {"current": arguments.current},
         **table_options(arguments),
         progress=progress,
-    ) as file:
+    )
+    with cluster_source(file_source, arguments) as file:
         if arguments.robust:
             robust = fit_intrinsic_robust_source(file, loss=arguments.robust, **options)
             intrinsic = robust.result
@@ -737,9 +772,10 @@ def _fit_array(arguments: argparse.Namespace, unit: str, progress: ProgressLine)
             f"No sensor {reference!r} (--reference) in the data; found {', '.join(triplets)}."
         )
     field = _array_field(arguments, unit)
-    with FileSource(
+    file_source = FileSource(
         arguments.data, arrays=triplets, progress=progress, **table_options(arguments)
-    ) as file:
+    )
+    with cluster_source(file_source, arguments) as file:
         calibration = fit_array_source(
             file,
             reference=reference,
