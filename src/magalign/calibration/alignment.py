@@ -9,9 +9,10 @@ excitation condition, warnings.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -27,6 +28,8 @@ from magalign.calibration._text import summary_of
 from magalign.calibration.document import CalibrationDocument, ParameterEstimate, register
 from magalign.calibration.schema import ALIGNMENT, validate
 from magalign.models import alignment_parameter_names
+from magalign.reductions.dask import map_rows
+from magalign.reductions.partitioned import is_lazy
 from magalign.rotation import matrix_to_euler
 from magalign.units import normalise_unit, scale_between
 
@@ -284,7 +287,9 @@ class Alignment(ParameterEstimate, CalibrationDocument):
         Returns
         -------
         numpy.ndarray
-            The same shape, in the reference sensor's frame, in ``unit``.
+            The same shape, in the reference sensor's frame, in ``unit``. For a Dask array
+            ``(N, 3)`` (or a Dask current), a Dask array of the same rows, chunks and order,
+            computed partition by partition where they live (finiteness is checked then).
 
         Raises
         ------
@@ -293,6 +298,12 @@ class Alignment(ParameterEstimate, CalibrationDocument):
             a physical unit, a current missing or not wanted, or of the wrong shape.
         """
         offset = self.offset_in(unit)
+        if is_lazy(sensor) or is_lazy(current):
+            if (current is None) != (self.current_name is None):
+                checked_current(current, (), self.current_name, "alignment")  # refused
+            # Partition by partition where they live, when computed: a lazy Dask array.
+            lazy = map_rows(functools.partial(self.apply, unit=unit), sensor, current)
+            return cast("NDArray[np.float64]", lazy)
         readings = as_vector_or_vectors(sensor, "sensor")
         corrected = readings @ self.matrix.T + offset
         values = checked_current(current, readings.shape[:-1], self.current_name, "alignment")

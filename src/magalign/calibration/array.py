@@ -88,6 +88,8 @@ class ArrayCalibration(CalibrationDocument):
         dict of str to numpy.ndarray
             Corrected readings ``(N, 3)``, by name: in ``unit`` where the sensors were
             calibrated to a field, of unit magnitude where they were not (``field`` None).
+            A sensor's Dask array gives a lazy Dask array of the same rows, chunks and order
+            (:meth:`Intrinsic.apply`, :meth:`Alignment.apply`).
         """
         unknown = [name for name in readings if name not in self.intrinsics]
         if unknown:

@@ -9,9 +9,10 @@ the sphere of directions and convergence.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 from dataclasses import field as dataclass_field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -27,6 +28,8 @@ from magalign.calibration._text import summary_of
 from magalign.calibration.document import CalibrationDocument, ParameterEstimate, register
 from magalign.calibration.schema import INTRINSIC, validate
 from magalign.models import INTERFERENCE_NAMES, INTRINSIC_PARAMETER_NAMES, intrinsic_parameters
+from magalign.reductions.dask import map_rows
+from magalign.reductions.partitioned import is_lazy
 from magalign.units import normalise_unit, scale_between
 
 __all__ = ["Intrinsic"]
@@ -240,7 +243,9 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
         -------
         numpy.ndarray
             The same shape: calibrated readings in ``unit`` (of magnitude :attr:`field`), or of
-            unit magnitude where :attr:`field` is None.
+            unit magnitude where :attr:`field` is None. For a Dask array ``(N, 3)`` (or a Dask
+            current), a Dask array of the same rows, chunks and order, computed partition by
+            partition where they live (finiteness is checked then).
 
         Raises
         ------
@@ -249,6 +254,12 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
             a physical unit, a current missing or not wanted, or of the wrong shape.
         """
         matrix, offset = self.in_unit(unit)
+        if is_lazy(raw) or is_lazy(current):
+            if (current is None) != (self.current_name is None):
+                checked_current(current, (), self.current_name, "calibration")  # refused
+            # Partition by partition where they live, when computed: a lazy Dask array.
+            lazy = map_rows(functools.partial(self.apply, unit=unit), raw, current, name="raw")
+            return cast("NDArray[np.float64]", lazy)
         readings = as_vector_or_vectors(raw, "raw")
         values = checked_current(current, readings.shape[:-1], self.current_name, "calibration")
         if values is None:

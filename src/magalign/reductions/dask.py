@@ -54,7 +54,7 @@ from magalign.reductions.partitioned import (
 )
 from magalign.reductions.sources import DEFAULT_CHUNK_ROWS, Chunk
 
-__all__ = ["MISSING_PACKAGE", "DaskSource", "lazy_source"]
+__all__ = ["MISSING_PACKAGE", "DaskSource", "lazy_source", "map_rows"]
 
 MISSING_PACKAGE = "Fitting Dask collections needs dask: pip install 'magalign[dask]'"
 
@@ -489,3 +489,74 @@ def lazy_source(
         converted[name] = _check_array(value, label, width)
     weight_array = converted.pop("weights", None)
     return DaskSource(converted, weight_array)
+
+
+def map_rows(
+    function: Callable[..., NDArray[np.float64]],
+    values: Any,
+    current: Any | None = None,
+    *,
+    name: str = "sensor",
+) -> Any:
+    """``function`` of each partition of a Dask array of readings: a lazy Dask array.
+
+    What ``apply`` of a calibration does with a Dask array: ``function(block)`` (or
+    ``function(block, current=block_current)``) for every partition, where it lives, when the
+    result is computed. The result has the readings' row chunks, rows and order; nothing is
+    computed here.
+
+    Parameters
+    ----------
+    function : callable
+        ``function(block, current=None) -> ndarray``: the readings of one partition ``(m, 3)``
+        (and its current ``(m,)``) to as many corrected rows ``(m, 3)``; it must pickle.
+    values : dask.array.Array or array_like
+        Readings ``(N, 3)``, numeric (read as float64); Dask, or numpy where the current is.
+    current : dask.array.Array or array_like, optional
+        A current ``(N,)``, cut into the readings' row chunks.
+    name : str, optional
+        How messages name the readings.
+
+    Returns
+    -------
+    dask.array.Array
+        Float64 ``(N, 3)``, lazy.
+    """
+    da = _dask_array()
+    if hasattr(values, "to_dask_array"):
+        raise ValueError(
+            f"Expected `{name}` to be an array of shape (N, 3), got a data frame; give "
+            "`frame[columns].to_dask_array(lengths=True)`."
+        )
+    if not is_lazy(values):
+        values = da.from_array(np.asarray(values, dtype=np.float64))  # the current's are Dask
+    (values,) = _with_known_rows([_check_array(values, name, 3)])
+    values = _rechunked(values, values.chunks[0])
+    if current is None:
+        return values.map_blocks(_rows, function, dtype=np.float64)
+    if not is_lazy(current):
+        current = da.from_array(np.asarray(current, dtype=np.float64))
+    (current,) = _with_known_rows([_check_array(current, "current", None)])
+    if current.shape[0] != values.shape[0]:
+        raise ValueError(
+            f"Expected `current` to have shape ({values.shape[0]},), one value per reading, "
+            f"got {_shape_text(current.shape)}."
+        )
+    current = _rechunked(current, values.chunks[0])
+    return da.blockwise(
+        _rows_with_current, "ij", values, "ij", current, "i", function, None, dtype=np.float64
+    )
+
+
+def _rows(
+    block: NDArray[np.float64], function: Callable[..., NDArray[np.float64]]
+) -> NDArray[np.float64]:
+    return function(block)
+
+
+def _rows_with_current(
+    block: NDArray[np.float64],
+    current: NDArray[np.float64],
+    function: Callable[..., NDArray[np.float64]],
+) -> NDArray[np.float64]:
+    return function(block, current=current)
