@@ -10,6 +10,7 @@ from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
 from magalign.calibration.document import load
 from magalign.calibration.intrinsic import Intrinsic
+from magalign.cli.cluster import add_cluster_options, applier, writes_dataset
 from magalign.cli.common import (
     EXIT_OK,
     add_data_options,
@@ -17,7 +18,7 @@ from magalign.cli.common import (
     progress_line,
     table_options,
 )
-from magalign.io.files import apply_file
+from magalign.io.datasets import check_dataset_output
 from magalign.progress import expected_rows
 
 __all__ = ["add_parser", "run"]
@@ -55,7 +56,9 @@ def add_parser(commands: Any) -> None:
         "--out",
         required=True,
         metavar="OUT",
-        help="output file; .csv or .parquet by its extension",
+        help="output file; .csv or .parquet by its extension; from a dataset (a folder or a "
+        "glob of Parquet files) or on a cluster, a folder of part-00000.parquet, ... in the "
+        "input's order",
     )
     command.add_argument("--force", action="store_true", help="replace an existing OUT")
     command.add_argument(
@@ -96,6 +99,7 @@ def add_parser(commands: Any) -> None:
         "calibration's own current column; a row without a current is kept with missing "
         "corrected values, like one without the sensor's)",
     )
+    add_cluster_options(command)
     add_data_options(command)
     command.set_defaults(handler=run)
 
@@ -103,9 +107,11 @@ def add_parser(commands: Any) -> None:
 def run(arguments: argparse.Namespace) -> int:
     """Correct the recording into ``--out``."""
     # Neither input is ever the output, --force or not (magalign._atomic: the output contract).
-    check_outputs(
-        [arguments.out], inputs=[arguments.data, arguments.calibration], force=arguments.force
-    )
+    inputs = [arguments.data, arguments.calibration]
+    if writes_dataset(arguments):  # a folder of parts (magalign.io.datasets)
+        check_dataset_output(arguments.out, inputs=inputs, force=arguments.force)
+    else:
+        check_outputs([arguments.out], inputs=inputs, force=arguments.force)
     calibration = load(arguments.calibration)
     if not isinstance(calibration, Alignment | ArrayCalibration | Intrinsic):
         raise ValueError(
@@ -114,7 +120,7 @@ def run(arguments: argparse.Namespace) -> int:
     progress = progress_line("apply", arguments)
     progress.expect(expected_rows(arguments.data))
     try:
-        report = apply_file(
+        report = applier(arguments)(  # apply_file, or on a cluster (magalign.cli.cluster)
             arguments.data,
             calibration,
             arguments.out,

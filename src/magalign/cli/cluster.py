@@ -35,7 +35,6 @@ import importlib
 import logging
 import os
 import shutil
-import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -44,7 +43,13 @@ import numpy as np
 
 from magalign.calibration.alignment import Alignment
 from magalign.errors import DegenerateDataError, one_line
-from magalign.io.datasets import dataset_files, finish_dataset, is_dataset, part_name
+from magalign.io.datasets import (
+    dataset_files,
+    finish_dataset,
+    is_dataset,
+    part_name,
+    temporary_folder,
+)
 from magalign.io.files import ApplyReport, apply_file
 from magalign.io.sources import LARGEST_VALUE, FileSource
 from magalign.io.tables import DEFAULT_BATCH_ROWS, numeric_columns, table_format
@@ -179,7 +184,8 @@ def connect(arguments: argparse.Namespace) -> Connection:
             threads_per_worker=1,
             processes=True,
             dashboard_address=None,
-            silence_logs=logging.ERROR,
+            # A worker's failure reaches the command as its exception, said in one line.
+            silence_logs=logging.CRITICAL,
         )
         return Connection(distributed.Client(cluster), cluster)
     address = arguments.scheduler
@@ -391,11 +397,7 @@ def apply_on_cluster(
     files = dataset_files(path) if is_dataset(path) else [Path(path)]
     connection = connect(arguments)
     target = Path(out)
-    temporary = Path(
-        tempfile.mkdtemp(
-            prefix=f".{target.name}.{os.getpid()}.", suffix=".partial", dir=target.parent
-        )
-    )
+    temporary = temporary_folder(target)
     try:
         dask: Any = importlib.import_module("dask")
         task = dask.delayed(apply_file, pure=False)

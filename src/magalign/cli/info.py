@@ -12,6 +12,7 @@ from magalign.calibration.array import ArrayCalibration
 from magalign.calibration.document import load, read_json
 from magalign.cli.common import EXIT_OK, add_data_options, columns_of, table_options
 from magalign.errors import option
+from magalign.io.datasets import is_dataset
 from magalign.io.tables import TABLE_FORMATS, table_format
 from magalign.report import (
     alignment_summary,
@@ -79,7 +80,9 @@ def _simulation_truth(path: str) -> dict[str, Any] | None:
 
 
 def _is_recording(path: str) -> bool:
-    """Whether ``path`` is named as a table (``.csv``, ``.parquet``, ``.pq``, ...)."""
+    """Whether ``path`` is named as a table (``.csv``, ``.parquet``, ``.pq``, ...) or a dataset."""
+    if is_dataset(path):  # a folder or a glob of Parquet files (magalign.io.datasets)
+        return True
     try:
         table_format(path)
     except ValueError:
@@ -119,7 +122,7 @@ def _recording(arguments: argparse.Namespace) -> int:
     """Print the summary of a recording."""
     from magalign.io.survey import survey
 
-    if table_format(arguments.calibration) == "log":
+    if not is_dataset(arguments.calibration) and table_format(arguments.calibration) == "log":
         return _log(arguments)
 
     summary = survey(

@@ -60,12 +60,14 @@ __all__ = [
     "ParquetDataset",
     "check_dataset_output",
     "dataset_files",
+    "finish_dataset",
     "input_files",
     "is_dataset",
     "natural_key",
     "open_dataset",
     "open_dataset_writer",
     "part_name",
+    "temporary_folder",
 ]
 
 DATASET_EXTENSIONS = (".parquet", ".pq")
@@ -539,11 +541,7 @@ class DatasetWriter:
         self._writer: Any = None
         self._pending: list[Any] = []
         self._pending_rows = self._pending_bytes = 0
-        self.temporary = Path(
-            tempfile.mkdtemp(
-                prefix=f".{path.name}.{os.getpid()}.", suffix=".partial", dir=path.parent
-            )
-        )
+        self.temporary = temporary_folder(path)
         self._open = True
 
     def __enter__(self) -> Self:
@@ -646,6 +644,24 @@ class DatasetWriter:
             with contextlib.suppress(Exception):
                 writer.close()
         shutil.rmtree(self.temporary, ignore_errors=True)
+
+
+def temporary_folder(path: str | os.PathLike[str]) -> Path:
+    """A new empty folder beside ``path`` for its parts, hidden (``.NAME.PID.RANDOM.partial``).
+
+    With the permissions of a new folder (``mkdtemp`` makes it private), since it becomes
+    the output.
+    """
+    target = Path(path)
+    folder = Path(
+        tempfile.mkdtemp(
+            prefix=f".{target.name}.{os.getpid()}.", suffix=".partial", dir=target.parent
+        )
+    )
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(folder, 0o777 & ~umask)
+    return folder
 
 
 def _fsync_folder(folder: Path) -> None:
