@@ -65,6 +65,8 @@ FLAGS = {
     "noise": "--noise",
     "samples": "--samples",
     "seed": "--seed",
+    "half_life": "--half-life",
+    "forgetting": "--forgetting",
 }
 """The flag of each keyword argument that library messages name."""
 

@@ -106,6 +106,7 @@ _DEFAULT_MAX_DELAY = 5.0
 _OWNED = (
     (("field", "location", "date"), ("array", "intrinsic")),
     (("rate", "max_delay"), ("fit_delay",)),
+    (("every", "half_life", "forgetting"), ("follow",)),
 )
 _ONE_SENSOR = "`--intrinsic` without --array calibrates --sensor on its own"
 # Pairs of options that exclude each other, and why, in the order they are checked.
@@ -339,6 +340,33 @@ def add_parser(commands: Any) -> None:
         help="what standard output gets: text, a summary; json, the calibration and the rows "
         "read (default: text)",
     )
+    command.add_argument(
+        "--follow",
+        action="store_true",
+        help="DATA is - (standard input): fit the rows of a CSV stream as they arrive, print "
+        "the estimate and its coverage every --every seconds on standard error, and write the "
+        "calibration at the end of the input or Ctrl-C (docs/online.md)",
+    )
+    command.add_argument(
+        "--every",
+        type=float,
+        metavar="SECONDS",
+        help="with --follow: seconds between two progress lines (default: 1)",
+    )
+    command.add_argument(
+        "--half-life",
+        type=float,
+        metavar="ROWS",
+        help="with --follow: forget old rows exponentially, a row's weight halving every ROWS "
+        "rows (default: every row counts alike)",
+    )
+    command.add_argument(
+        "--forgetting",
+        type=float,
+        metavar="LAMBDA",
+        help="with --follow: the same given as the factor per row, 0 < LAMBDA < 1 "
+        "(1 - 1/N keeps about the last N rows)",
+    )
     add_cluster_options(command)
     add_data_options(command)
     command.set_defaults(handler=run)
@@ -389,6 +417,10 @@ def _check_options(arguments: argparse.Namespace) -> None:
 
 def run(arguments: argparse.Namespace) -> int:
     """Fit by the path the options choose, write the calibration, print the summary."""
+    if arguments.follow:
+        from magalign.cli.follow import run_follow
+
+        return run_follow(arguments)
     # Before the fit, not after it; never the recording (magalign._atomic: the output contract).
     outputs = [arguments.out] + ([arguments.report] if arguments.report else [])
     check_outputs(outputs, inputs=[arguments.data], force=arguments.force)
