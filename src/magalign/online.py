@@ -40,9 +40,10 @@ estimate can be asked for at any time, in constant memory, while a recording is 
     The difference from the batch fit is the second-order term
     :math:`\tfrac12 \delta^T \nabla^2 r_i\, \delta` that each row's linearisation leaves out,
     with :math:`\delta` the distance from the estimate when the row arrived to the final one:
-    of the order of :math:`F (\sigma_\theta / F)^2` per row, below a hundredth of the standard
-    errors on a tumble (``tests/test_online.py`` holds it to
-    :data:`INTRINSIC_AGREEMENT_STDERR` of them). The covariance, the excitation checks and the
+    of the order of :math:`F (\sigma_\theta / F)^2` per row. Measured on a tumble of 12,000
+    readings in chunks of 20 to 1000: 0.0006 to 0.009 of the batch fit's standard errors at a
+    noise of 0.2 to 1 % of the field, 0.02 to 0.04 at 5 %; ``tests/test_online.py`` holds it to
+    :data:`INTRINSIC_AGREEMENT_STDERR` of them. The covariance, the excitation checks and the
     jackknife are those of the batch fit applied to these sums.
 
 Forgetting
@@ -142,8 +143,8 @@ WARM_UP_ROWS = 500
 # Re-linearisations of a new chunk at most; one or two suffice once the estimate has settled.
 MAX_RELINEARISATIONS = 5
 INTRINSIC_AGREEMENT_STDERR = 0.05
-"""How far, in its own standard errors, the online intrinsic estimate may lie from the batch fit
-of the same rows on a tumble (measured: below 0.01 for 1% noise in chunks of 100 rows)."""
+"""How far, in the batch fit's standard errors, the online intrinsic estimate may lie from the
+batch fit of the same rows on a tumble (measured: 0.003 at 1 % noise, 0.04 at 5 %)."""
 
 
 def forgetting_factor(forgetting: float | None, half_life: float | None) -> float | None:
