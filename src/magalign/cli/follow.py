@@ -287,13 +287,13 @@ def run_follow(arguments: argparse.Namespace) -> int:
     _fold(estimator, table)
     fit = _estimate(estimator)  # DegenerateDataError or FitError: exit 1, nothing written
     write_text_atomically(arguments.out, fit.to_json(), replace=arguments.force)
-    ended = "interrupted" if interrupt.requested else "end of input"
+    ended = "interrupted (SIGINT)" if interrupt.requested else "the end of the input"
     if isinstance(fit, Intrinsic):
         print(intrinsic_summary(fit))
         print(f"  rows: {table.read} read, {table.skipped} skipped (not parsed or not finite)")
     else:
         print(alignment_summary(fit, rows_read=table.read, rows_skipped=table.skipped))
-    print(f"  followed to the {ended}")
+    print(f"  stream ended: {ended}")
     print(f"wrote {arguments.out}")
     return EXIT_OK
 
