@@ -24,6 +24,7 @@ from magalign.calibration._interference import (
     current_fields,
     interference_values,
 )
+from magalign.calibration._mapping import mapped_rows
 from magalign.calibration._text import summary_of
 from magalign.calibration.document import CalibrationDocument, ParameterEstimate, register
 from magalign.calibration.schema import ALIGNMENT, validate
@@ -304,6 +305,18 @@ class Alignment(ParameterEstimate, CalibrationDocument):
             # Partition by partition where they live, when computed: a lazy Dask array.
             lazy = map_rows(functools.partial(self.apply, unit=unit), sensor, current)
             return cast("NDArray[np.float64]", lazy)
+        mapped = mapped_rows(  # many rows, where the compiled kernels are in use
+            sensor,
+            "sensor",
+            self.matrix,
+            current=current,
+            current_name=self.current_name,
+            what="alignment",
+            after=offset,
+            interference=None if self.current_name is None else self.interference_in(unit),
+        )
+        if mapped is not None:
+            return mapped
         readings = as_vector_or_vectors(sensor, "sensor")
         corrected = readings @ self.matrix.T + offset
         values = checked_current(current, readings.shape[:-1], self.current_name, "alignment")

@@ -24,6 +24,7 @@ from magalign.calibration._interference import (
     current_fields,
     interference_values,
 )
+from magalign.calibration._mapping import mapped_rows
 from magalign.calibration._text import summary_of
 from magalign.calibration.document import CalibrationDocument, ParameterEstimate, register
 from magalign.calibration.schema import INTRINSIC, validate
@@ -260,6 +261,18 @@ class Intrinsic(ParameterEstimate, CalibrationDocument):
             # Partition by partition where they live, when computed: a lazy Dask array.
             lazy = map_rows(functools.partial(self.apply, unit=unit), raw, current, name="raw")
             return cast("NDArray[np.float64]", lazy)
+        mapped = mapped_rows(  # many rows, where the compiled kernels are in use
+            raw,
+            "raw",
+            matrix,
+            current=current,
+            current_name=self.current_name,
+            what="calibration",
+            before=offset,
+            interference=None if self.current_name is None else self.interference_in(unit),
+        )
+        if mapped is not None:
+            return mapped
         readings = as_vector_or_vectors(raw, "raw")
         values = checked_current(current, readings.shape[:-1], self.current_name, "calibration")
         if values is None:

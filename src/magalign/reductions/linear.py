@@ -40,6 +40,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cache
+from types import ModuleType
 from typing import Any, cast
 
 import numpy as np
@@ -47,6 +49,7 @@ from numpy.typing import NDArray
 
 from magalign._linalg import solve_scaled, symmetric
 from magalign.reductions._blocks import BLOCK_ROWS, Columns, gemm, row_blocks
+from magalign.reductions._kernels import block_moments, compiled
 from magalign.reductions.batches import FINE_BLOCK_ROWS, FINE_CHUNK_ROWS, RegressionBlocks
 
 __all__ = ["POOR_ANCHOR_RATIO", "LinearMoments", "shift_anchor"]
@@ -282,6 +285,13 @@ def _linear_sums(
     the anchor to the solution of all rows so far.
     """
     m = sensor.shape[0]
+    kernels = compiled(m) if m else None
+    if kernels is not None:
+        summed = _compiled_sums(
+            kernels, reference, sensor, weights, intercept, anchor, residual_level, current
+        )
+        if summed is not None:
+            return summed
     constant = 1 if intercept else 0  # the constant regressor's column, first
     lead = 0 if current is None else 1  # the current's column, next (and first of the right)
     first = constant + lead  # the exact regressors' columns, before s
@@ -314,18 +324,10 @@ def _linear_sums(
             continue  # adds nothing, and must not choose the anchor
         if block is None or block.n != stop - start:  # the first block, and a short last one
             block = _LinearBlock(buffer, weighted_buffer, constant, stop - start, lead)
-        np.copyto(block.sensor, sensor[start:stop].T)
-        if current is not None and block.current is not None:
-            np.copyto(block.current, current[start:stop])
-        np.copyto(block.reference, reference[start:stop].T)  # becomes e = r - C0 x in place
+        _load_block(block, reference, sensor, current, start)
         if coefficients is None:
-            # No anchor given: the least-squares solution of this first block, from its own
-            # normal equations (the columns still hold r).
-            if block_weights is not None:
-                block.weigh(block_weights)
-            gemm(1.0, block.left, block.products, 0.0, block_sums, trans_a=1)
-            gram, cross = _regression_blocks(block_sums, constant, block_weight, lead)
-            anchor = solve_scaled(gram, cross).T
+            # No anchor given: the least-squares solution of this first block.
+            anchor = _block_solution(block, block_weights, block_weight, block_sums)
             coefficients = _residual_map(anchor, constant, lead)
         gemm(-1.0, block.regressors, coefficients, 1.0, block.residuals)
         _block_products(block, block_weights, block_sums)
@@ -360,6 +362,177 @@ def _linear_sums(
     if anchor is None:  # no rows with weight at all
         anchor = np.zeros((3, k))
     return sums, np.asarray(anchor, dtype=np.float64), count, weight, log.blocks()
+
+
+@cache
+def _moment_index(intercept: int, current: int) -> NDArray[np.intp]:
+    """Where each entry of the sums ``Σ w z [c, s, e]ᵀ`` lies in a block's kernel moments.
+
+    The sums are those of :func:`_linear_sums`, shape ``(k + 3, 6 + current)``; the moments
+    the distinct products laid out as ``_compiled.MOMENTS`` (called on the compiled path only).
+    """
+    from magalign.reductions._compiled import MOMENTS
+
+    triangle = {(0, 0): 0, (0, 1): 1, (0, 2): 2, (1, 1): 3, (1, 2): 4, (2, 2): 5}
+    names = [("1", 0)] * intercept + [("c", 0)] * current
+    names += [("s", axis) for axis in range(3)] + [("e", axis) for axis in range(3)]
+
+    def position(row: tuple[str, int], column: tuple[str, int]) -> int:
+        (a, i), (b, j) = row, column
+        if a == "1":
+            return int(MOMENTS[b]) + (0 if b == "c" else j)
+        if a == "c" or b == "c":
+            other, axis = (b, j) if a == "c" else (a, i)
+            return int(MOMENTS["cc"]) if other == "c" else int(MOMENTS["c" + other]) + axis
+        if a == b:
+            return int(MOMENTS[a + b]) + triangle[min(i, j), max(i, j)]
+        s_axis, e_axis = (i, j) if a == "s" else (j, i)
+        return int(MOMENTS["se"]) + 3 * s_axis + e_axis
+
+    return np.array([[position(row, column) for column in names[intercept:]] for row in names])
+
+
+def _compiled_sums(
+    kernels: ModuleType,
+    reference: NDArray[np.float64],
+    sensor: NDArray[np.float64],
+    weights: NDArray[np.float64] | None,
+    intercept: bool,
+    anchor: NDArray[np.float64] | None,
+    residual_level: float | None,
+    current: NDArray[np.float64] | None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], int, float, RegressionBlocks] | None:
+    """:func:`_linear_sums` by the compiled kernel; None where the numpy loop must do it.
+
+    The kernel sums every block about one anchor, in parallel; the anchor check of
+    :data:`POOR_ANCHOR_RATIO` is then made block by block in row order, as the loop makes it.
+    Where it fires (the anchor does not fit a block), or no row has weight, the numpy loop
+    sums the chunk instead, so that what follows is the same.
+    """
+    m = sensor.shape[0]
+    constant = 1 if intercept else 0
+    lead = 0 if current is None else 1
+    first = constant + lead
+    k = first + 3
+    if anchor is None:
+        # The least-squares solution of the first block with weight, as the loop finds it.
+        for start, stop in row_blocks(m):
+            block_weights = None if weights is None else weights[start:stop]
+            weight = float(stop - start if block_weights is None else np.sum(block_weights))
+            if weight > 0.0:
+                size = (first + 6) * (stop - start)
+                block = _LinearBlock(
+                    np.empty(size),
+                    None if weights is None else np.empty(size),
+                    constant,
+                    stop - start,
+                    lead,
+                )
+                _load_block(block, reference, sensor, current, start)
+                solved = np.zeros((first + 6, 6 + lead), order="F")
+                anchor = _block_solution(block, block_weights, weight, solved)
+                break
+        else:
+            return None
+    fine = m <= FINE_CHUNK_ROWS
+    coefficients = _residual_map(anchor, constant, lead)
+    moments, counts, _ = block_moments(
+        kernels,
+        reference,
+        sensor,
+        current,
+        weights,
+        coefficients,
+        constant,
+        FINE_BLOCK_ROWS if fine else BLOCK_ROWS,
+    )
+    at = kernels.MOMENTS
+    group_starts = np.arange(0, moments.shape[0], BLOCK_ROWS // FINE_BLOCK_ROWS if fine else 1)
+    # The sums of each block of BLOCK_ROWS rows, which the anchor check is made on.
+    grouped = np.add.reduceat(moments, group_starts, axis=0) if fine else moments
+    block_weight = grouped[:, at["weight"]]
+    used = np.flatnonzero(block_weight > 0.0)
+    if used.size == 0:
+        return None
+    weight_used = block_weight[used]
+    diagonal = [0, 3, 5]  # (0, 0), (1, 1), (2, 2) of the upper triangles
+    residual_traces = grouped[used][:, [at["ee"] + i for i in diagonal]].sum(axis=1)
+    field_traces = grouped[used][:, [at["ss"] + i for i in diagonal]].sum(axis=1)
+    weight_before = np.concatenate([[0.0], np.cumsum(weight_used)[:-1]])
+    trace_before = np.concatenate([[0.0], np.cumsum(residual_traces)[:-1]])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        level = np.where(
+            weight_before > 0.0,
+            trace_before / np.where(weight_before > 0.0, weight_before, 1.0),
+            np.nan if residual_level is None else residual_level,
+        )
+        poor = residual_traces > (
+            POOR_ANCHOR_RATIO * level * weight_used + _EXACT_RESIDUAL_FRACTION * field_traces
+        )
+    if poor.any():
+        return None
+    index = _moment_index(constant, lead)
+    sums = np.asfortranarray(grouped[used].sum(axis=0)[index])
+    count = int(counts.sum())
+    weight = float(np.sum(weight_used))
+    if fine:
+        # Every sub-block of the blocks used, as the loop logs them.
+        group_of = np.repeat(
+            np.arange(group_starts.size), np.diff(np.append(group_starts, moments.shape[0]))
+        )
+        logged = moments[np.isin(group_of, used)]
+        rows = np.minimum(
+            FINE_BLOCK_ROWS, m - FINE_BLOCK_ROWS * np.flatnonzero(np.isin(group_of, used))
+        )
+    else:
+        logged = moments[used]
+        rows = np.minimum(BLOCK_ROWS, m - BLOCK_ROWS * used)
+    log = RegressionBlocks.from_sums(
+        logged[:, index[:k]],
+        rows.astype(np.int64),
+        logged[:, at["weight"]],
+        constant,
+        current=lead,
+    )
+    return (
+        sums,
+        np.asarray(anchor, dtype=np.float64),
+        count,
+        weight,
+        RegressionBlocks.empty(k).then(log),
+    )
+
+
+def _load_block(
+    block: _LinearBlock,
+    reference: NDArray[np.float64],
+    sensor: NDArray[np.float64],
+    current: NDArray[np.float64] | None,
+    start: int,
+) -> None:
+    """Copy the block's rows from ``start`` into its columns (``r`` where ``e`` will be)."""
+    stop = start + block.n
+    np.copyto(block.sensor, sensor[start:stop].T)
+    if current is not None and block.current is not None:
+        np.copyto(block.current, current[start:stop])
+    np.copyto(block.reference, reference[start:stop].T)  # becomes e = r - C0 x in place
+
+
+def _block_solution(
+    block: _LinearBlock,
+    weights: NDArray[np.float64] | None,
+    weight: float,
+    out: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """The least-squares ``C`` ``(3, k)`` of one block whose columns still hold ``r``.
+
+    From the block's own normal equations, summed into ``out`` (overwritten).
+    """
+    current = 0 if block.current is None else 1
+    intercept = block.rows.shape[0] - 6 - current
+    _block_products(block, weights, out)
+    gram, cross = _regression_blocks(out, intercept, weight, current)
+    return solve_scaled(gram, cross).T
 
 
 def _block_products(
