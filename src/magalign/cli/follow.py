@@ -243,7 +243,9 @@ def progress_text(
     estimator: OnlineAlignment | OnlineIntrinsic, table: _Table, elapsed: float
 ) -> str:
     """One line: rows, then the estimate and its coverage, or why there is none yet."""
-    rows = f"{table.read} rows" + (f" ({table.skipped} skipped)" if table.skipped else "")
+    rows = f"{table.read} row{'' if table.read == 1 else 's'}" + (
+        f" ({table.skipped} skipped)" if table.skipped else ""
+    )
     head = f"follow {elapsed:7.1f} s: {rows}"
     try:
         with warnings.catch_warnings():
@@ -253,18 +255,27 @@ def progress_text(
         return f"{head}; no estimate yet: {one_line(str(error))}"
     unit = fit.unit
     if isinstance(fit, Intrinsic):
-        offset = ", ".join(f"{value:+.4g}" for value in fit.offset)
-        gains = ", ".join(f"{value:.5f}" for value in np.linalg.eigvalsh(fit.matrix))
+        offset = ", ".join(f"{value:+.5g}" for value in fit.offset)
+        gains = ", ".join(f"{value:.5g}" for value in np.linalg.eigvalsh(fit.matrix))
+        residual = (
+            f"{fit.residual_rms:.3g} {unit}"
+            if fit.field is not None
+            else f"{fit.residual_rms:.3g} of the field"
+        )
         return (
-            f"{head}; offset ({offset}) {unit}, gains ({gains}), residual "
-            f"{fit.residual_rms:.3g} {unit}, coverage {fit.coverage:.0%} of the sphere"
+            f"{head}; offset ({offset}) {unit}, gains ({gains}), residual {residual}, "
+            f"coverage {fit.coverage:.0%} of the sphere"
         )
     angles = ", ".join(f"{value:+.4f}" for value in np.rad2deg(fit.euler))
     residual = ", ".join(f"{value:.3g}" for value in fit.residual_rms)
     stderr = fit.stderr
-    spread = "" if stderr is None else f", largest stderr {float(np.max(stderr)):.2g}"
+    spread = ""
+    if stderr is not None and fit.model == "rotation":
+        spread = " ± (" + ", ".join(f"{value:.1e}" for value in np.rad2deg(stderr)) + ")°"
+    elif stderr is not None:
+        spread = f", H to ± {float(np.max(stderr[:9])):.1e}"
     coverage = "" if fit.excitation_ratio is None else f", coverage {fit.excitation_ratio:.3f}"
-    return f"{head}; Euler ({angles})°, residual ({residual}) {unit}{spread}{coverage}"
+    return f"{head}; Euler ({angles})°{spread}, residual ({residual}) {unit}{coverage}"
 
 
 def run_follow(arguments: argparse.Namespace) -> int:
