@@ -31,6 +31,7 @@ dask and distributed are imported inside the functions (``pip install 'magalign[
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import logging
 import os
@@ -224,25 +225,26 @@ def _pieces(path: str) -> tuple[list[tuple[str, tuple[int, ...]]], int]:
     return pieces, total
 
 
-def _read_piece(piece: tuple[str, tuple[int, ...]], columns: Sequence[str]) -> Any:
+def _read_piece(piece: tuple[str, tuple[int, ...]], used: Sequence[str]) -> Any:
     """On a worker: a partition's columns as float64, rows with a non-finite value left out."""
     import pyarrow.parquet as pq
 
     pd: Any = importlib.import_module("pandas")
     file, groups = piece
+    columns = list(used)
     with pq.ParquetFile(file) as parquet:
         table = parquet.read_row_groups(list(groups), columns=list(columns))
     values = numeric_columns(table, columns)
-    valid = np.isfinite(values).all(axis=1)
-    used = values[valid]
-    if used.size and np.abs(used).max() > LARGEST_VALUE:
-        row, column = np.argwhere(np.abs(values) > LARGEST_VALUE)[0]
+    valid = np.asarray(np.isfinite(values).all(axis=1))
+    magnitude = np.abs(np.where(valid.reshape(-1, 1), values, 0.0))
+    if magnitude.size and magnitude.max() > LARGEST_VALUE:
+        row, column = np.argwhere(magnitude > LARGEST_VALUE)[0]
         raise ValueError(
             f"Cannot fit {file!r}: row {int(row) + 1} of its row groups {list(groups)} holds "
             f"{float(values[row, column])!r} in column {columns[column]!r}; readings beyond "
             f"{LARGEST_VALUE:.1e} are too large to be summed in float64; check the unit."
         )
-    return pd.DataFrame(used, columns=list(columns))
+    return pd.DataFrame(values[valid], columns=columns)
 
 
 class ClusterSource:
@@ -277,7 +279,10 @@ class ClusterSource:
         columns = [column for group in arrays.values() for column in group]
         pieces, self.rows_read = _pieces(os.fspath(file.path))
         meta = pd.DataFrame({column: np.empty(0) for column in columns})
-        frame = dd.from_map(_read_piece, pieces, columns=columns, meta=meta, enforce_metadata=False)
+        # Every partition reads every column used, whatever columns a later step selects:
+        # a row is left out where any of them is missing, as the file path does.
+        read = functools.partial(_read_piece, used=tuple(columns))
+        frame = dd.from_map(read, pieces, meta=meta, enforce_metadata=False)
         # One pass counts the rows of every partition (DaskSource needs them): the rows used.
         single = {name: group[0] if len(group) == 1 else group for name, group in arrays.items()}
         self.source = DaskSource.from_dataframe(frame, arrays=single)
