@@ -263,6 +263,26 @@ def test_online_intrinsic_agrees_with_the_batch_fit_within_its_standard_errors(m
     assert fit.coverage == batch.coverage
 
 
+def test_a_slow_sweep_is_not_linearised_at_the_fit_of_one_cap():
+    # Rows ordered by their z: the first ones see one cap of the sphere only, whose fit is far
+    # off; the warm-up lasts until the rows kept cover the sphere (WARM_UP_COVERAGE).
+    raw = tumble(12_000, noise=500.0, seed=15)
+    jitter = np.random.default_rng(16).normal(0.0, 3000.0, len(raw))
+    raw = raw[np.argsort(raw[:, 2] + jitter)]
+    online = OnlineIntrinsic(model="ellipsoid", field=50_000.0)
+    for start in range(0, len(raw), 100):
+        online.update(raw[start : start + 100])
+        if start == 1000:
+            assert not online.linearised
+    assert online.linearised
+    fit = online.estimate()
+    batch = ma.fit_intrinsic(raw, field=50_000.0)
+    difference = intrinsic_parameters("ellipsoid", fit.offset, fit.matrix) - (
+        intrinsic_parameters("ellipsoid", batch.offset, batch.matrix)
+    )
+    assert np.max(np.abs(difference) / batch.stderr) < INTRINSIC_AGREEMENT_STDERR
+
+
 def test_online_intrinsic_is_the_batch_fit_during_its_warm_up():
     raw = tumble(400, noise=100.0, seed=13)
     online = OnlineIntrinsic(model="ellipsoid", field=50_000.0, warm_up_rows=1000)

@@ -26,7 +26,9 @@ estimate can be asked for at any time, in constant memory, while a recording is 
     :math:`r_i` is not polynomial in the rows. It is made in two stages:
 
     1. *warm-up*: the rows are kept until there are at least ``warm_up_rows`` and the batch fit
-       of them succeeds; until then the estimate is the batch fit of the rows kept (exact);
+       of them succeeds without a warning, its readings in :data:`WARM_UP_COVERAGE` of the
+       sphere of directions (or :data:`MAX_WARM_UP_ROWS` are kept); until then the estimate is
+       the batch fit of the rows kept (exact);
     2. *linearised refinement*: from then on each row enters through its Gauss-Newton sums
        :math:`[J, r]^T W [J, r]` (:class:`~magalign.reductions.refinement.RefinementSums`),
        linearised at the estimate when it arrives, and a new chunk is re-linearised at the
@@ -126,6 +128,8 @@ from magalign.reductions.sources import DEFAULT_CHUNK_ROWS
 __all__ = [
     "INTRINSIC_AGREEMENT_STDERR",
     "MAX_RELINEARISATIONS",
+    "MAX_WARM_UP_ROWS",
+    "WARM_UP_COVERAGE",
     "WARM_UP_ROWS",
     "OnlineAlignment",
     "OnlineIntrinsic",
@@ -140,6 +144,12 @@ _FINE_PER_COARSE = BLOCK_ROWS // FINE_BLOCK_ROWS
 # linearised at is within a few tenths of a percent of the field on a tumble, so that their
 # second-order error is negligible (module notes).
 WARM_UP_ROWS = 500
+# The warm-up ends only on a batch fit whose readings point into this share of the sphere of
+# directions (and with no warning): rows linearised at a fit from one cap of the sphere would
+# carry its error, far beyond the noise (300 standard errors measured on a slow sweep).
+WARM_UP_COVERAGE = 0.9
+# ... or once this many rows are kept (3 MiB), whatever the fit: memory stays bounded.
+MAX_WARM_UP_ROWS = 1 << 17
 # Re-linearisations of a new chunk at most; one or two suffice once the estimate has settled.
 MAX_RELINEARISATIONS = 5
 INTRINSIC_AGREEMENT_STDERR = 0.05
@@ -771,7 +781,7 @@ class OnlineIntrinsic:
         As for :func:`magalign.fit_intrinsic`.
     warm_up_rows : int, optional
         Rows kept, and fitted by the batch fit, before the refinement is linearised
-        (:data:`WARM_UP_ROWS`); more while the rows do not determine a fit.
+        (:data:`WARM_UP_ROWS`); more while they do not determine a fit well (module notes).
     """
 
     def __init__(
@@ -801,6 +811,7 @@ class OnlineIntrinsic:
         self._squared_weight = 0.0
         self._converged = True
         self._iterations = 0
+        self._next_attempt = self.warm_up_rows
 
     @property
     def rows(self) -> int:
@@ -846,8 +857,7 @@ class OnlineIntrinsic:
             elif "weights" not in arrays and self._kept.parts and "weights" in self._kept.parts[0]:
                 arrays["weights"] = np.ones(rows)
             self._kept.append(arrays)
-            if self._kept.rows >= self.warm_up_rows:
-                self._end_warm_up()
+            self._end_warm_up()
             return
         self._linearise(arrays, rows)
 
@@ -864,12 +874,25 @@ class OnlineIntrinsic:
         )
 
     def _end_warm_up(self) -> None:
-        """Linearise from here on if the rows kept determine a fit; keep them otherwise."""
+        """Linearise from here on if the rows kept determine a fit well; keep them otherwise.
+
+        Well: the batch fit of the rows kept succeeds without a warning (no weak excitation,
+        its readings in :data:`WARM_UP_COVERAGE` of the sphere of directions or more), or
+        :data:`MAX_WARM_UP_ROWS` rows are kept. A failed attempt is tried again once the rows
+        kept have grown by a quarter, so that the warm-up costs a few batch fits, not one per
+        chunk.
+        """
+        if self._kept.rows < self._next_attempt:
+            return
+        self._next_attempt = self._kept.rows + max(self._kept.rows // 4, 1)
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", CalibrationWarning)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", CalibrationWarning)
                 fit = self._batch()
         except (DegenerateDataError, FitError):
+            return
+        poor = bool(caught) or fit.coverage < WARM_UP_COVERAGE
+        if poor and self._kept.rows < MAX_WARM_UP_ROWS:
             return
         parameters = intrinsic_parameters(self.model, fit.offset, fit.matrix)
         weights = self._kept_weights()
