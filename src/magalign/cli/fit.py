@@ -53,7 +53,7 @@ from magalign.io.columns import find_sensors, list_columns
 from magalign.io.files import fit_file, sensor_source
 from magalign.io.logs import log_kind
 from magalign.io.sources import FileSource
-from magalign.io.tables import open_table
+from magalign.io.tables import open_table, use_streaming_memory_pool
 from magalign.models import (
     ALIGNMENT_MODELS,
     DEFAULT_ALIGNMENT_MODEL,
@@ -191,7 +191,9 @@ def add_parser(commands: Any) -> None:
             "is printed and the calibration written as JSON."
         ),
     )
-    command.add_argument("data", metavar="DATA", help="recording (.csv or .parquet)")
+    command.add_argument(
+        "data", metavar="DATA", help="recording (.csv or .parquet); - with --follow: standard input"
+    )
     command.add_argument(
         "--reference", metavar="NAME", help="reference sensor (with --array: the first found)"
     )
@@ -425,6 +427,7 @@ def run(arguments: argparse.Namespace) -> int:
     outputs = [arguments.out] + ([arguments.report] if arguments.report else [])
     check_outputs(outputs, inputs=[arguments.data], force=arguments.force)
     _check_options(arguments)
+    use_streaming_memory_pool()  # this process's pyarrow pool: the leanest for streaming
     unit = as_unit(arguments.unit)
     progress = progress_line("fit", arguments)
     progress.expect(expected_rows(arguments.data))

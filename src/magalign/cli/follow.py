@@ -7,8 +7,8 @@ written by a program that reads a serial port, a socket or a log as it grows. Th
 into an online estimate (:mod:`magalign.online`), and every ``--every`` seconds one line on
 standard error gives the rows read and skipped, the estimate and its coverage (the alignment's
 excitation ratio, least-seen over best-seen direction; the intrinsic fit's share of the sphere
-of directions), or why there is no estimate yet. No terminal control codes: the lines are the
-same in a terminal, a pipe or a file.
+of directions), or why there is no estimate yet (none with ``--quiet``). No terminal control
+codes: the lines are the same in a terminal, a pipe or a file.
 
 The end of the input, or Ctrl-C (SIGINT), ends the stream: the calibration of every row is
 written atomically to ``-o`` and the summary printed, exit 0; a fit that the rows still do not
@@ -336,7 +336,8 @@ def _read(
         now = time.monotonic()
         if now - last >= every:
             _fold(estimator, table)
-            print(progress_text(estimator, table, now - start), file=sys.stderr, flush=True)
+            if not arguments.quiet:
+                print(progress_text(estimator, table, now - start), file=sys.stderr, flush=True)
             last = now
         elif table.waiting >= _BATCH_ROWS:
             _fold(estimator, table)
