@@ -2,8 +2,8 @@
 
 Files of any size go through here without being held in memory: :func:`open_table` opens a
 file and :meth:`TableReader.batches` streams it as ``pyarrow.RecordBatch`` objects of at most
-about ``batch_rows`` rows (CSV: also at most about 1 MiB of text, where pyarrow's memory and
-speed are best); :func:`open_writer` writes batches to a temporary file beside the output
+about ``batch_rows`` rows (CSV: also at most about 256 KiB of text, where pyarrow's memory
+and speed are best); :func:`open_writer` writes batches to a temporary file beside the output
 and renames it into place only when every batch is written, so that an interrupted run leaves
 nothing under the output's name (DESIGN.md §5).
 
@@ -100,6 +100,7 @@ __all__ = [
     "open_table",
     "open_writer",
     "table_format",
+    "use_streaming_memory_pool",
 ]
 
 TABLE_FORMATS: dict[str, str] = {".csv": "csv", ".parquet": "parquet", ".pq": "parquet"}
@@ -116,11 +117,14 @@ small enough that a batch of a wide table (a hundred float64 columns: 50 MiB) fi
 _SAMPLE_BYTES = 1 << 16
 # Bounds of a CSV block, the unit pyarrow parses and converts at once (and infers the column
 # types from, for the first block). Measured on a 400 MB file read into Parquet: blocks of
-# 0.25 to 2 MiB run equally fast (about 180 MB/s), larger ones slower, and peak memory grows
-# with the block (64 MB for pyarrow alone; 140 MB at 1 MiB, 270 MB at 4 MiB, 470 MB at
-# 8.5 MiB). Below 64 KiB pyarrow's per-block work would show.
+# 0.25 to 2 MiB run equally fast (about 180 MB/s), larger ones slower. pyarrow's pool peaks at
+# about 40 blocks, whatever the columns read (measured on 2,000,000 rows of nine columns,
+# 150 bytes a row: 5 MB at 128 KiB, 10 MB at 256 KiB, 20 MB at 512 KiB, 39 MB at 1 MiB).
+# Below 64 KiB pyarrow's per-block work would show.
 _MIN_BLOCK_BYTES = 1 << 16
-_MAX_BLOCK_BYTES = 1 << 20
+_MAX_BLOCK_BYTES = 1 << 18
+# The first block, which the column types are inferred from, may be larger: it is read once.
+_MAX_FIRST_BLOCK_BYTES = 1 << 20
 # A block grown for long lines holds the longest twice over, up to this (pyarrow's limit is 2 GiB).
 _LARGEST_BLOCK_BYTES = 2 * LONGEST_LINE_BYTES + _MIN_BLOCK_BYTES
 # A ragged row this early in a file is most likely a logger's header above the column names.
@@ -267,7 +271,7 @@ class TableReader:
     skip_rows : int
         Lines skipped before the column names (CSV).
     batch_rows : int
-        Rows per batch (CSV: at most as many, and about 1 MiB of text at most: batches follow
+        Rows per batch (CSV: at most as many, and about 256 KiB of text at most: batches follow
         blocks of text).
     delimiter : str
         The field delimiter (CSV; ``","`` for Parquet).
@@ -348,7 +352,7 @@ class TableReader:
         ------
         pyarrow.RecordBatch
             Non-empty batches of at most about :attr:`batch_rows` rows (Parquet: exactly that
-            many but the last; CSV: fewer where 1 MiB of text holds fewer rows).
+            many but the last; CSV: fewer where 256 KiB of text holds fewer rows).
 
         Raises
         ------
@@ -822,8 +826,10 @@ def _open_parquet(path: Path, batch_rows: int) -> TableReader:
         raise ValueError(f"{_quoted(path)} is empty.")
     try:
         # pre_buffer=False: stream row groups as read (the default buffers ahead, so memory
-        # grows with the file).
-        parquet = pq.ParquetFile(str(path), pre_buffer=False)
+        # grows with the file). buffer_size: read each column chunk through a buffer of that
+        # size, where pyarrow otherwise reads a row group's whole column chunks at once, so
+        # that memory grows with the file's row groups (8 MiB a column at 2**20 rows).
+        parquet = pq.ParquetFile(str(path), pre_buffer=False, buffer_size=PARQUET_READ_BUFFER_BYTES)
     except PermissionError as error:
         raise ValueError(f"Cannot read {_quoted(path)}: {error.strerror}.") from None
     except (pa.ArrowException, OSError) as error:
@@ -875,8 +881,9 @@ def _open_csv(
                 stacklevel=3,
             )
     # The first block must hold the lines skipped and the column names, with rows to spare.
+    header_bytes = 2 * head.utf8_bytes + _MIN_BLOCK_BYTES
     block_bytes = max(
-        _block_bytes(sample, skip_rows, batch_rows), 2 * head.utf8_bytes + _MIN_BLOCK_BYTES
+        _block_bytes(sample, skip_rows, batch_rows, _MAX_FIRST_BLOCK_BYTES), header_bytes
     )
     # The schema is set below, once the first block has been read through this reader's options.
     reader = TableReader(
@@ -890,7 +897,11 @@ def _open_csv(
         encoding=encoding,
     )
     reader._end = end
+    first_block = reader._block_bytes
     schema, has_rows = _first_block(reader)
+    if reader._block_bytes == first_block:  # not grown for long lines: the rows' own size
+        reading = _block_bytes(sample, skip_rows, batch_rows, _MAX_BLOCK_BYTES)
+        reader._block_bytes = min(max(reading, header_bytes), first_block)
     _require_unique(schema.names, path)
     if not has_rows:
         raise ValueError(f"{_quoted(path)} has column names but no rows.")
@@ -986,18 +997,62 @@ def _warn_if_cut(reader: TableReader, end: End, names: Sequence[str]) -> None:
     )
 
 
-def _block_bytes(sample: bytes, skip_rows: int, batch_rows: int) -> int:
+def _block_bytes(sample: bytes, skip_rows: int, batch_rows: int, largest: int) -> int:
     """CSV block size for batches of about ``batch_rows`` rows, within the bounds above."""
     lines = sample.split(b"\n")[skip_rows + 1 : -1]  # data rows wholly inside the sample
     row_bytes = (sum(len(line) + 1 for line in lines) / len(lines)) if lines else 64.0
-    return int(min(max(batch_rows * row_bytes, _MIN_BLOCK_BYTES), _MAX_BLOCK_BYTES))
+    return int(min(max(batch_rows * row_bytes, _MIN_BLOCK_BYTES), largest))
 
+
+# The buffer through which a Parquet column chunk is read (pyarrow's ``buffer_size``). Measured
+# on row groups of 2**20 rows, six columns read in batches of 65,536 rows: 64 KiB to 1 MiB read
+# as fast as whole column chunks, and pyarrow's pool peaks at 22 MB instead of 78 MB.
+PARQUET_READ_BUFFER_BYTES = 1 << 16
 
 # Parquet row groups of about this many rows (or bytes, whichever comes first): every write
 # starts a row group, and the ~8,000-row batches of a CSV reader would make a file of thousands
 # of tiny ones, slow to read back. The bytes bound keeps the memory of a wide table small.
 PARQUET_ROW_GROUP_ROWS = 1 << 18
 PARQUET_ROW_GROUP_BYTES = 16 << 20
+
+
+def _dictionary_columns(schema: pa.Schema) -> list[str]:
+    """The columns a Parquet output dictionary-encodes: all but floating-point ones.
+
+    pyarrow's default tries a dictionary for every column, holding each column's values in a
+    hash table and its pages in memory until the dictionary passes 1 MiB and it falls back to
+    plain pages. Sensor values hardly ever repeat, so for them that is only cost: measured on
+    2,000,000 rows of nine float64 columns, 2.7 s and 73 MB of pyarrow's pool with it, 1.1 s
+    and 42 MB without. Text and integer columns (a CSV file's passed-through text, flags,
+    counters) keep it, where it pays.
+    """
+    import pyarrow as pa
+
+    return [
+        field.name
+        for field in schema
+        if not pa.types.is_floating(field.type) and not pa.types.is_nested(field.type)
+    ]
+
+
+def use_streaming_memory_pool() -> str:
+    """Make jemalloc pyarrow's default memory pool, where this pyarrow has it; the pool's name.
+
+    For a process that streams files of any size, the command line's: pyarrow's usual pool,
+    mimalloc, keeps about 30 MB more resident than jemalloc for the same batches (measured
+    reading and writing 2,000,000 rows of nine float64 columns: 93 MB above the process's
+    baseline with mimalloc, 67 MB with jemalloc, pyarrow's own peak 33 MB with both). The
+    pool is the whole process's, so the library never calls this; buffers already allocated
+    stay with the pool that made them. Where jemalloc is missing, the pool is left as it is.
+    """
+    import pyarrow as pa
+
+    try:
+        pool = pa.jemalloc_memory_pool()
+    except NotImplementedError:  # a build of pyarrow without it
+        return str(pa.default_memory_pool().backend_name)
+    pa.set_memory_pool(pool)
+    return str(pool.backend_name)
 
 
 class TableWriter:
@@ -1037,7 +1092,9 @@ class TableWriter:
 
         temporary = self._stack.enter_context(atomic_path(self.path, replace=self.replace))
         if self.format == "parquet":
-            self._writer = pq.ParquetWriter(str(temporary), self.schema)
+            self._writer = pq.ParquetWriter(
+                str(temporary), self.schema, use_dictionary=_dictionary_columns(self.schema)
+            )
             return
         sink = self._stack.enter_context(pa.OSFile(str(temporary), "wb"))
         codec = compression(self.path)
@@ -1134,6 +1191,11 @@ class TableWriter:
         self._stack.__exit__(RuntimeError, RuntimeError("aborted"), None)
 
 
+CSV_WRITE_ROWS = 8192
+"""Rows turned into CSV text at once by :class:`TableWriter` (the text of a slice, then the
+next): a few MB at ten columns, and few enough calls that their cost does not show."""
+
+
 class _CsvLines:
     """What :class:`TableWriter` asks of pyarrow's CSV writer, fields as :func:`csv_lines` writes.
 
@@ -1144,7 +1206,11 @@ class _CsvLines:
         self._sink = sink
 
     def write_batch(self, batch: pa.RecordBatch) -> None:
-        self._sink.write(csv_lines(batch))
+        # A slice at a time: the text of a row is made twice over (its fields, then the line),
+        # about 40 bytes a value each time, so that a whole batch of 65,536 rows and ten columns
+        # would hold some 50 MB at once.
+        for start in range(0, batch.num_rows, CSV_WRITE_ROWS):
+            self._sink.write(csv_lines(batch.slice(start, CSV_WRITE_ROWS)))
 
     def write_table(self, table: pa.Table) -> None:
         for batch in table.to_batches():
