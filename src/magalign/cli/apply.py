@@ -19,6 +19,7 @@ from magalign.cli.common import (
     table_options,
 )
 from magalign.io.datasets import check_dataset_output
+from magalign.io.tables import use_streaming_memory_pool
 from magalign.progress import expected_rows
 
 __all__ = ["add_parser", "run"]
@@ -112,6 +113,7 @@ def run(arguments: argparse.Namespace) -> int:
         check_dataset_output(arguments.out, inputs=inputs, force=arguments.force)
     else:
         check_outputs([arguments.out], inputs=inputs, force=arguments.force)
+    use_streaming_memory_pool()  # this process's pyarrow pool: the leanest for streaming
     calibration = load(arguments.calibration)
     if not isinstance(calibration, Alignment | ArrayCalibration | Intrinsic):
         raise ValueError(
