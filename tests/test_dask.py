@@ -242,7 +242,8 @@ def test_a_robust_intrinsic_calibration_on_dask(client, array_readings):
     raw = array_readings["s2"].copy()
     raw[rng.choice(ROWS, 50, replace=False)] += 900.0
     expected = ma.fit_intrinsic_robust(raw, field=FIELD_NT, loss="huber")
-    actual = ma.fit_intrinsic_robust(lazy(raw, UNEVEN), field=FIELD_NT, loss="huber")
+    with dask.config.set(scheduler="threads"):  # its 90 passes: as for Tukey's above
+        actual = ma.fit_intrinsic_robust(lazy(raw, UNEVEN), field=FIELD_NT, loss="huber")
     assert_same_intrinsic(actual.result, expected.result)
     assert actual.n_outliers == expected.n_outliers > 0
 
@@ -286,6 +287,23 @@ def test_a_dask_data_frame_fits_by_its_columns(client, pair):
 
 def partition_tasks(stream, kind):
     return [task for task in stream.data if str(task["key"]).startswith(f"('magalign-{kind}-")]
+
+
+def test_a_robust_fit_reads_no_row_into_this_process(client, pair, monkeypatch):
+    """Its medians and counts are reductions too: no pass of it reads the rows locally."""
+
+    def refuse(self, chunk_rows):
+        raise AssertionError("a local pass")
+
+    monkeypatch.setattr(DaskSource, "chunks", refuse)
+    rng = np.random.default_rng(7)
+    spiked = pair["reference"][:2000].copy()
+    spiked[rng.choice(2000, 20, replace=False)] += 800.0
+    with dask.config.set(scheduler="threads"):
+        fit = ma.fit_alignment_robust(
+            lazy(spiked, (500,) * 4), lazy(pair["sensor"][:2000], (500,) * 4)
+        )
+    assert fit.n_outliers >= 18
 
 
 def test_a_pass_runs_one_task_per_partition_on_the_workers(client, pair):

@@ -18,8 +18,10 @@ Normalised residual. A vector residual :math:`e_i` (an alignment's
 that the median of :math:`d_i^2` is that of a :math:`\chi^2_3` variable (2.366): the scale of
 the clean majority, not of the spikes. A scalar residual (an intrinsic calibration's
 :math:`|M(x - o)| - F`) is centred on its median and normalised by its median absolute
-deviation (÷ 0.6745). Medians are exact (:func:`magalign.reductions.residuals.median`), over
-the samples of positive weight.
+deviation (÷ 0.6745). Medians are exact
+(:func:`magalign.reductions.residuals.source_median`), over the samples of positive weight.
+Every pass is a reduction over the source, so that a partitioned source (a Dask collection's)
+runs the whole robust fit where its rows are.
 
 Losses:
 
@@ -40,7 +42,7 @@ from __future__ import annotations
 
 import dataclasses
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TypeVar
 
@@ -54,7 +56,7 @@ from magalign.calibration.robust import RobustFit
 from magalign.errors import CalibrationWarning, DegenerateDataError, FitError
 from magalign.models import ROBUST_LOSSES
 from magalign.reductions.engine import NoHints, reduce
-from magalign.reductions.residuals import ResidualMoments, median
+from magalign.reductions.residuals import ResidualMoments, source_median
 from magalign.reductions.sources import Chunk, ChunkSource, DerivedSource
 
 __all__ = ["HUBER_K", "OUTLIER_DISTANCE", "TUKEY_C", "loss_weights", "reweight"]
@@ -159,39 +161,64 @@ def _normaliser(
     fit cannot shrink its own scale by setting samples aside (which let it collapse onto the
     few samples of one resting pose).
     """
-
-    def used_residuals() -> Iterator[tuple[NDArray[np.float64], NDArray[np.float64]]]:
-        for chunk in source.chunks(chunk_rows):
-            weights = weighting(chunk)
-            used = weights > 0.0
-            yield residuals(result, chunk)[used], weights[used]
-
-    def all_residuals() -> Iterator[NDArray[np.float64]]:
-        for chunk in source.chunks(chunk_rows):
-            values = residuals(result, chunk)
-            yield values if chunk.weights is None else values[chunk.weights > 0.0]
-
-    moments = reduce(
-        lambda part: ResidualMoments.from_residuals(*part), used_residuals(), chunk_rows=chunk_rows
-    )
+    moments = reduce(_UsedResiduals(result, residuals, weighting), source, chunk_rows=chunk_rows)
     if moments is None or moments.count == 0:
         raise FitError(
             "The robust fit gave every sample zero weight; the data do not follow the model at all."
         )
+
+    def median_of(values: _Admitted) -> float:
+        return source_median(source, values, chunk_rows=chunk_rows)
+
     if moments.total.shape == (1,):  # a scalar residual: median and MAD
-        centre = median(all_residuals)
-        spread = median(lambda: (np.abs(values - centre) for values in all_residuals()))
+        centre = median_of(_Admitted(result, residuals))
+        spread = median_of(_Admitted(result, residuals, centre=centre))
         return _Normaliser(None, centre, spread * _MAD_TO_SIGMA)
     try:
         whitening = np.linalg.inv(np.linalg.cholesky(moments.covariance()))
     except np.linalg.LinAlgError:  # exact data: nothing to normalise by
         return _Normaliser(np.eye(moments.total.size), 0.0, 0.0)
+    squared = median_of(_Admitted(result, residuals, whitening=whitening))
+    return _Normaliser(whitening, 0.0, squared / _CHI2_3_MEDIAN)
 
-    def squared() -> Iterator[NDArray[np.float64]]:
-        for values in all_residuals():
-            yield np.sum((values @ whitening.T) ** 2, axis=1)
 
-    return _Normaliser(whitening, 0.0, median(squared) / _CHI2_3_MEDIAN)
+@dataclass(frozen=True, eq=False)
+class _UsedResiduals:
+    """A chunk's residuals' moments over the samples the current weights keep."""
+
+    result: Alignment | Intrinsic
+    residuals: Callable[..., NDArray[np.float64]]
+    weighting: _Weighting
+
+    def __call__(self, chunk: Chunk) -> ResidualMoments:
+        weights = self.weighting(chunk)
+        used = weights > 0.0
+        return ResidualMoments.from_residuals(
+            self.residuals(self.result, chunk)[used], weights[used]
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class _Admitted:
+    """A chunk's residuals of the samples the prior weights admit, for a median.
+
+    As they are; or their distance from ``centre``; or, whitened, their squared norm.
+    """
+
+    result: Alignment | Intrinsic
+    residuals: Callable[..., NDArray[np.float64]]
+    centre: float | None = None
+    whitening: NDArray[np.float64] | None = None
+
+    def __call__(self, chunk: Chunk) -> NDArray[np.float64]:
+        values = self.residuals(self.result, chunk)
+        if chunk.weights is not None:
+            values = values[chunk.weights > 0.0]
+        if self.centre is not None:
+            return np.asarray(np.abs(values - self.centre), dtype=np.float64)
+        if self.whitening is not None:
+            return np.asarray(np.sum((values @ self.whitening.T) ** 2, axis=1), dtype=np.float64)
+        return np.asarray(values, dtype=np.float64)
 
 
 def reweight(
@@ -346,20 +373,68 @@ def _outcome(
     chunk_rows: int,
     rows: int | None,
 ) -> tuple[NDArray[np.float64] | None, NDArray[np.bool_] | None, _Outcome]:
-    """The final weights and outliers (arrays where ``rows`` is known), and their sums."""
-    weights = None if rows is None else np.empty(rows)
-    outliers = None if rows is None else np.zeros(rows, dtype=bool)
+    """The final weights and outliers (arrays where ``rows`` is known), and their sums.
+
+    Without ``rows`` (a file, a cluster's partitions) only the sums are wanted: one
+    reduction, which a partitioned source runs where its rows are.
+    """
+    if rows is None:
+        counted = reduce(
+            _Counted(result, residuals, weighting, normaliser), source, chunk_rows=chunk_rows
+        )
+        return None, None, _Outcome(0, 0.0, 0.0) if counted is None else counted.outcome
+    weights = np.empty(rows)
+    outliers = np.zeros(rows, dtype=bool)
     count, kept, admitted = 0, 0.0, 0.0
     for chunk in source.chunks(chunk_rows):
-        prior = np.ones(chunk.rows) if chunk.weights is None else chunk.weights
-        flagged = (normaliser.distances(residuals(result, chunk)) > OUTLIER_DISTANCE) & (
-            prior > 0.0
-        )
-        final = weighting(chunk)
+        prior, flagged, final = _final(result, residuals, weighting, normaliser, chunk)
         count += int(np.count_nonzero(flagged))
         kept += float(final.sum())
         admitted += float(prior.sum())
-        if weights is not None and outliers is not None:
-            weights[chunk.start : chunk.stop] = final
-            outliers[chunk.start : chunk.stop] = flagged
+        weights[chunk.start : chunk.stop] = final
+        outliers[chunk.start : chunk.stop] = flagged
     return weights, outliers, _Outcome(count, kept, admitted)
+
+
+def _final(
+    result: Alignment | Intrinsic,
+    residuals: Callable[..., NDArray[np.float64]],
+    weighting: _Weighting,
+    normaliser: _Normaliser,
+    chunk: Chunk,
+) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
+    """A chunk's prior weights, its outliers at the end, and its final weights."""
+    prior = np.ones(chunk.rows) if chunk.weights is None else chunk.weights
+    flagged = (normaliser.distances(residuals(result, chunk)) > OUTLIER_DISTANCE) & (prior > 0.0)
+    return prior, flagged, weighting(chunk)
+
+
+@dataclass(frozen=True, eq=False)
+class _Counts(NoHints):
+    """:class:`_Outcome` as a statistic: outliers and weights summed chunk by chunk."""
+
+    outcome: _Outcome
+
+    def merge(self, other: _Counts) -> _Counts:
+        a, b = self.outcome, other.outcome
+        return _Counts(
+            _Outcome(a.outliers + b.outliers, a.weight + b.weight, a.prior_weight + b.prior_weight)
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class _Counted:
+    """A chunk's :class:`_Counts` at the final weights."""
+
+    result: Alignment | Intrinsic
+    residuals: Callable[..., NDArray[np.float64]]
+    weighting: _Weighting
+    normaliser: _Normaliser
+
+    def __call__(self, chunk: Chunk) -> _Counts:
+        prior, flagged, final = _final(
+            self.result, self.residuals, self.weighting, self.normaliser, chunk
+        )
+        return _Counts(
+            _Outcome(int(np.count_nonzero(flagged)), float(final.sum()), float(prior.sum()))
+        )

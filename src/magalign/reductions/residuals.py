@@ -11,7 +11,9 @@ for scalar ones, then a median of the normalised squares. Both come from passes 
   by radix selection on the bits of the floats: a histogram of the top 16 bits of every value,
   then of the next 16 within the bucket that holds the rank, and so on (at most four passes),
   or the bucket's own values once it holds few enough to keep. Memory is a histogram of
-  65,536 counts, whatever the number of values.
+  65,536 counts, whatever the number of values. Each pass is a reduction (histograms add,
+  kept keys join), so that over a source (:func:`source_median`) it runs where the rows are,
+  on a cluster's partitions too.
 """
 
 from __future__ import annotations
@@ -24,9 +26,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from magalign._linalg import symmetric
-from magalign.reductions.engine import NoHints
+from magalign.reductions.engine import NoHints, reduce
+from magalign.reductions.sources import Chunk, ChunkSource
 
-__all__ = ["ResidualMoments", "median", "order_statistics"]
+__all__ = [
+    "ResidualMoments",
+    "median",
+    "order_statistics",
+    "select",
+    "source_median",
+    "source_order_statistics",
+]
 
 _DIGIT_BITS = 16
 _DIGITS = 1 << _DIGIT_BITS
@@ -107,6 +117,60 @@ def _value(key: int) -> float:
     return float(np.array([bits], dtype=np.uint64).view(np.float64)[0])
 
 
+@dataclass(frozen=True, eq=False)
+class _Digits(NoHints):
+    """What one pass of the selection gathers: digit histograms, and the keys of small buckets.
+
+    ``histograms`` holds one histogram of 65,536 counts per target being counted (the top
+    digit's, on the first pass); ``kept`` the matching keys of each target whose bucket is
+    kept, as arrays in the order met. Both merge by addition (concatenation), so that a pass
+    is a reduction like any other.
+    """
+
+    histograms: tuple[NDArray[np.int64], ...]
+    kept: tuple[tuple[NDArray[np.uint64], ...], ...]
+
+    def merge(self, other: _Digits) -> _Digits:
+        """Counts added, keys joined."""
+        return _Digits(
+            tuple(a + b for a, b in zip(self.histograms, other.histograms, strict=True)),
+            tuple(a + b for a, b in zip(self.kept, other.kept, strict=True)),
+        )
+
+
+@dataclass(frozen=True)
+class _DigitPass:
+    """One pass's work on an array of values: histograms of the digits asked, keys kept.
+
+    ``top``: the histogram of every value's top digit (the first pass). ``counted``: the
+    ``(prefix, bits)`` of each target whose next digit is counted among the values that share
+    its prefix; ``kept``: those whose matching keys are kept whole.
+    """
+
+    top: bool
+    counted: tuple[tuple[int, int], ...]
+    kept: tuple[tuple[int, int], ...]
+
+    def __call__(self, array: NDArray[np.float64]) -> _Digits:
+        keys = _keys(np.asarray(array, dtype=np.float64).ravel())
+        histograms = []
+        if self.top:
+            digits = (keys >> np.uint64(64 - _DIGIT_BITS)).astype(np.int64)
+            histograms.append(np.bincount(digits, minlength=_DIGITS))
+        for prefix, bits in self.counted:
+            selected = _matching(keys, prefix, bits)
+            shift = np.uint64(64 - bits - _DIGIT_BITS)
+            digits = ((selected >> shift) & np.uint64(_DIGITS - 1)).astype(np.int64)
+            histograms.append(np.bincount(digits, minlength=_DIGITS))
+        kept = tuple((_matching(keys, prefix, bits),) for prefix, bits in self.kept)
+        return _Digits(tuple(histograms), kept)
+
+
+Pass = Callable[[Callable[[NDArray[np.float64]], _Digits]], "_Digits | None"]
+"""``one_pass(of_values)``: ``of_values`` of every array of values of one pass, merged (None
+for a pass without any array)."""
+
+
 def order_statistics(
     values: Callable[[], Iterable[NDArray[np.float64]]],
     ranks: Callable[[int], Sequence[int]],
@@ -132,13 +196,68 @@ def order_statistics(
     ValueError
         If a pass yields no values, or a rank is not below their number.
     """
+    return select(lambda of_values: reduce(of_values, values()), ranks)
+
+
+def source_order_statistics(
+    source: ChunkSource,
+    values_of: Callable[[Chunk], NDArray[np.float64]],
+    ranks: Callable[[int], Sequence[int]],
+    *,
+    chunk_rows: int,
+) -> list[float]:
+    """:func:`order_statistics` of ``values_of(chunk)`` over every chunk of a source.
+
+    Every pass is a :func:`~magalign.reductions.engine.reduce` over the source, so that a
+    partitioned source (a cluster's) selects where its rows live: only histograms and the
+    keys of one small bucket travel. ``values_of`` must then pickle.
+    """
+    return select(
+        lambda of_values: reduce(_OfChunk(of_values, values_of), source, chunk_rows=chunk_rows),
+        ranks,
+    )
+
+
+def source_median(
+    source: ChunkSource, values_of: Callable[[Chunk], NDArray[np.float64]], *, chunk_rows: int
+) -> float:
+    """:func:`median` of ``values_of(chunk)`` over every chunk of a source (2 to 5 passes)."""
+    low, high = source_order_statistics(
+        source, values_of, lambda count: [(count - 1) // 2, count // 2], chunk_rows=chunk_rows
+    )
+    return low if low == high else 0.5 * (low + high)
+
+
+@dataclass(frozen=True)
+class _OfChunk:
+    """A pass's work on the values of one chunk."""
+
+    of_values: Callable[[NDArray[np.float64]], _Digits]
+    values_of: Callable[[Chunk], NDArray[np.float64]]
+
+    def __call__(self, chunk: Chunk) -> _Digits:
+        return self.of_values(self.values_of(chunk))
+
+
+def select(one_pass: Pass, ranks: Callable[[int], Sequence[int]]) -> list[float]:
+    """The radix selection of the module notes, each pass made by ``one_pass`` (:data:`Pass`).
+
+    Parameters
+    ----------
+    one_pass : callable
+        ``one_pass(of_values)``: every array of values of one pass given to ``of_values``, the
+        results merged; the same values at every call.
+    ranks : callable
+        As for :func:`order_statistics`.
+
+    Returns
+    -------
+    list of float
+        The value of each rank, in the order of ``ranks(count)``.
+    """
     # The first pass: the top digit of every value, which also counts them.
-    top = np.zeros(_DIGITS, dtype=np.int64)
-    for array in values():
-        keys = _keys(np.asarray(array, dtype=np.float64).ravel())
-        top += np.bincount(
-            (keys >> np.uint64(64 - _DIGIT_BITS)).astype(np.int64), minlength=_DIGITS
-        )
+    first = one_pass(_DigitPass(True, (), ()))
+    top = np.zeros(_DIGITS, dtype=np.int64) if first is None else first.histograms[0]
     count = int(top.sum())
     wanted = [int(rank) for rank in ranks(count)]
     if not all(0 <= rank < count for rank in wanted):
@@ -154,21 +273,19 @@ def order_statistics(
         pending = [target for target in state if target["found"] is None]
         keep = [target for target in pending if target["keep"]]
         count_next = [target for target in pending if not target["keep"]]
-        histograms = [np.zeros(_DIGITS, dtype=np.int64) for _ in count_next]
-        kept: list[list[NDArray[np.uint64]]] = [[] for _ in keep]
-        for array in values():
-            keys = _keys(np.asarray(array, dtype=np.float64).ravel())
-            for target, histogram in zip(count_next, histograms, strict=True):
-                selected = _matching(keys, target)
-                shift = np.uint64(64 - target["bits"] - _DIGIT_BITS)
-                digits = ((selected >> shift) & np.uint64(_DIGITS - 1)).astype(np.int64)
-                histogram += np.bincount(digits, minlength=_DIGITS)
-            for target, store in zip(keep, kept, strict=True):
-                store.append(_matching(keys, target))
-        for target, store in zip(keep, kept, strict=True):
+        digits = one_pass(
+            _DigitPass(
+                False,
+                tuple((target["prefix"], target["bits"]) for target in count_next),
+                tuple((target["prefix"], target["bits"]) for target in keep),
+            )
+        )
+        if digits is None:
+            raise ValueError("A pass of the values yielded none; the values must not change.")
+        for target, store in zip(keep, digits.kept, strict=True):
             ordered = np.sort(np.concatenate(store))
             target["found"] = _value(int(ordered[target["rank"]]))
-        for target, histogram in zip(count_next, histograms, strict=True):
+        for target, histogram in zip(count_next, digits.histograms, strict=True):
             _descend(target, histogram)
     return [float(target["found"]) for target in state]
 
@@ -185,10 +302,10 @@ def _descend(target: dict[str, Any], histogram: NDArray[np.int64]) -> None:
         target["found"] = _value(target["prefix"])
 
 
-def _matching(keys: NDArray[np.uint64], target: dict[str, Any]) -> NDArray[np.uint64]:
-    """The keys that share the target's prefix."""
-    shift = np.uint64(64 - target["bits"])
-    return np.asarray(keys[(keys >> shift) == np.uint64(target["prefix"])], dtype=np.uint64)
+def _matching(keys: NDArray[np.uint64], prefix: int, bits: int) -> NDArray[np.uint64]:
+    """The keys that share a target's prefix (its first ``bits`` bits)."""
+    shift = np.uint64(64 - bits)
+    return np.asarray(keys[(keys >> shift) == np.uint64(prefix)], dtype=np.uint64)
 
 
 def median(values: Callable[[], Iterable[NDArray[np.float64]]]) -> float:
