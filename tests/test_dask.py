@@ -439,6 +439,12 @@ def test_workers_in_other_processes_run_the_derived_passes(pair):
     assert_same_alignment(doubled, in_memory)
 
 
+def test_a_fit_without_a_dask_engine_refuses_dask_arrays(pair):
+    reference, sensor = (lazy(pair[name], UNEVEN) for name in ("reference", "sensor"))
+    with pytest.raises(ValueError, match=r"fit_delay has no Dask engine"):
+        ma.fit_delay(reference, sensor, rate_hz=100.0)
+
+
 def test_magalign_imports_no_dask_of_its_own():
     code = (
         "import sys, numpy as np, magalign as ma\n"

@@ -162,6 +162,7 @@ from magalign.models import ALIGNMENT_MODELS, DEFAULT_ALIGNMENT_MODEL, by_row_or
 from magalign.reductions.alignment import AlignmentMoments
 from magalign.reductions.delay import DelaySums, DifferenceSums, ProfileSums, StreamSums
 from magalign.reductions.engine import Joint, reduce
+from magalign.reductions.partitioned import is_lazy
 from magalign.reductions.sources import (
     DEFAULT_CHUNK_ROWS,
     ArraySource,
@@ -296,7 +297,8 @@ def fit_delay(
     ------
     ValueError
         For arrays of the wrong shape or length, NaN or inf, an unknown model, a rate or a
-        search range that is not a positive number, or too few rows left after trimming.
+        search range that is not a positive number, or too few rows left after trimming; for
+        Dask arrays (no Dask engine: its passes need neighbouring rows together).
     DegenerateDataError
         If the readings do not excite the alignment (as for :func:`magalign.fit_alignment`),
         or the delay cannot be told from a misalignment (a turn about a fixed axis at a steady
@@ -319,6 +321,13 @@ def fit_delay(
     True
     """
     as_choice(model, "model", ALIGNMENT_MODELS)
+    if is_lazy(reference) or is_lazy(sensor):
+        # Refused rather than gathered silently: its passes need neighbouring rows together.
+        raise ValueError(
+            "fit_delay has no Dask engine (its spline and lagged products need neighbouring "
+            "rows across partitions); compute the arrays first, or fit "
+            "fit_delay_source(DaskSource(...)), which reads the partitions here one at a time."
+        )
     reference_array = as_vectors(reference, "reference")
     sensor_array = as_vectors(sensor, "sensor")
     require_same_rows(reference_array, sensor_array, ("reference", "sensor"))

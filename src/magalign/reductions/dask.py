@@ -27,9 +27,12 @@ and other partitions give a fit that differs from the in-memory one by far less 
 standard errors (noise measured on other rows, batch boundaries of the long-run covariance a
 partition boundary away), not by rounding.
 
-Passes that need neighbouring rows or every row in order in one place (the robust fits' exact
-medians, the delay search's windows) read :meth:`DaskSource.chunks`: one partition at a time
-into this process, in order, never more than one partition in memory.
+Every pass of the public fits is such a reduction, the robust fits' exact medians included
+(their radix selection gathers histograms, :mod:`magalign.reductions.residuals`).
+:meth:`DaskSource.chunks` is the local pass, for estimators that need neighbouring rows in one
+place (the delay search's windows, through ``fit_delay_source``): one partition at a time into
+this process, in order, never more than one partition in memory. ``fit_delay`` itself refuses
+Dask arrays rather than gather them.
 
 A Dask DataFrame's columns: :meth:`DaskSource.from_dataframe`; the public fits also take Dask
 arrays, or data frames of three columns, wherever they take arrays (:func:`lazy_source`).
