@@ -355,3 +355,45 @@ def test_apply_refuses_non_finite_readings_alike(monkeypatch: pytest.MonkeyPatch
             calibration.apply(sensor)
         messages.append(str(caught.value))
     assert messages[0] == messages[1]
+
+
+def test_threads_of_the_caller_take_turns(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Two Python threads summing at once (numba's workqueue would abort the process)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    monkeypatch.setenv(_kernels.KERNELS_VARIABLE, "numba")
+    reference, sensor = rows(4 * BLOCK_ROWS, seed=17)
+    expected = LinearMoments.from_chunk(reference, sensor, intercept=True)
+    with ThreadPoolExecutor(4) as pool:
+        results = list(
+            pool.map(
+                lambda _: LinearMoments.from_chunk(reference, sensor, intercept=True), range(8)
+            )
+        )
+    for result in results:
+        np.testing.assert_array_equal(result.gram, expected.gram)
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="no fork")
+def test_a_forked_child_can_use_the_kernels(monkeypatch: pytest.MonkeyPatch) -> None:
+    """After the parent used them (GNU OpenMP would terminate the child)."""
+    if os.environ.get("NUMBA_THREADING_LAYER") or numba.config.THREADING_LAYER not in (
+        "default",
+        "forksafe",
+    ):
+        pytest.skip("numba's threading layer was chosen by the environment")
+    monkeypatch.setenv(_kernels.KERNELS_VARIABLE, "numba")
+    reference, sensor = rows(4 * BLOCK_ROWS, seed=18)
+    expected = LinearMoments.from_chunk(reference, sensor, intercept=True).count
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # fork with threads running
+        pid = os.fork()
+    if pid == 0:  # the child: exit 0 only if the kernel ran and counted every row
+        try:
+            count = LinearMoments.from_chunk(reference, sensor, intercept=True).count
+            os._exit(0 if count == expected else 3)
+        finally:
+            os._exit(4)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFEXITED(status)
+    assert os.WEXITSTATUS(status) == 0

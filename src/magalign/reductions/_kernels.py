@@ -17,9 +17,15 @@ every call:
   inputs), an error where numba is missing.
 
 Results agree with the numpy path to rounding (about 1e-13 relative): the sums are added in
-another order. Calls into the kernels are serialised by a lock: numba's simplest threading layer
-(its ``workqueue``) must not be entered by two threads at once, and a kernel already uses every
-core.
+another order.
+
+**Threads.** A kernel runs on numba's threads (``NUMBA_NUM_THREADS``, default one per
+processor). Unless numba's threading layer was chosen (``NUMBA_THREADING_LAYER``, or
+``numba.config.THREADING_LAYER`` set before the first kernel), it is set to ``forksafe``:
+a process forked after a fit (``multiprocessing`` on Linux) can then run the kernels itself,
+where GNU OpenMP, numba's usual choice, would terminate it. The layer chosen then
+(``workqueue`` unless TBB is installed) must not be entered by two threads at once, so calls
+into the kernels are serialised by a lock; a kernel already uses every core.
 """
 
 from __future__ import annotations
@@ -79,6 +85,13 @@ def compiled(rows: int) -> ModuleType | None:
         return None
     if _module is None:
         try:
+            import numba
+
+            if numba.config.THREADING_LAYER == "default":
+                # Fork-safe threads (numba's workqueue where neither TBB nor Intel's OpenMP is
+                # installed): a child forked after a fit, by multiprocessing say, can use the
+                # kernels too; with GNU OpenMP, numba's usual choice, it would be terminated.
+                numba.config.THREADING_LAYER = "forksafe"
             from magalign.reductions import _compiled
         except ImportError:
             if setting == "numba":
