@@ -33,6 +33,7 @@ from __future__ import annotations
 import os
 import threading
 from types import ModuleType
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -87,11 +88,12 @@ def compiled(rows: int) -> ModuleType | None:
         try:
             import numba
 
-            if numba.config.THREADING_LAYER == "default":
+            config: Any = numba.config  # its settings are set at import, untyped
+            if config.THREADING_LAYER == "default":
                 # Fork-safe threads (numba's workqueue where neither TBB nor Intel's OpenMP is
                 # installed): a child forked after a fit, by multiprocessing say, can use the
                 # kernels too; with GNU OpenMP, numba's usual choice, it would be terminated.
-                numba.config.THREADING_LAYER = "forksafe"
+                config.THREADING_LAYER = "forksafe"
             from magalign.reductions import _compiled
         except ImportError:
             if setting == "numba":
