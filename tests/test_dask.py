@@ -333,6 +333,18 @@ def test_partitions_kept_as_they_are_move_no_row(client, pair):
     )
 
 
+def test_a_persisted_source_is_read_where_it_is_held(client, pair):
+    arrays = {name: lazy(pair[name], UNEVEN) for name in ("reference", "sensor")}
+    persisted = DaskSource(arrays).persist(chunk_rows=2000)
+    distributed.wait(list(persisted.arrays.values()))  # persisting runs in the background
+    assert persisted.arrays["sensor"].chunks[0] == (2000, 2000, 2000)
+    with distributed.get_task_stream(client) as stream:
+        fit = fit_alignment_source(persisted, chunk_rows=2000)
+    assert not [task for task in stream.data if "rechunk" in str(task["key"])]
+    expected = ma.fit_alignment(pair["reference"], pair["sensor"], chunk_rows=2000)
+    assert_same_alignment(fit, expected, MERGED_COVARIANCE_RTOL)
+
+
 def test_apply_over_dask_is_lazy_and_keeps_every_row_in_order(client, pair, array_readings):
     fit = ma.fit_alignment(
         pair["reference"], pair["sensor"], model="affine", current=pair["current"]

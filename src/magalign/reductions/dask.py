@@ -506,7 +506,8 @@ def map_rows(
     What ``apply`` of a calibration does with a Dask array: ``function(block)`` (or
     ``function(block, current=block_current)``) for every partition, where it lives, when the
     result is computed. The result has the readings' row chunks, rows and order; nothing is
-    computed here.
+    computed here but, with a current, the lengths of partitions not yet known (one pass), to
+    cut the current into them.
 
     Parameters
     ----------
@@ -533,13 +534,15 @@ def map_rows(
         )
     if not is_lazy(values):
         values = da.from_array(np.asarray(values, dtype=np.float64))  # the current's are Dask
-    (values,) = _with_known_rows([_check_array(values, name, 3)])
-    values = _rechunked(values, values.chunks[0])
+    values = _check_array(values, name, 3)
+    if values.numblocks[1] != 1:
+        values = values.rechunk({1: -1})  # whole rows in every partition
     if current is None:
         return values.map_blocks(_rows, function, dtype=np.float64)
     if not is_lazy(current):
         current = da.from_array(np.asarray(current, dtype=np.float64))
-    (current,) = _with_known_rows([_check_array(current, "current", None)])
+    # The current is cut into the readings' partitions: their lengths must be known.
+    values, current = _with_known_rows([values, _check_array(current, "current", None)])
     if current.shape[0] != values.shape[0]:
         raise ValueError(
             f"Expected `current` to have shape ({values.shape[0]},), one value per reading, "
