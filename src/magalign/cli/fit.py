@@ -50,6 +50,7 @@ from magalign.estimators.array import DEFAULT_ARRAY_ALIGNMENT_MODEL, fit_array_s
 from magalign.estimators.delay import fit_delay_source
 from magalign.estimators.intrinsic import fit_intrinsic_robust_source, fit_intrinsic_source
 from magalign.io.columns import find_sensors, list_columns
+from magalign.io.datasets import input_files
 from magalign.io.files import fit_file, sensor_source
 from magalign.io.logs import log_kind
 from magalign.io.sources import FileSource
@@ -425,7 +426,7 @@ def run(arguments: argparse.Namespace) -> int:
         return run_follow(arguments)
     # Before the fit, not after it; never the recording (magalign._atomic: the output contract).
     outputs = [arguments.out] + ([arguments.report] if arguments.report else [])
-    check_outputs(outputs, inputs=[arguments.data], force=arguments.force)
+    check_outputs(outputs, inputs=input_files(arguments.data), force=arguments.force)
     _check_options(arguments)
     use_streaming_memory_pool()  # this process's pyarrow pool: the leanest for streaming
     unit = as_unit(arguments.unit)
