@@ -47,6 +47,7 @@ from typing import IO, Any
 import numpy as np
 
 import magalign as ma
+from magalign.reductions import _kernels
 
 CASES = (("linear", "lstsq"), ("affine", "lstsq"), ("rotation", "lstsq"), ("linear", "quadratic"))
 TARGET_FLOOR_RATIO = 3.0  # linear, affine, rotation at N = 1e7
@@ -292,6 +293,16 @@ def main() -> None:
     rng = np.random.default_rng(20261214)
     warnings.simplefilter("ignore", ma.CalibrationWarning)
 
+    kernels = _kernels.compiled(10**9) is not None  # numba imported here, before any timing
+    print(
+        f"{_kernels.KERNELS_VARIABLE}={_kernels.kernel_setting()}: "
+        + (
+            f"compiled kernels above {_kernels.KERNEL_MIN_ROWS:,} rows per chunk"
+            if kernels
+            else "numpy only"
+        )
+        + " (benchmarks/bench_cores.py compares the two)"
+    )
     header = (
         f"{'N':>10} {'model/method':<19} {'fit ms':>9} {'floor ms':>9} {'fit/floor':>9} "
         f"{'lstsq ms':>9} {'lstsq/fit':>9} {'peak MiB':>9} {'input MiB':>9}"
