@@ -45,6 +45,11 @@ from typing import Any
 
 import numpy as np
 
+# One thread per process (the compiled kernels would use every core in each worker), so that
+# the columns compare one core, one worker on one core, and two workers on two. Set before numba
+# is first imported, here or in a worker (which inherits the environment).
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
 import magalign as ma
 
 FIELD_NT = 50_000.0
@@ -127,8 +132,20 @@ def cluster(workers: int, memory_limit: str) -> Iterator[Any]:
         ) as local,
         distributed.Client(local) as client,
     ):
-        client.run(lambda: __import__("magalign"))  # warm-up: the imports, not timed
+        client.run(warm_up)  # the imports and the compiled kernels' loading, not timed
         yield client
+
+
+def warm_up() -> None:
+    """Import what a fit and the command line use, and run each fit once on a few rows.
+
+    The first large fit of a process imports numba and loads its compiled kernels (about a
+    second); that cost is paid once per worker and is left out of the timings.
+    """
+    __import__("magalign.cli.cluster")
+    block = generated_block(10**6, 1 << 18)
+    for fit in FITS.values():
+        fit(block[:, :3], block[:, 3:])
 
 
 def peak_rss_mb() -> float:
@@ -165,6 +182,7 @@ def statistic_sizes() -> dict[str, int]:
 
 def throughput(rows: int, memory_rows: int, memory_limit: str) -> None:
     print(f"\n1. Throughput: {rows:.3g} rows generated on the workers (blocks of {BLOCK_ROWS})")
+    warm_up()
     in_memory = generated_block(0, memory_rows)
     memory_rates = {}
     for name, fit in FITS.items():
@@ -185,7 +203,7 @@ def throughput(rows: int, memory_rows: int, memory_limit: str) -> None:
                 rates[workers][name] = rows / seconds
                 rates[workers][name + " error"] = error_of(name, result)
     print(
-        f"   {'':24s} {'numpy, 1 process':>17s} {'1 worker':>12s} {'2 workers':>12s} "
+        f"   {'':24s} {'in memory':>17s} {'1 worker':>12s} {'2 workers':>12s} "
         f"{'2 ÷ 1':>6s} {'error vs truth':>15s}"
     )
     for name in ("generation only", *FITS):
@@ -196,7 +214,10 @@ def throughput(rows: int, memory_rows: int, memory_limit: str) -> None:
             f"{rates[2][name] / 1e6:8.2f} M/s {rates[2][name] / rates[1][name]:6.2f} "
             f"{'' if error is None else f'{error:15.2e}'}"
         )
-    print(f"   (numpy in memory: {memory_rows:.3g} rows, made before the fit and not timed)")
+    print(
+        f"   (in memory: {memory_rows:.3g} rows held by this process, made before the fit and "
+        "not timed; every process limited to one thread: NUMBA_NUM_THREADS=1)"
+    )
 
 
 def _bytes(text: str) -> float:
