@@ -62,7 +62,15 @@ from magalign._validation import (
 from magalign.errors import option
 from magalign.reductions.sources import Chunk, ChunkSource
 
-__all__ = ["OUTSIDE", "SPLINE_HALO", "ResampledSource", "resample", "spline"]
+__all__ = [
+    "OUTSIDE",
+    "SPLINE_BLOCK_ROWS",
+    "SPLINE_HALO",
+    "ResampledSource",
+    "local_spline",
+    "resample",
+    "spline",
+]
 
 OUTSIDE = ("raise", "nan")
 """What :func:`resample` does with target times outside the sampled span."""
@@ -75,9 +83,37 @@ SPLINE_HALO = 40
 """Samples of context on each side of a stretch interpolated by a local spline (module notes)."""
 
 
+SPLINE_BLOCK_ROWS = 4096
+"""Instants interpolated by one local spline at most (:func:`local_spline`): scipy's spline
+through ``n`` samples holds some 30 float64 values a sample while it is built and evaluated
+(about 20 MB for a batch of 65,536 rows), so a batch is interpolated a block at a time."""
+
+
 def spline(times: NDArray[np.float64], values: NDArray[np.float64]) -> CubicSpline:
     """The interpolant of the module: not-a-knot cubic spline per component, no extrapolation."""
     return CubicSpline(times, values, axis=0, bc_type="not-a-knot", extrapolate=False)
+
+
+def local_spline(
+    times: NDArray[np.float64], values: NDArray[np.float64], wanted: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """``values`` ``(n, k)`` taken at ``times`` ``(n,)``, interpolated at ``wanted`` ``(m,)``.
+
+    ``wanted`` not decreasing, within the samples' span. Each block of
+    :data:`SPLINE_BLOCK_ROWS` instants is interpolated by the spline through the samples
+    around it, :data:`SPLINE_HALO` more on each side (module notes: the same values, to
+    rounding, as one spline through all of them), so that memory stays that of a block.
+    """
+    result = np.empty((wanted.size, values.shape[1]))
+    for start in range(0, wanted.size, SPLINE_BLOCK_ROWS):
+        part = wanted[start : start + SPLINE_BLOCK_ROWS]
+        low = max(int(np.searchsorted(times, part[0], side="left")) - SPLINE_HALO - 1, 0)
+        high = int(np.searchsorted(times, part[-1], side="right")) + SPLINE_HALO + 1
+        high = min(high, len(times))
+        if high - low < _MINIMUM_SPLINE_SAMPLES:
+            low, high = max(high - _MINIMUM_SPLINE_SAMPLES, 0), max(high, _MINIMUM_SPLINE_SAMPLES)
+        result[start : start + part.size] = spline(times[low:high], values[low:high])(part)
+    return result
 
 
 def resample(
@@ -241,12 +277,7 @@ class ResampledSource:
                 f"Resampling needs at least {_MINIMUM_SPLINE_SAMPLES} samples of the sensor for "
                 f"a cubic spline, got {len(times)}."
             )
-        wanted = targets[inside]
-        low = max(np.searchsorted(times, wanted[0], side="left") - SPLINE_HALO - 1, 0)
-        high = min(np.searchsorted(times, wanted[-1], side="right") + SPLINE_HALO + 1, len(times))
-        if high - low < _MINIMUM_SPLINE_SAMPLES:
-            low, high = max(high - _MINIMUM_SPLINE_SAMPLES, 0), max(high, _MINIMUM_SPLINE_SAMPLES)
-        resampled = spline(times[low:high], values[low:high])(wanted)
+        resampled = local_spline(times, values, targets[inside])
         return {"reference": chunk["reference"][inside], "sensor": resampled}
 
 

@@ -29,7 +29,7 @@ from magalign.errors import option
 from magalign.io.columns import list_columns
 from magalign.io.logs.table import LogReading
 from magalign.io.tables import numeric_columns, open_table
-from magalign.resample import SPLINE_HALO, spline
+from magalign.resample import SPLINE_HALO, local_spline
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -291,14 +291,9 @@ class DelayShift(Generic[Item]):
                 f"Shifting the sensor by its delay needs at least {_MINIMUM_SPLINE_SAMPLES} rows "
                 f"with its values, got {len(self._times)}."
             )
-        wanted = targets[inside]
-        low = max(int(np.searchsorted(self._times, wanted[0], side="left")) - SPLINE_HALO - 1, 0)
-        high = int(np.searchsorted(self._times, wanted[-1], side="right")) + SPLINE_HALO + 1
-        high = min(high, len(self._times))
-        if high - low < _MINIMUM_SPLINE_SAMPLES:
-            low = max(high - _MINIMUM_SPLINE_SAMPLES, 0)
-            high = max(high, _MINIMUM_SPLINE_SAMPLES)
-        result[inside] = spline(self._times[low:high], self._values[low:high])(wanted)
+        # A block at a time (magalign.resample.local_spline): one spline through a whole
+        # batch held some 20 MB at 65,536 rows.
+        result[inside] = local_spline(self._times, self._values, targets[inside])
         result[~valid] = np.nan  # a missing reading stays missing in its row
         return result, outside
 

@@ -50,6 +50,7 @@ import contextlib
 import os
 import re
 import stat
+import sys
 import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -1011,9 +1012,11 @@ PARQUET_READ_BUFFER_BYTES = 1 << 16
 
 # Parquet row groups of about this many rows (or bytes, whichever comes first): every write
 # starts a row group, and the ~8,000-row batches of a CSV reader would make a file of thousands
-# of tiny ones, slow to read back. The bytes bound keeps the memory of a wide table small.
+# of tiny ones, slow to read back. The bytes bound keeps the memory of a wide table small: the
+# batches of a row group are held until it is written (about 116,000 rows of ten float64
+# columns; pyarrow's writer then holds about as much again while it encodes them).
 PARQUET_ROW_GROUP_ROWS = 1 << 18
-PARQUET_ROW_GROUP_BYTES = 16 << 20
+PARQUET_ROW_GROUP_BYTES = 8 << 20
 
 
 def _dictionary_columns(schema: pa.Schema) -> list[str]:
@@ -1036,15 +1039,24 @@ def _dictionary_columns(schema: pa.Schema) -> list[str]:
 
 
 def use_streaming_memory_pool() -> str:
-    """Make jemalloc pyarrow's default memory pool, where this pyarrow has it; the pool's name.
+    """Make jemalloc pyarrow's memory pool, where this pyarrow has it; the pool's name.
 
     For a process that streams files of any size, the command line's: pyarrow's usual pool,
-    mimalloc, keeps about 30 MB more resident than jemalloc for the same batches (measured
-    reading and writing 2,000,000 rows of nine float64 columns: 93 MB above the process's
-    baseline with mimalloc, 67 MB with jemalloc, pyarrow's own peak 33 MB with both). The
-    pool is the whole process's, so the library never calls this; buffers already allocated
-    stay with the pool that made them. Where jemalloc is missing, the pool is left as it is.
+    mimalloc, keeps more resident than jemalloc for the same batches (measured streaming six
+    float64 columns of 2,000,000 Parquet rows into a fit's chunks: 79 MB above the process's
+    baseline with mimalloc, 59 MB with jemalloc). Called before pyarrow is first imported, it
+    sets ``ARROW_DEFAULT_MEMORY_POOL`` (unless set), which pyarrow's C++ parts read once and
+    use for their own buffers too; later, it sets only the pool that pyarrow's Python calls
+    use (72 MB in the measurement above). The pool is the whole process's, so the library
+    never calls this; buffers already allocated stay with the pool that made them. Where
+    jemalloc is missing, or the variable names another pool (the user's choice), the pool is
+    left as it is.
     """
+    chosen = os.environ.get(_POOL_VARIABLE)
+    if chosen is not None and chosen != "jemalloc":
+        return chosen
+    if "pyarrow" not in sys.modules and sys.platform == "linux":  # jemalloc in its wheels
+        os.environ[_POOL_VARIABLE] = "jemalloc"
     import pyarrow as pa
 
     try:
@@ -1053,6 +1065,10 @@ def use_streaming_memory_pool() -> str:
         return str(pa.default_memory_pool().backend_name)
     pa.set_memory_pool(pool)
     return str(pool.backend_name)
+
+
+# The variable that chooses the pool of pyarrow's C++ parts, read when pyarrow is first used.
+_POOL_VARIABLE = "ARROW_DEFAULT_MEMORY_POOL"
 
 
 class TableWriter:
