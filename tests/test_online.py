@@ -66,7 +66,8 @@ def assert_same_alignment(online, batch, tolerance=EXACT):
     assert online.noise_model == batch.noise_model
     assert relative(online.matrix, batch.matrix) < tolerance
     if batch.model == "affine":
-        assert relative(online.offset, batch.offset) < tolerance
+        # An offset may be near zero: its rounding is that of the field it is summed with.
+        assert np.max(np.abs(online.offset - batch.offset)) < tolerance * batch.field_rms
     assert relative(online.residual_rms, batch.residual_rms) < tolerance
     assert relative(online.covariance, batch.covariance) < tolerance
     assert relative(online.effective_samples, batch.effective_samples) < tolerance
@@ -154,7 +155,7 @@ def test_forgetting_is_the_batch_fit_weighted_exponentially():
             time_ordered=False,
         )
         assert relative(fit.matrix, batch.matrix) < EXACT, (model, method)
-        assert relative(fit.offset + 1.0, batch.offset + 1.0) < EXACT
+        assert np.max(np.abs(fit.offset - batch.offset)) < EXACT * batch.field_rms
         assert relative(fit.residual_rms, batch.residual_rms) < EXACT
         # The covariance: the weighted fit's with n_eff - p degrees of freedom, not n - p.
         unknowns = {"linear": 3, "affine": 4, "rotation": 1}[model] if method != "quadratic" else 6
