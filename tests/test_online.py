@@ -284,6 +284,32 @@ def test_a_slow_sweep_is_not_linearised_at_the_fit_of_one_cap():
     assert np.max(np.abs(difference) / batch.stderr) < INTRINSIC_AGREEMENT_STDERR
 
 
+def test_online_intrinsic_fits_a_currents_interference_as_the_batch_fit():
+    rng = np.random.default_rng(17)
+    raw = tumble(8000, noise=100.0, seed=18)
+    current = 20.0 + 10.0 * np.sin(np.arange(8000) / 300.0) + rng.normal(0.0, 2.0, 8000)
+    raw = raw + np.multiply.outer(current, [15.0, -8.0, 4.0])  # nT per A
+    online = OnlineIntrinsic(field=50_000.0, current=True, current_name="amps")
+    for start, stop in uneven_chunks(len(raw), seed=19, largest=200):
+        online.update(raw[start:stop], current=current[start:stop])
+    fit = online.estimate()
+    batch = ma.fit_intrinsic(raw, field=50_000.0, current=current, current_name="amps")
+
+    def parameters(result):
+        return np.concatenate(
+            [intrinsic_parameters("ellipsoid", result.offset, result.matrix), result.interference]
+        )
+
+    difference = parameters(fit) - parameters(batch)
+    assert np.max(np.abs(difference) / batch.stderr) < INTRINSIC_AGREEMENT_STDERR
+    assert fit.current_name == "amps"
+    # A current that does not vary is refused, as the batch fit of the rows kept refuses it.
+    still = OnlineIntrinsic(field=50_000.0, current=True, warm_up_rows=10**6)
+    still.update(raw, current=np.full(len(raw), 5.0))
+    with pytest.raises(ma.DegenerateDataError, match=r"does not vary"):
+        still.estimate()
+
+
 def test_online_intrinsic_is_the_batch_fit_during_its_warm_up():
     raw = tumble(400, noise=100.0, seed=13)
     online = OnlineIntrinsic(model="ellipsoid", field=50_000.0, warm_up_rows=1000)

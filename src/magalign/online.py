@@ -105,6 +105,7 @@ from magalign.estimators.alignment import (
     _UNKNOWNS_PER_ROW,
     _check_options,
     _require_samples,
+    require_current_excitation,
     solve_alignment,
 )
 from magalign.estimators.intrinsic import STEP_TOLERANCE, _result, fit_intrinsic
@@ -258,6 +259,40 @@ class _Rows:
 
     def clear(self) -> None:
         self.parts, self.rows = [], 0
+
+
+def _checked_weights(weights: ArrayLike, rows: int) -> NDArray[np.float64]:
+    """Weights ``(rows,)``, finite, non-negative; unlike a batch fit's, a chunk's may all be 0."""
+    array = np.asarray(weights, dtype=np.float64)
+    if rows:
+        shown = np.where(array == 0.0, 1.0, array)
+        as_weights(shown if shown.shape == (rows,) else array, rows)
+    return array
+
+
+def _checked_current(
+    current: ArrayLike | None, rows: int, fitted: bool
+) -> NDArray[np.float64] | None:
+    """The current ``(rows,)`` of a fit made with one; refused for a fit made without."""
+    if not fitted:
+        if current is not None:
+            raise ValueError(
+                f"{option('current')} is given, but this fit was made without one; make it "
+                "with current=True."
+            )
+        return None
+    if current is None:
+        raise ValueError(
+            f"This fit was made with a current: give {option('current')} with every chunk."
+        )
+    array = np.asarray(current, dtype=np.float64)
+    if array.shape != (rows,):
+        raise ValueError(
+            f"Expected {option('current')} to have shape ({rows},), one value per row, got "
+            f"{array.shape}."
+        )
+    require_finite(array, "current")
+    return array
 
 
 def _piece(arrays: dict[str, NDArray[np.float64]], start: int, stop: int) -> dict[str, Any]:
@@ -437,12 +472,7 @@ class OnlineAlignment:
         rows = len(sensor_array)
         arrays = {"reference": reference_array, "sensor": sensor_array}
         if weights is not None:
-            weight_array = np.asarray(weights, dtype=np.float64)
-            if rows:
-                # A chunk may weigh all its rows zero; the check is otherwise as_weights'.
-                shown = np.where(weight_array == 0.0, 1.0, weight_array)
-                as_weights(shown if shown.shape == (rows,) else weight_array, rows)
-            arrays["weights"] = weight_array
+            arrays["weights"] = _checked_weights(weights, rows)
         for waiting in (self._tail, self._window):
             if not waiting.parts:
                 continue
@@ -452,24 +482,9 @@ class OnlineAlignment:
                 ]
             elif "weights" not in arrays and "weights" in waiting.parts[0]:
                 arrays["weights"] = np.ones(rows)
-        if self.current:
-            if current is None:
-                raise ValueError(
-                    f"This fit was made with a current: give {option('current')} with every chunk."
-                )
-            current_array = np.asarray(current, dtype=np.float64)
-            if current_array.shape != (rows,):
-                raise ValueError(
-                    f"Expected {option('current')} to have shape ({rows},), one value per row, "
-                    f"got {current_array.shape}."
-                )
-            require_finite(current_array, "current")
+        current_array = _checked_current(current, rows, self.current)
+        if current_array is not None:
             arrays["current"] = current_array
-        elif current is not None:
-            raise ValueError(
-                f"{option('current')} is given, but this fit was made without one; make it "
-                "with current=True."
-            )
         return arrays
 
     def _weights_of(self, arrays: dict[str, Any], rows: int) -> NDArray[np.float64] | None:
@@ -782,6 +797,11 @@ class OnlineIntrinsic:
     warm_up_rows : int, optional
         Rows kept, and fitted by the batch fit, before the refinement is linearised
         (:data:`WARM_UP_ROWS`); more while they do not determine a fit well (module notes).
+    current : bool, optional
+        Fit the interference ``k`` of a current given to every :meth:`update`,
+        ``calibrated = M (raw - offset - k current)``, as :func:`magalign.fit_intrinsic` does.
+    current_name : str, optional
+        The current's name, recorded in the result (default ``"current"``).
     """
 
     def __init__(
@@ -795,6 +815,8 @@ class OnlineIntrinsic:
         sensor_name: str | None = None,
         time_ordered: bool = True,
         warm_up_rows: int = WARM_UP_ROWS,
+        current: bool = False,
+        current_name: str | None = None,
     ) -> None:
         self.model = as_choice(model, "model", INTRINSIC_MODELS)
         self.field = as_field_magnitude(field)
@@ -812,6 +834,13 @@ class OnlineIntrinsic:
         self._converged = True
         self._iterations = 0
         self._next_attempt = self.warm_up_rows
+        self.current = bool(current)
+        self.current_name = (
+            (as_name(current_name, "current_name") or "current") if current else None
+        )
+        # The moments of [x, 1, c], for the current's excitation (estimators.intrinsic).
+        self._current_moments: LinearMoments | None = None
+        self._parameter_count = len(INTRINSIC_PARAMETER_NAMES[self.model]) + 3 * self.current
 
     @property
     def rows(self) -> int:
@@ -839,38 +868,86 @@ class OnlineIntrinsic:
         discount = _discount(self.factor, self._kept.rows)
         return discount if weights is None else discount * weights
 
-    def update(self, readings: ArrayLike, *, weights: ArrayLike | None = None) -> None:
-        """Fold a chunk of raw readings ``(m, 3)`` (any ``m >= 0``) and weights ``(m,)`` in."""
+    def update(
+        self,
+        readings: ArrayLike,
+        *,
+        weights: ArrayLike | None = None,
+        current: ArrayLike | None = None,
+    ) -> None:
+        """Fold a chunk of raw readings in.
+
+        Parameters
+        ----------
+        readings : array_like
+            Raw readings ``(m, 3)`` in the unit of the fit, finite; any ``m >= 0``.
+        weights : array_like, optional
+            Non-negative weights ``(m,)``, multiplied by the forgetting's.
+        current : array_like, optional
+            The current ``(m,)``, required when the fit was made with ``current=True``.
+        """
         raw = as_vectors(readings, "readings")
         rows = len(raw)
-        if rows == 0:
-            return
         arrays = {"readings": raw}
         if weights is not None:
-            arrays["weights"] = np.asarray(as_weights(weights, rows))
+            arrays["weights"] = _checked_weights(weights, rows)
+        current_array = _checked_current(current, rows, self.current)
+        if current_array is not None:
+            arrays["current"] = current_array
+        if rows == 0:
+            return
         self._rows += rows
+        if current_array is not None:
+            self._add_current_moments(arrays, rows)
         if self._sums is None:
-            if "weights" in arrays and self._kept.parts and "weights" not in self._kept.parts[0]:
+            parts = self._kept.parts
+            if "weights" in arrays and parts and "weights" not in parts[0]:
                 self._kept.parts = [
-                    {**part, "weights": np.ones(len(part["readings"]))} for part in self._kept.parts
+                    {**part, "weights": np.ones(len(part["readings"]))} for part in parts
                 ]
-            elif "weights" not in arrays and self._kept.parts and "weights" in self._kept.parts[0]:
+            elif "weights" not in arrays and parts and "weights" in parts[0]:
                 arrays["weights"] = np.ones(rows)
             self._kept.append(arrays)
             self._end_warm_up()
             return
         self._linearise(arrays, rows)
 
+    def _add_current_moments(self, arrays: dict[str, NDArray[np.float64]], rows: int) -> None:
+        weights = arrays.get("weights")
+        if self.factor is not None:
+            discount = _discount(self.factor, rows)
+            weights = discount if weights is None else discount * weights
+        previous = self._current_moments
+        hints = {} if previous is None else dict(previous.hints({}))
+        part = LinearMoments.from_chunk(
+            arrays["readings"],
+            arrays["readings"],
+            weights,
+            intercept=True,
+            current=arrays["current"],
+            **hints,
+        )
+        part = dataclasses.replace(part, blocks=None)
+        if previous is None:
+            self._current_moments = part
+        else:
+            if self.factor is not None:
+                previous = _scaled_linear(previous, self.factor**rows)
+            self._current_moments = previous.merge(part)
+
     def _batch(self) -> Intrinsic:
         weights = self._kept_weights()
+        arrays = self._kept.joined()
         return fit_intrinsic(
-            self._kept.joined()["readings"],
+            arrays["readings"],
             field=self.field,
             model=self.model,
             weights=weights,
             unit=self.unit,
             sensor_name=self.sensor_name,
             time_ordered=self.time_ordered and self.factor is None,
+            current=arrays.get("current"),
+            current_name=self.current_name,
         )
 
     def _end_warm_up(self) -> None:
@@ -895,13 +972,17 @@ class OnlineIntrinsic:
         if poor and self._kept.rows < MAX_WARM_UP_ROWS:
             return
         parameters = intrinsic_parameters(self.model, fit.offset, fit.matrix)
+        if self.current:
+            parameters = np.concatenate([parameters, fit.interference])
         weights = self._kept_weights()
+        arrays = self._kept.joined()
         self._sums = RefinementSums.from_chunk(
-            self._kept.joined()["readings"],
+            arrays["readings"],
             weights,
             model=self.model,
             parameters=parameters,
             target=self.target,
+            current=arrays.get("current"),
         )
         self._parameters = parameters
         self._squared_weight = (
@@ -928,7 +1009,12 @@ class OnlineIntrinsic:
         total = old
         for _ in range(MAX_RELINEARISATIONS):
             chunk = RefinementSums.from_chunk(
-                arrays["readings"], weights, model=self.model, parameters=here, target=self.target
+                arrays["readings"],
+                weights,
+                model=self.model,
+                parameters=here,
+                target=self.target,
+                current=arrays.get("current"),
             )
             total = _shifted(old, here - self._parameters).merge(chunk)
             step = solve_scaled(total.normal, -total.gradient)
@@ -974,9 +1060,13 @@ class OnlineIntrinsic:
                 fit,
                 float(np.sum(weights)) if weights is not None else float(self._kept.rows),
                 float(np.sum(squares)),
-                len(INTRINSIC_PARAMETER_NAMES[self.model]),
+                self._parameter_count,
                 self.factor,
             )
+        note = None
+        if self._current_moments is not None:
+            # As the batch fit: refused where the current cannot be told apart, else a warning.
+            note = require_current_excitation(self._current_moments, self.current_name)
         fit = _result(
             self.model,
             self._parameters,
@@ -988,13 +1078,11 @@ class OnlineIntrinsic:
             self._converged,
             self._iterations,
             self.time_ordered and self.factor is None,
+            self.current_name,
+            note,
         )
         if self.factor is None:
             return fit
         return _forgotten(
-            fit,
-            self._sums.weight,
-            self._squared_weight,
-            len(INTRINSIC_PARAMETER_NAMES[self.model]),
-            self.factor,
+            fit, self._sums.weight, self._squared_weight, self._parameter_count, self.factor
         )

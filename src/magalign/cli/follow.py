@@ -92,7 +92,7 @@ def check_follow_options(arguments: argparse.Namespace) -> None:
     if arguments.intrinsic:
         if arguments.sensor is None:
             raise ValueError("`--intrinsic` with --follow calibrates --sensor on its own: name it.")
-        for name in ("reference", "model", "method", "exact", "current"):
+        for name in ("reference", "model", "method", "exact"):
             if getattr(arguments, name, None) is not None:
                 raise ValueError(
                     f"`{_flag(name)}` does not go with --intrinsic (one sensor's own "
@@ -206,6 +206,8 @@ def _estimator(arguments: argparse.Namespace, unit: str) -> OnlineAlignment | On
             unit=unit,
             sensor_name=arguments.sensor,
             time_ordered=not arguments.unordered,
+            current=arguments.current is not None,
+            current_name=arguments.current,
         )
     exact = {"sensor": 0.0, "reference": math.inf}
     return OnlineAlignment(
@@ -228,7 +230,7 @@ def _fold(estimator: OnlineAlignment | OnlineIntrinsic, table: _Table) -> None:
         return
     arrays = table.take()
     if isinstance(estimator, OnlineIntrinsic):
-        estimator.update(arrays["readings"])
+        estimator.update(arrays["readings"], current=arrays.get("current"))
     else:
         estimator.update(arrays["reference"], arrays["sensor"], current=arrays.get("current"))
 
