@@ -35,7 +35,13 @@ from magalign._atomic import check_outputs, write_text_atomically
 from magalign._validation import as_unit
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.document import CalibrationDocument
-from magalign.cli.cluster import ClusterSource, add_cluster_options, cluster_source, requested
+from magalign.cli.cluster import (
+    ClusterSource,
+    add_cluster_options,
+    cluster_source,
+    fit_alignment_on_cluster,
+    requested,
+)
 from magalign.cli.common import (
     EXIT_OK,
     add_data_options,
@@ -439,7 +445,7 @@ def run(arguments: argparse.Namespace) -> int:
             return _fit_intrinsic(arguments, unit, progress)
         if arguments.fit_delay:
             return _fit_delay(arguments, unit, progress)
-        if arguments.robust or arguments.sensor_time or arguments.current or requested(arguments):
+        if arguments.robust or arguments.sensor_time or arguments.current:
             return _fit_streamed(arguments, unit, progress)
         return _fit_alignment(arguments, unit, progress)
     finally:
@@ -463,20 +469,31 @@ def _print_document(document: dict[str, Any], rows: tuple[int, int, int], **extr
 
 
 def _fit_alignment(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
-    """The plain path: one pass of the alignment moments."""
-    alignment, report = fit_file(
-        arguments.data,
-        reference=arguments.reference,
-        sensor=arguments.sensor,
-        model=arguments.model or DEFAULT_ALIGNMENT_MODEL,
-        method=arguments.method or DEFAULT_METHOD,
-        noise_ratio=_noise_ratio(arguments),
-        unit=unit,
-        columns=columns_of(arguments),
-        **table_options(arguments),
-        progress=progress,
-        time_ordered=not arguments.unordered,
-    )
+    """The plain path: one pass of the alignment moments (on a cluster, where the rows are)."""
+    options: dict[str, Any] = {
+        "model": arguments.model or DEFAULT_ALIGNMENT_MODEL,
+        "method": arguments.method or DEFAULT_METHOD,
+        "noise_ratio": _noise_ratio(arguments),
+        "unit": unit,
+        "time_ordered": not arguments.unordered,
+    }
+    if requested(arguments):  # the same pass where the rows are (magalign.cli.cluster)
+        alignment, report = fit_alignment_on_cluster(
+            _pair_source(arguments, progress),
+            reference_name=arguments.reference,
+            sensor_name=arguments.sensor,
+            **options,
+        )
+    else:
+        alignment, report = fit_file(
+            arguments.data,
+            reference=arguments.reference,
+            sensor=arguments.sensor,
+            columns=columns_of(arguments),
+            **table_options(arguments),
+            progress=progress,
+            **options,
+        )
     _save(alignment, arguments)
     rows = (report.rows_read, report.rows_used, report.rows_skipped)
     if arguments.output == "json":
