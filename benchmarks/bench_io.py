@@ -103,10 +103,13 @@ FIT_PATHS = (
 def floor(source: str, out: str) -> int:
     """Stream ``source`` (CSV or Parquet) into a Parquet file with plain pyarrow; rows copied.
 
-    The output has the layout that magalign's writer gives (``magalign.io.tables``): row groups
-    of ``ROW_GROUP_ROWS`` rows, ``ParquetWriter``'s defaults otherwise (snappy, dictionary
-    pages that fall back to plain). Many small row groups would cost the floor more than
-    magalign, through the dictionary pages, and not measure I/O.
+    The output has row groups of ``ROW_GROUP_ROWS`` rows, pyarrow's usual size, and
+    ``ParquetWriter``'s defaults otherwise (snappy, dictionary pages that fall back to plain).
+    magalign's writer (``magalign.io.tables``) makes smaller row groups (at most 2**18 rows or
+    8 MiB of batches, for its memory) and dictionary-encodes no floating-point column, which
+    costs pyarrow's default writer time and memory on sensor values; with those defaults, many
+    small row groups would cost the floor more, through the dictionary pages, and not measure
+    I/O.
     """
     import pyarrow as pa
     import pyarrow.csv as csv
