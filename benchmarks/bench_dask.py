@@ -180,15 +180,24 @@ def statistic_sizes() -> dict[str, int]:
     return sizes
 
 
+# The robust fit makes tens of passes (docs/scaling.md): it is timed on a fifth of the rows.
+ROBUST_SHARE = 5
+
+
+def _rows_of(name: str, rows: int) -> int:
+    return rows // ROBUST_SHARE if "huber" in name else rows
+
+
 def throughput(rows: int, memory_rows: int, memory_limit: str) -> None:
     print(f"\n1. Throughput: {rows:.3g} rows generated on the workers (blocks of {BLOCK_ROWS})")
     warm_up()
     in_memory = generated_block(0, memory_rows)
     memory_rates = {}
     for name, fit in FITS.items():
-        seconds, _ = timed(lambda fit=fit, rows=in_memory: fit(rows[:, :3], rows[:, 3:]))
-        memory_rates[name] = memory_rows / seconds
-    del in_memory  # not held during the cluster runs
+        used = in_memory[: _rows_of(name, memory_rows)]
+        seconds, _ = timed(lambda fit=fit, used=used: fit(used[:, :3], used[:, 3:]))
+        memory_rates[name] = len(used) / seconds
+    del in_memory, used  # not held during the cluster runs
     rates: dict[int, dict[str, float]] = {}
     for workers in (1, 2):
         with cluster(workers, memory_limit):
@@ -197,10 +206,10 @@ def throughput(rows: int, memory_rows: int, memory_limit: str) -> None:
             seconds, _ = timed(lambda data=data: data.sum().compute())
             rates[workers] = {"generation only": rows / seconds}
             for name, fit in FITS.items():
-                seconds, result = timed(
-                    lambda fit=fit, reference=reference, sensor=sensor: fit(reference, sensor)
-                )
-                rates[workers][name] = rows / seconds
+                size = _rows_of(name, rows)
+                part = (reference[:size], sensor[:size])
+                seconds, result = timed(lambda fit=fit, part=part: fit(*part))
+                rates[workers][name] = size / seconds
                 rates[workers][name + " error"] = error_of(name, result)
     print(
         f"   {'':24s} {'in memory':>17s} {'1 worker':>12s} {'2 workers':>12s} "
@@ -216,7 +225,8 @@ def throughput(rows: int, memory_rows: int, memory_limit: str) -> None:
         )
     print(
         f"   (in memory: {memory_rows:.3g} rows held by this process, made before the fit and "
-        "not timed; every process limited to one thread: NUMBA_NUM_THREADS=1)"
+        "not timed; every process limited to one thread: NUMBA_NUM_THREADS=1; the robust "
+        f"fit on a {ROBUST_SHARE}th of the rows)"
     )
 
 
