@@ -469,3 +469,8 @@ def test_magalign_imports_no_dask_of_its_own():
             [sys.executable, "-c", code], capture_output=True, text=True, check=True
         ).stdout
     assert output.strip() == "[]"
+
+
+def test_only_dask_collections_are_taken_as_lazy():
+    with pytest.raises(ValueError, match=r"Expected `reference` to be a Dask array or data frame"):
+        ma.fit_alignment(dask.delayed(np.ones((10, 3))), np.ones((10, 3)))

@@ -92,6 +92,11 @@ def _shape_text(shape: tuple[Any, ...]) -> str:
 
 def _check_array(array: Any, name: str, width: int | None) -> Any:
     """A Dask array of shape ``(N, width)`` (``(N,)`` for None) with a numeric dtype, as float64."""
+    if not hasattr(type(array), "to_delayed"):  # a Delayed answers every attribute
+        raise ValueError(
+            f"Expected `{name}` to be a Dask array or data frame, got {type(array).__name__}; "
+            "give its Dask array (an xarray's `.data`)."
+        )
     if getattr(array, "dtype", None) is None or array.dtype.kind not in _NUMERIC_KINDS:
         raise ValueError(
             f"Expected `{name}` to be numeric, got dtype {getattr(array, 'dtype', None)}."
@@ -470,7 +475,7 @@ def lazy_source(
     named = dict(arrays)
     if weights is not None:
         named["weights"] = weights
-    frames = {name: value for name, value in named.items() if hasattr(value, "to_dask_array")}
+    frames = {name: value for name, value in named.items() if hasattr(type(value), "to_dask_array")}
     if frames:
         dask = _dask()
         lengths = dask.compute(*(frame.map_partitions(len) for frame in frames.values()))
@@ -527,7 +532,7 @@ def map_rows(
         Float64 ``(N, 3)``, lazy.
     """
     da = _dask_array()
-    if hasattr(values, "to_dask_array"):
+    if hasattr(type(values), "to_dask_array"):
         raise ValueError(
             f"Expected `{name}` to be an array of shape (N, 3), got a data frame; give "
             "`frame[columns].to_dask_array(lengths=True)`."

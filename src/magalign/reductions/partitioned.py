@@ -74,9 +74,11 @@ def is_lazy(value: object) -> bool:
     """Whether ``value`` is a lazy (Dask) collection, told without importing Dask.
 
     Every Dask collection (array, data frame, series, delayed) implements the collection
-    protocol's ``__dask_graph__``; numpy arrays, lists and pandas objects do not.
+    protocol's ``__dask_graph__``; numpy arrays, lists and pandas objects do not, and an
+    object that implements it without a graph (an xarray of numpy values) answers None.
     """
-    return hasattr(value, "__dask_graph__") and callable(value.__dask_graph__)
+    graph = getattr(value, "__dask_graph__", None)
+    return callable(graph) and graph() is not None
 
 
 def partition_chunks(
