@@ -25,7 +25,10 @@ intrinsic) over a large collection, regroup once and persist (:meth:`DaskSource.
 the grid inside each partition, so partitions that start and end on it give the same result,
 and other partitions give a fit that differs from the in-memory one by far less than its
 standard errors (noise measured on other rows, batch boundaries of the long-run covariance a
-partition boundary away), not by rounding.
+partition boundary away), not by rounding. Partitions of a handful of rows cost digits there:
+each takes the residuals of its linear moments about the solution of its own few rows, far
+from the joint one, and the merge moves them across that distance (partitions of one row
+leave the residual covariance good to about 1e-4; of a thousand rows, to rounding).
 
 Every pass of the public fits is such a reduction, the robust fits' exact medians included
 (their radix selection gathers histograms, :mod:`magalign.reductions.residuals`).
