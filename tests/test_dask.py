@@ -365,6 +365,11 @@ def test_apply_over_dask_is_lazy_and_keeps_every_row_in_order(client, pair, arra
         np.testing.assert_array_equal(values.compute(), expected[name])
     with pytest.raises(ValueError, match=r"give it as `current`"):
         fit.apply(sensor)
+    bad = pair["sensor"].copy()
+    bad[4321, 2] = np.inf
+    lazy_bad = fit.apply(lazy(bad, UNEVEN), current=lazy(pair["current"], UNEVEN))
+    with pytest.raises(ValueError, match=r"`sensor` contains 1 non-finite .* first in row 4321;"):
+        lazy_bad.compute()  # refused when computed, naming the row among all the rows
 
 
 def test_dask_inputs_are_checked_as_arrays_are(client, pair):

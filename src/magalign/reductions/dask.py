@@ -546,7 +546,7 @@ def map_rows(
     if values.numblocks[1] != 1:
         values = values.rechunk({1: -1})  # whole rows in every partition
     if current is None:
-        return values.map_blocks(_rows, function, dtype=np.float64)
+        return values.map_blocks(_rows, function=function, label=name, dtype=np.float64)
     if not is_lazy(current):
         current = da.from_array(np.asarray(current, dtype=np.float64))
     # The current is cut into the readings' partitions: their lengths must be known.
@@ -557,20 +557,44 @@ def map_rows(
             f"got {_shape_text(current.shape)}."
         )
     current = _rechunked(current, values.chunks[0])
-    return da.blockwise(
-        _rows_with_current, "ij", values, "ij", current, "i", function, None, dtype=np.float64
+    return da.map_blocks(
+        _rows, values, current[:, None], function=function, label=name, dtype=np.float64
     )
 
 
 def _rows(
-    block: NDArray[np.float64], function: Callable[..., NDArray[np.float64]]
-) -> NDArray[np.float64]:
-    return function(block)
-
-
-def _rows_with_current(
     block: NDArray[np.float64],
-    current: NDArray[np.float64],
+    current: NDArray[np.float64] | None = None,
+    *,
     function: Callable[..., NDArray[np.float64]],
+    label: str,
+    block_info: Any = None,
 ) -> NDArray[np.float64]:
-    return function(block, current=current)
+    """``function`` of one partition, its NaN and inf refused naming the rows of the whole.
+
+    ``label`` names the readings in messages (``name`` is map_blocks' own keyword).
+    """
+    location = None if block_info is None else block_info[0]
+    for name, values in ((label, block), ("current", current)):
+        if values is not None and not np.all(np.isfinite(values)):
+            _refuse_non_finite(name, values, location)
+    if current is None:
+        return function(block)
+    return function(block, current=current[:, 0])
+
+
+def _refuse_non_finite(name: str, values: NDArray[np.float64], location: Any) -> None:
+    bad = ~np.isfinite(values)
+    row = int(np.argmax(bad.any(axis=1) if bad.ndim == 2 else bad))
+    start = None if location is None else location["array-location"][0][0]
+    where = (
+        f"the first in row {int(start) + row}"
+        if start is not None and np.isfinite(start)
+        else f"the first in row {row} of partition {location['chunk-location'][0]}"
+        if location is not None
+        else f"the first in row {row} of its partition"
+    )
+    raise ValueError(
+        f"`{name}` contains {int(bad.sum())} non-finite value(s) (NaN or inf) in one "
+        f"partition, {where}; remove or interpolate them first."
+    )
