@@ -6,7 +6,9 @@ two paths alternating within each repeat (``MAGALIGN_KERNELS`` is read at every 
 - ``fit_alignment`` (linear, affine, rotation by least squares) ÷ the floor of one numpy pass
   over the inputs, ``reference.sum() + sensor.sum()``; target :data:`FIT_TARGET`;
 - ``Alignment.apply`` and ``Intrinsic.apply`` ÷ the floor of one ``sensor @ H.T + offset``;
-  target :data:`APPLY_TARGET`;
+  target :data:`APPLY_TARGET` (and, for scale, ÷ one ``sensor.copy()``, which reads and writes
+  the rows once: numpy's product is far slower than memory, and slower still on a busy
+  machine, where OpenBLAS's threads wait for each other);
 - the one-time costs, each in a new process: importing numba and loading the compiled kernels
   from numba's cache, and compiling them (with an empty cache, in a temporary folder).
 
@@ -140,7 +142,10 @@ def main() -> None:
     raw = sensor @ np.diag([1.1, 0.95, 1.02]).T + [300.0, -200.0, 100.0]
     intrinsic = ma.fit_intrinsic(raw[:200_000], field=50_000.0)
     matrix, offset = alignment.matrix, alignment.offset
-    apply_cases: dict[str, Callable[[], object]] = {"floor": lambda: sensor @ matrix.T + offset}
+    apply_cases: dict[str, Callable[[], object]] = {
+        "floor": lambda: sensor @ matrix.T + offset,
+        "copy": sensor.copy,
+    }
     for path in PATHS:
         apply_cases[f"Alignment {path}"] = with_path(path, lambda: alignment.apply(sensor))
         apply_cases[f"Intrinsic {path}"] = with_path(path, lambda: intrinsic.apply(raw))
@@ -156,6 +161,11 @@ def main() -> None:
             f"{kernel / apply_times['floor']:12.2f} {plain / apply_times['floor']:12.2f}"
         )
     print(f"{'floor':<10} {apply_times['floor'] * 1e3:9.1f}   (sensor @ H.T + offset)")
+    best_apply = min(apply_times["Alignment numba"], apply_times["Intrinsic numba"])
+    print(
+        f"{'copy':<10} {apply_times['copy'] * 1e3:9.1f}   (sensor.copy(): one read and one "
+        f"write of the rows; the kernels' best apply is {best_apply / apply_times['copy']:.2f}x it)"
+    )
     os.environ.pop(_kernels.KERNELS_VARIABLE, None)
 
     print()
