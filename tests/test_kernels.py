@@ -344,9 +344,12 @@ def test_apply_with_a_current_agrees(monkeypatch: pytest.MonkeyPatch) -> None:
         fit.apply(sim.sensor)
 
 
-def test_apply_refuses_non_finite_readings_alike(monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize("bad", [np.inf, -np.inf, np.nan])
+def test_apply_refuses_non_finite_readings_alike(
+    bad: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
     _, sensor = rows(5000, seed=16)
-    sensor[1234, 2] = np.inf
+    sensor[1234, 2] = bad
     calibration = intrinsic_calibration()
     messages = []
     for setting in ("numpy", "numba"):

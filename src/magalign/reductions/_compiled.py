@@ -317,12 +317,12 @@ def affine_map(  # type: ignore[no-untyped-def]
     for b in prange(bad.shape[0]):
         start = b * block_rows
         stop = min(start + block_rows, m)
-        finite = True
+        check = 0.0  # x - x is 0 for a finite x, NaN for NaN or inf: a NaN stays
         for i in range(start, stop):
             x0 = values[i, 0]
             x1 = values[i, 1]
             x2 = values[i, 2]
-            finite = finite and np.isfinite(x0) and np.isfinite(x1) and np.isfinite(x2)
+            check += (x0 - x0) + (x1 - x1) + (x2 - x2)
             c = current[i] if with_current else 0.0
             d0 = x0 - p0 - c * q0
             d1 = x1 - p1 - c * q1
@@ -330,4 +330,4 @@ def affine_map(  # type: ignore[no-untyped-def]
             out[i, 0] = m00 * d0 + m01 * d1 + m02 * d2 + u0 + c * v0
             out[i, 1] = m10 * d0 + m11 * d1 + m12 * d2 + u1 + c * v1
             out[i, 2] = m20 * d0 + m21 * d1 + m22 * d2 + u2 + c * v2
-        bad[b] = 0 if finite else 1
+        bad[b] = 0 if check == 0.0 else 1
