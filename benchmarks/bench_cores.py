@@ -125,6 +125,17 @@ def main() -> None:
                     reference, sensor, model=model, method="lstsq"
                 ),
             )
+    threads = numba.get_num_threads()
+
+    def one_thread() -> object:
+        numba.set_num_threads(1)
+        try:
+            os.environ[_kernels.KERNELS_VARIABLE] = "numba"
+            return ma.fit_alignment(reference, sensor, model="affine", method="lstsq")
+        finally:
+            numba.set_num_threads(threads)
+
+    cases["affine numba, 1 thread"] = one_thread
     times = best_of(cases, arguments.repeats)
     print()
     print(f"{'fit':<10} {'numba ms':>9} {'numpy ms':>9} {'numba/floor':>12} {'numpy/floor':>12}")
@@ -137,6 +148,11 @@ def main() -> None:
             f"{kernel / times['floor']:12.2f} {plain / times['floor']:12.2f}"
         )
     print(f"{'floor':<10} {times['floor'] * 1e3:9.1f}   (reference.sum() + sensor.sum())")
+    single = times["affine numba, 1 thread"]
+    print(
+        f"affine with the kernels on one thread: {single * 1e3:.1f} ms, "
+        f"{single / times['floor']:.2f}x the floor (which is one thread too)"
+    )
 
     alignment = ma.fit_alignment(reference, sensor, model="affine", method="lstsq")
     raw = sensor @ np.diag([1.1, 0.95, 1.02]).T + [300.0, -200.0, 100.0]
