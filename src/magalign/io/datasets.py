@@ -82,6 +82,8 @@ few enough files for a file system, small enough that a worker reads one part at
 _ROW_GROUP_ROWS = 1 << 18
 _ROW_GROUP_BYTES = 16 << 20
 _GLOB_CHARACTERS = frozenset("*?[")
+# Endings of the files magalign reads (tables, compressed CSV, drone logs).
+_FILE_SUFFIXES = frozenset({".csv", ".parquet", ".pq", ".gz", ".bz2", ".zst", ".bin", ".ulg"})
 _HIDDEN_PREFIXES = (".", "_")
 _PART = re.compile(r"part-\d{5,}\.parquet")
 _DIGITS = re.compile(r"(\d+)")
@@ -123,6 +125,9 @@ def natural_key(text: str) -> tuple[tuple[int, int, str], ...]:
 def is_dataset(path: str | os.PathLike[str]) -> bool:
     """Whether ``path`` names a dataset: a folder, or a glob that is not itself a file's name.
 
+    A folder named as a file (``x.csv``, ``x.parquet``) is a dataset only if it holds Parquet
+    files (as a Dask or Spark output does); an empty one is refused by the readers as a folder.
+
     Parameters
     ----------
     path : str or os.PathLike
@@ -134,8 +139,17 @@ def is_dataset(path: str | os.PathLike[str]) -> bool:
     """
     text = os.fspath(path)
     if os.path.isdir(text):
-        return True
+        # A folder named as a file (``x.csv``, an empty ``x.parquet``) is a mistake that the
+        # readers name as such; a folder of Parquet files is a dataset whatever its name.
+        return Path(text).suffix.lower() not in _FILE_SUFFIXES or _holds_parquet(Path(text))
     return bool(_GLOB_CHARACTERS & set(text)) and not os.path.lexists(text)
+
+
+def _holds_parquet(folder: Path) -> bool:
+    try:
+        return any(_is_parquet_name(entry) and not _hidden(entry) for entry in folder.iterdir())
+    except OSError:
+        return False
 
 
 def _hidden(path: Path) -> bool:
