@@ -23,8 +23,10 @@ ratios (timings on a shared machine are noisy: repeat, and read the ratios):
 The sizes of a statistic (bytes pickled, what a worker sends per partition) are printed with
 the figures, for the plan in ``docs/scaling.md``.
 
-Run: ``python benchmarks/bench_dask.py`` (tens of minutes on 2 cores),
-``python benchmarks/bench_dask.py --quick`` (about a minute on an idle machine). Needs
+Run: ``python benchmarks/bench_dask.py`` (its default sizes: an hour or more on 2 cores; the
+figures of ``docs/scaling.md`` come from ``--rows 5e6 --memory-rows 4e6 --huge-rows 1e8
+--dataset-rows 3e7``, 8 minutes on the shared machine), ``python benchmarks/bench_dask.py
+--quick`` (about a minute on an idle 2-core machine; 6 minutes on the shared one). Needs
 ``magalign[dask]``.
 """
 
@@ -143,7 +145,7 @@ def warm_up() -> None:
     second); that cost is paid once per worker and is left out of the timings.
     """
     __import__("magalign.cli.cluster")
-    block = generated_block(10**6, 1 << 18)
+    block = generated_block(10**6, (1 << 17) + 1)  # just above the compiled kernels' threshold
     for fit in FITS.values():
         fit(block[:, :3], block[:, 3:])
 
