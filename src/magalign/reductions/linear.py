@@ -480,10 +480,9 @@ def _compiled_sums(
         group_of = np.repeat(
             np.arange(group_starts.size), np.diff(np.append(group_starts, moments.shape[0]))
         )
-        logged = moments[np.isin(group_of, used)]
-        rows = np.minimum(
-            FINE_BLOCK_ROWS, m - FINE_BLOCK_ROWS * np.flatnonzero(np.isin(group_of, used))
-        )
+        logged_blocks = np.flatnonzero(np.isin(group_of, used))
+        logged = moments[logged_blocks]
+        rows = np.minimum(FINE_BLOCK_ROWS, m - FINE_BLOCK_ROWS * logged_blocks)
     else:
         logged = moments[used]
         rows = np.minimum(BLOCK_ROWS, m - BLOCK_ROWS * used)
