@@ -30,6 +30,13 @@ there in place) and a single matrix product of those columns with themselves add
 :math:`G`, :math:`P` and :math:`E` at once: BLAS is several times faster on a few long columns
 than on many short ``(3,)`` rows.
 
+Where numba is installed, a chunk of more than ``KERNEL_MIN_ROWS`` rows is summed instead by a
+compiled kernel (:mod:`magalign.reductions._kernels`): the same residuals about the same anchor,
+formed in registers, and the same per-block sums, in parallel over blocks. The anchor check
+below is then made on those sums block by block in row order; where it fires, the numpy loop
+sums the chunk, so that the statistic is the same to rounding either way
+(``docs/performance.md``; ``MAGALIGN_KERNELS=numpy`` keeps to numpy).
+
 References
 ----------
 .. [1] T. F. Chan, G. H. Golub, R. J. LeVeque, "Algorithms for computing the sample variance:
