@@ -288,8 +288,11 @@ class ParquetDataset:
         files: Sequence[Path],
         rows_per_file: Sequence[int],
         schema: pa.Schema,
+        *,
+        buffer_size: int = 0,
     ) -> None:
         self.path = path
+        self.buffer_size = buffer_size
         self.files = tuple(files)
         self.rows_per_file = tuple(rows_per_file)
         self.num_rows = sum(self.rows_per_file)
@@ -353,7 +356,7 @@ class ParquetDataset:
         for file in self.files:
             try:
                 # pre_buffer=False: row groups streamed as read, memory independent of the file.
-                parquet = pq.ParquetFile(str(file), pre_buffer=False)
+                parquet = pq.ParquetFile(str(file), pre_buffer=False, buffer_size=self.buffer_size)
             except (pa.ArrowException, OSError) as error:
                 raise ValueError(f"Cannot read {_quoted(file)}: {_one_line(error)}.") from None
             try:
@@ -379,13 +382,16 @@ class ParquetDataset:
         return f"row {within + 1} of {_quoted(self.files[index])} (row {row + 1} of the dataset)"
 
 
-def open_dataset(path: str | os.PathLike[str]) -> ParquetDataset:
+def open_dataset(path: str | os.PathLike[str], *, buffer_size: int = 0) -> ParquetDataset:
     """Open a folder of Parquet files, or a glob, as one table; only the footers are read.
 
     Parameters
     ----------
     path : str or os.PathLike
         The folder or the glob (:func:`dataset_files`).
+    buffer_size : int, optional
+        Bytes of the buffer each column chunk is read through (0: pyarrow reads a row group's
+        chunks whole), as :func:`magalign.io.tables.open_table` reads one file.
 
     Returns
     -------
@@ -434,7 +440,7 @@ def open_dataset(path: str | os.PathLike[str]) -> ParquetDataset:
         rows.append(int(metadata.num_rows))
     if schema is None or sum(rows) == 0:
         raise ValueError(f"{_quoted(path)} has column names but no rows.")
-    return ParquetDataset(path, files, rows, schema)
+    return ParquetDataset(path, files, rows, schema, buffer_size=buffer_size)
 
 
 def _is_own_output(folder: Path) -> str | None:

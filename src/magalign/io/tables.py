@@ -807,7 +807,7 @@ def _open_dataset(path: Path, batch_rows: int, csv_options: dict[str, Any]) -> T
             raise ValueError(
                 f"{option(name)} applies to CSV files only; {_quoted(path)} is a Parquet dataset."
             )
-    dataset = open_dataset(path)
+    dataset = open_dataset(path, buffer_size=PARQUET_READ_BUFFER_BYTES)  # as _open_parquet
     return TableReader(
         path,
         "parquet",
