@@ -273,8 +273,8 @@ def test_fits_agree(model: str, monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def test_kernel_uses_several_threads(monkeypatch: pytest.MonkeyPatch) -> None:
-    if (os.cpu_count() or 1) < 2:
-        pytest.skip("one processor")
+    if (os.cpu_count() or 1) < 2 or os.environ.get("NUMBA_NUM_THREADS") == "1":
+        pytest.skip("one processor, or one thread asked for")
     assert numba.get_num_threads() > 1
     monkeypatch.setenv(_kernels.KERNELS_VARIABLE, "numba")
     kernels = _kernels.compiled(1)
