@@ -491,6 +491,27 @@ def _delayed(
     yield from shifted_batches(batches, seconds, column, triplet)
 
 
+# Rows corrected by one call of a calibration's apply. OpenBLAS multiplies an (m, 3) block by a
+# 3x3 matrix on several threads from m * 3 * 3 = 262,144 (m about 29,000) on; on a busy machine
+# those threads cost more than the product (measured on 2 shared processors under load: 5 to
+# 39 ms a batch of 65,536 rows on two threads, 0.3 to 3 ms on one), so a batch is corrected in
+# slices below that size.
+_CORRECT_ROWS = 16_384
+
+
+def _in_slices(
+    corrector: Corrector, values: NDArray[np.float64], current: NDArray[np.float64] | None
+) -> NDArray[np.float64]:
+    """``corrector`` of ``values`` ``(m, 3)`` (and ``current`` ``(m,)``), a slice at a time."""
+    if len(values) <= _CORRECT_ROWS:
+        return corrector(values, current)
+    result = np.empty_like(values)
+    for start in range(0, len(values), _CORRECT_ROWS):
+        part = slice(start, start + _CORRECT_ROWS)
+        result[part] = corrector(values[part], None if current is None else current[part])
+    return result
+
+
 def apply_file(
     path: str | os.PathLike[str],
     calibration: Alignment | ArrayCalibration | Intrinsic | str | os.PathLike[str],
@@ -642,12 +663,12 @@ def apply_file(
                         good &= ~without
                     valid[name] = good
                     if good.all():
-                        corrected[name] = correctors[name](values, amps)
+                        corrected[name] = _in_slices(correctors[name], values, amps)
                     else:  # correct the valid rows only: an array calibration refuses NaN
                         corrected[name] = np.full_like(values, np.nan)
                         if good.any():
-                            corrected[name][good] = correctors[name](
-                                values[good], None if amps is None else amps[good]
+                            corrected[name][good] = _in_slices(
+                                correctors[name], values[good], None if amps is None else amps[good]
                             )
                 # A shifted sensor's rows outside its span are no invalid input: kept, counted.
                 every = np.logical_and.reduce(list(valid.values())) | outside
