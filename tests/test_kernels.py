@@ -400,3 +400,19 @@ def test_a_forked_child_can_use_the_kernels(monkeypatch: pytest.MonkeyPatch) -> 
     _, status = os.waitpid(pid, 0)
     assert os.WIFEXITED(status)
     assert os.WEXITSTATUS(status) == 0
+
+
+def test_read_only_inputs(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Memory maps and Arrow buffers are read-only: the kernels take them as they are."""
+    reference, sensor = rows(2 * BLOCK_ROWS + 9, seed=19)
+    weights = np.linspace(0.5, 1.5, len(sensor))
+    expected = moments("numpy", monkeypatch, reference, sensor, weights, intercept=True)
+    for array in (reference, sensor, weights):
+        array.flags.writeable = False
+    found = moments("numba", monkeypatch, reference, sensor, weights, intercept=True)
+    assert_same_moments(expected, found, reference)
+    calibration = intrinsic_calibration()
+    monkeypatch.setenv(_kernels.KERNELS_VARIABLE, "numpy")
+    mapped = calibration.apply(sensor)
+    monkeypatch.setenv(_kernels.KERNELS_VARIABLE, "numba")
+    assert_within(calibration.apply(sensor), mapped, 4 * APPLY_TOLERANCE * np.abs(mapped).max())

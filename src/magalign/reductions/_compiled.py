@@ -2,8 +2,8 @@ r"""The compiled kernels (numba): the linear moments' block sums and the affine 
 
 Imported only by :mod:`magalign.reductions._kernels`, and only when a kernel is used: this
 module imports numba at its top. Each kernel is compiled for one signature of arrays of any
-layout (C, Fortran or strided views alike), once per machine (``cache=True``: later processes
-load the machine code from numba's cache).
+layout (C, Fortran or strided views alike, read-only or not), once per machine
+(``cache=True``: later processes load the machine code from numba's cache).
 
 **Block moments.** For each block of rows, in parallel over blocks (``numba.prange``: each
 thread sums its own blocks), the kernel forms the columns ``z = [1, c, s, e]`` of
@@ -33,6 +33,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 from numba import njit, prange
+from numba.types import Array, float64, int64, void  # type: ignore[attr-defined]
 
 __all__ = ["MOMENTS", "MOMENT_WIDTH", "TILE", "affine_map", "block_moments"]
 
@@ -54,6 +55,12 @@ MOMENTS = {
 """Where each sum lies in a block's row of :func:`block_moments`' output."""
 MOMENT_WIDTH = 36
 
+# One signature per kernel, compiled once: arrays of any layout; the inputs typed read-only so
+# that read-only arrays (memory maps, Arrow buffers) are taken as well as writable ones.
+_ROWS = Array(float64, 2, "A", readonly=True)
+_COLUMN = Array(float64, 1, "A", readonly=True)
+_OUT = Array(float64, 2, "A")
+_INDICES = Array(int64, 1, "A")
 _SUMS = {"contract", "reassoc"}  # sums of products: any order, no assumption of finite values
 _EXACT = {"contract"}  # the residuals: a fused multiply-add at most
 
@@ -131,8 +138,7 @@ def _total(w, n):  # type: ignore[no-untyped-def]
 
 
 @njit(
-    "void(float64[:, :], float64[:, :], float64[:], float64[:], float64[:, :], int64, int64,"
-    " int64, float64[:, :], int64[:], int64[:])",
+    void(_ROWS, _ROWS, _COLUMN, _COLUMN, _ROWS, int64, int64, int64, _OUT, _INDICES, _INDICES),
     parallel=True,
     nogil=True,
     cache=True,
@@ -268,8 +274,7 @@ def block_moments(  # type: ignore[no-untyped-def]
 
 
 @njit(
-    "void(float64[:, :], float64[:, :], float64[:], float64[:], float64[:], float64[:],"
-    " float64[:], float64[:, :], int64, int64[:])",
+    void(_ROWS, _ROWS, _COLUMN, _COLUMN, _COLUMN, _COLUMN, _COLUMN, _OUT, int64, _INDICES),
     parallel=True,
     nogil=True,
     cache=True,

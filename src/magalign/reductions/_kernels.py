@@ -147,10 +147,10 @@ def block_moments(
     empty = np.empty(0)
     with _LOCK:
         kernels.block_moments(
-            reference,
-            sensor,
-            empty if current is None else current,
-            empty if weights is None else weights,
+            np.asarray(reference, dtype=np.float64),
+            np.asarray(sensor, dtype=np.float64),
+            empty if current is None else np.asarray(current, dtype=np.float64),
+            empty if weights is None else np.asarray(weights, dtype=np.float64),
             coefficients,
             intercept,
             0 if current is None else 1,
@@ -206,7 +206,7 @@ def affine_rows(
     bad = np.empty(-(-m // MAP_BLOCK_ROWS), dtype=np.int64)
     with _LOCK:
         kernels.affine_map(
-            values,
+            np.asarray(values, dtype=np.float64),
             np.asarray(matrix, dtype=np.float64),
             vector(before),
             vector(after),
