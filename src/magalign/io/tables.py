@@ -110,9 +110,12 @@ TABLE_FORMATS: dict[str, str] = {".csv": "csv", ".parquet": "parquet", ".pq": "p
 LOG_EXTENSIONS = (".bin", ".ulg")
 """Extensions (lower case) of the drone logs read as tables of format ``"log"`` (never written)."""
 
-DEFAULT_BATCH_ROWS = 65_536
+DEFAULT_BATCH_ROWS = 32_768
 """Rows per batch: large enough that per-batch Python work is negligible beside the data's,
-small enough that a batch of a wide table (a hundred float64 columns: 50 MiB) fits in memory."""
+small enough that what a path holds per batch stays small (a batch of a wide table, a hundred
+float64 columns, is 25 MiB; the fits' temporaries are some 20 float64 values a row: measured
+``magalign fit --sensor-time`` 105 MB above its baseline at 65,536 rows a batch, 67 MB at
+32,768)."""
 
 # Bytes read from the start of a CSV file to check it is text and to estimate its row length.
 _SAMPLE_BYTES = 1 << 16
