@@ -416,3 +416,20 @@ def test_read_only_inputs(monkeypatch: pytest.MonkeyPatch) -> None:
     mapped = calibration.apply(sensor)
     monkeypatch.setenv(_kernels.KERNELS_VARIABLE, "numba")
     assert_within(calibration.apply(sensor), mapped, 4 * APPLY_TOLERANCE * np.abs(mapped).max())
+
+
+def test_unaligned_fields_of_a_packed_record_take_the_numpy_path(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    reference, sensor = rows(BLOCK_ROWS + 3, seed=20)
+    packed = np.zeros(len(sensor), dtype=[("flag", "u1"), ("r", "f8", 3), ("s", "f8", 3)])
+    packed["r"], packed["s"] = reference, sensor
+    assert not packed["s"].flags.aligned
+    expected = moments("numpy", monkeypatch, reference, sensor, intercept=True)
+    found = moments("numba", monkeypatch, packed["r"], packed["s"], intercept=True)
+    np.testing.assert_array_equal(found.gram, expected.gram)  # the numpy loop itself
+    calibration = intrinsic_calibration()
+    monkeypatch.setenv(_kernels.KERNELS_VARIABLE, "numpy")
+    mapped = calibration.apply(sensor)
+    monkeypatch.setenv(_kernels.KERNELS_VARIABLE, "numba")
+    np.testing.assert_array_equal(calibration.apply(packed["s"]), mapped)

@@ -18,7 +18,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from magalign._validation import as_vectors, require_finite
 from magalign.calibration._interference import checked_current
-from magalign.reductions._kernels import affine_rows, compiled
+from magalign.reductions._kernels import accepts, affine_rows, compiled
 
 __all__ = ["mapped_rows"]
 
@@ -73,6 +73,8 @@ def mapped_rows(
     if kernels is None:
         return None
     readings = as_vectors(values, name, check_finite=False)
+    if not accepts(readings):  # not aligned: numpy maps it
+        return None
     currents = checked_current(current, readings.shape[:-1], current_name, what)
     inside = before is not None
     mapped, finite = affine_rows(

@@ -42,6 +42,7 @@ __all__ = [
     "KERNELS_VARIABLE",
     "KERNEL_MIN_ROWS",
     "MAP_BLOCK_ROWS",
+    "accepts",
     "affine_rows",
     "block_moments",
     "compiled",
@@ -104,6 +105,17 @@ def compiled(rows: int) -> ModuleType | None:
             return None
         _module = _compiled
     return _module
+
+
+def accepts(*arrays: NDArray[np.float64] | None) -> bool:
+    """Whether the kernels take these arrays (None: absent) as they are: aligned float64.
+
+    A field of a packed record array can lie at an address that is not a multiple of 8;
+    the kernels are compiled for aligned arrays only, so such arrays take the numpy path.
+    """
+    return all(
+        array is None or (array.dtype == np.float64 and array.flags.aligned) for array in arrays
+    )
 
 
 def block_moments(

@@ -56,7 +56,7 @@ from numpy.typing import NDArray
 
 from magalign._linalg import solve_scaled, symmetric
 from magalign.reductions._blocks import BLOCK_ROWS, Columns, gemm, row_blocks
-from magalign.reductions._kernels import block_moments, compiled
+from magalign.reductions._kernels import accepts, block_moments, compiled
 from magalign.reductions.batches import FINE_BLOCK_ROWS, FINE_CHUNK_ROWS, RegressionBlocks
 
 __all__ = ["POOR_ANCHOR_RATIO", "LinearMoments", "shift_anchor"]
@@ -292,7 +292,7 @@ def _linear_sums(
     the anchor to the solution of all rows so far.
     """
     m = sensor.shape[0]
-    kernels = compiled(m) if m else None
+    kernels = compiled(m) if m and accepts(reference, sensor, weights, current) else None
     if kernels is not None:
         summed = _compiled_sums(
             kernels, reference, sensor, weights, intercept, anchor, residual_level, current
