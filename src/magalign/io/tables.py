@@ -113,9 +113,9 @@ LOG_EXTENSIONS = (".bin", ".ulg")
 DEFAULT_BATCH_ROWS = 32_768
 """Rows per batch: large enough that per-batch Python work is negligible beside the data's,
 small enough that what a path holds per batch stays small (a batch of a wide table, a hundred
-float64 columns, is 25 MiB; the fits' temporaries are some 20 float64 values a row: measured
-``magalign fit --sensor-time`` 105 MB above its baseline at 65,536 rows a batch, 67 MB at
-32,768)."""
+float64 columns, is 25 MiB; the fits' temporaries are some 20 float64 values a row: measured,
+the command line's fit of a sensor on its own clock peaked 105 MB above its baseline at
+65,536 rows a batch, 67 MB at 32,768)."""
 
 # Bytes read from the start of a CSV file to check it is text and to estimate its row length.
 _SAMPLE_BYTES = 1 << 16
