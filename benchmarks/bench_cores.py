@@ -92,6 +92,37 @@ def one_time_costs() -> tuple[float, float, float]:
     return numba_import, load, compile_seconds
 
 
+def thread_scaling(repeats: int) -> float:
+    """How much faster two threads run a trivially parallel numba loop than one.
+
+    2 on two idle processors; about 1 where the second is busy with other work, and then a
+    fit on two threads is no faster than on one either.
+    """
+    import numba
+
+    @numba.njit(parallel=True)  # type: ignore[misc]
+    def work(values: np.ndarray) -> float:
+        total = 0.0
+        for i in numba.prange(values.shape[0]):
+            value = values[i]
+            for _ in range(20):
+                value = value * 1.0000001 + 1e-9
+            total += value
+        return total
+
+    values = np.ones(10**7)
+    work(values[:10])
+    threads = numba.get_num_threads()
+    best = {}
+    try:
+        for count in (1, threads):
+            numba.set_num_threads(count)
+            best[count] = min(timed(lambda: work(values)) for _ in range(repeats))
+    finally:
+        numba.set_num_threads(threads)
+    return best[1] / best[threads]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rows", type=int, default=10_000_000, help="N (default 1e7)")
@@ -185,6 +216,10 @@ def main() -> None:
     os.environ.pop(_kernels.KERNELS_VARIABLE, None)
 
     print()
+    print(
+        f"{numba.get_num_threads()} threads ran a trivially parallel loop "
+        f"{thread_scaling(arguments.repeats):.2f}x as fast as one (2 on two idle processors)"
+    )
     print(
         f"fit within {FIT_TARGET}x the floor with the kernels: "
         f"{'met' if all(fit_met) else 'NOT met'} (linear, affine, rotation)"
