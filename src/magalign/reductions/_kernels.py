@@ -53,7 +53,8 @@ KERNELS_VARIABLE = "MAGALIGN_KERNELS"
 KERNEL_MIN_ROWS = 1 << 17
 """Arrays of at most this many rows stay on the numpy path (under ``auto``): there the fit
 takes a few milliseconds, and importing numba and loading the compiled code from its cache
-costs about half a second once per process, which a small fit never earns back."""
+costs half a second to two seconds once per process (docs/performance.md), which a small fit
+never earns back."""
 MAP_BLOCK_ROWS = 1 << 14
 """Rows per block of work of the affine map: enough to make the per-block cost negligible, few
 enough that both threads get many blocks."""
