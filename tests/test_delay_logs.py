@@ -177,9 +177,10 @@ def test_csv_rows_missing_at_the_ends_give_the_fit_of_the_rows_between(tmp_path,
     assert with_ends["rows"] == {"read": 3000, "used": 2989, "skipped": 11}
     assert (with_ends["rows_skipped_at_start"], with_ends["rows_skipped_at_end"]) == (7, 4)
     assert cut["rows"]["skipped"] == 0
-    # The same rows, in the same order: the same fit, to rounding.
+    # The same rows, in the same order: the same fit, to rounding (of a matrix near the identity:
+    # its small elements to rounding of 1, since the two files' batches may split elsewhere).
     assert with_ends["delay_samples"] == pytest.approx(cut["delay_samples"], rel=1e-12)
-    np.testing.assert_allclose(with_ends["matrix"], cut["matrix"], rtol=1e-12)
+    np.testing.assert_allclose(with_ends["matrix"], cut["matrix"], rtol=1e-12, atol=1e-14)
     z = (with_ends["delay_samples"] - 0.4) / with_ends["delay_stderr_samples"]
     assert abs(z) < Z_LIMIT
 
