@@ -1,7 +1,8 @@
 # magalign: the first two commands of the README.
 #   make demo    create .venv if missing, install magalign into it, run the paper's experiment
 #   make test    same set-up, then the linter, the type check and the test suite
-#   make bench   same set-up, then the benchmarks (by hand; CI runs tests, not benchmarks)
+#   make bench   same set-up, then the benchmarks (by hand; CI runs tests, not benchmarks):
+#                the kernels' and memory's ratios (issue targets), then every model's speed
 #   make fuzz    same set-up, then the command line's fuzzing suite with many more examples
 
 PYTHON ?= python3
@@ -29,6 +30,8 @@ test: lint
 	$(BIN)/python -m pytest
 
 bench: $(STAMP)
+	$(BIN)/python benchmarks/bench_cores.py
+	$(BIN)/python benchmarks/bench_memory.py --quick
 	$(BIN)/python benchmarks/bench_fit.py
 
 MAGALIGN_FUZZ_EXAMPLES ?= 5000
