@@ -44,7 +44,6 @@ import numpy as np
 
 from magalign.calibration.alignment import Alignment
 from magalign.errors import DegenerateDataError, one_line
-from magalign.estimators.alignment import difference_rms, reduce_alignment, solve_alignment
 from magalign.io.datasets import (
     dataset_files,
     finish_dataset,
@@ -52,7 +51,7 @@ from magalign.io.datasets import (
     part_name,
     temporary_folder,
 )
-from magalign.io.files import ApplyReport, FitReport, apply_file
+from magalign.io.files import ApplyReport, FitReport, apply_file, fit_source
 from magalign.io.sources import LARGEST_VALUE, FileSource
 from magalign.io.tables import DEFAULT_BATCH_ROWS, numeric_columns, table_format
 from magalign.reductions.sources import Chunk
@@ -361,24 +360,16 @@ def fit_alignment_on_cluster(
     partitions are; nothing else is read but the count of the rows (:class:`ClusterSource`).
     """
     with source:
-        moments = reduce_alignment(source, model=model, method=method)
-    alignment = solve_alignment(
-        moments,
-        model=model,
-        method=method,
-        noise_ratio=noise_ratio,
-        unit=unit,
-        reference_name=reference_name,
-        sensor_name=sensor_name,
-        time_ordered=time_ordered,
-    )
-    report = FitReport(
-        rows_read=source.rows_read,
-        rows_used=source.rows_used,
-        rows_skipped=source.rows_skipped,
-        residual_rms_before=difference_rms(moments),
-    )
-    return alignment, report
+        return fit_source(
+            source,
+            model=model,
+            method=method,
+            noise_ratio=noise_ratio,
+            unit=unit,
+            reference_name=reference_name,
+            sensor_name=sensor_name,
+            time_ordered=time_ordered,
+        )
 
 
 def _sum_reports(reports: Sequence[ApplyReport]) -> ApplyReport:

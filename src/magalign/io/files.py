@@ -23,7 +23,7 @@ import os
 import warnings
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -58,6 +58,7 @@ __all__ = [
     "FitReport",
     "apply_file",
     "fit_file",
+    "fit_source",
     "sensor_source",
     "write_columns",
     "write_sensors",
@@ -187,15 +188,54 @@ def fit_file(
         encoding=encoding,
         log=log,
     ) as source:
-        moments = reduce_alignment(source, model=model, method=method)
+        return fit_source(
+            source,
+            model=model,
+            method=method,
+            noise_ratio=noise_ratio,
+            unit=unit,
+            reference_name=reference,
+            sensor_name=sensor,
+            time_ordered=time_ordered,
+        )
+
+
+def fit_source(
+    source: Any,
+    *,
+    model: str,
+    method: str,
+    noise_ratio: float | None,
+    unit: str,
+    reference_name: str,
+    sensor_name: str,
+    time_ordered: bool,
+) -> tuple[Alignment, FitReport]:
+    """:func:`fit_file` of an open source of a file's rows: one pass, the RMS before from it.
+
+    Parameters
+    ----------
+    source : FileSource or a source that counts its rows likewise
+        Open; its chunks hold ``"reference"`` and ``"sensor"``, and it has ``rows_read``,
+        ``rows_used`` and ``rows_skipped`` after a pass (a file read on a cluster has too).
+    model, method, noise_ratio, unit, time_ordered :
+        As for :func:`fit_file`.
+    reference_name, sensor_name : str
+        The sensors' names, recorded in the result.
+
+    Returns
+    -------
+    (Alignment, FitReport)
+    """
+    moments = reduce_alignment(source, model=model, method=method)
     alignment = solve_alignment(
         moments,
         model=model,
         method=method,
         noise_ratio=noise_ratio,
         unit=unit,
-        reference_name=reference,
-        sensor_name=sensor,
+        reference_name=reference_name,
+        sensor_name=sensor_name,
         time_ordered=time_ordered,
     )
     report = FitReport(
