@@ -102,6 +102,11 @@ def big(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     return data, cal
 
 
+def _default_hangup() -> None:
+    """In the child: SIGHUP's default action, even where the tests run under ``nohup``."""
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
+
+
 def start_apply(data: Path, cal: Path, out: Path, *extra: str) -> subprocess.Popen[str]:
     command = [sys.executable, "-m", "magalign", "apply", str(data), "-c", str(cal)]
     return subprocess.Popen(
@@ -109,6 +114,8 @@ def start_apply(data: Path, cal: Path, out: Path, *extra: str) -> subprocess.Pop
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        # An ignored SIGHUP is inherited: a command run under nohup rightly ignores it.
+        preexec_fn=_default_hangup if hasattr(signal, "SIGHUP") else None,
     )
 
 
