@@ -185,7 +185,7 @@ def connect(arguments: argparse.Namespace) -> Connection:
             n_workers=arguments.workers,
             threads_per_worker=1,
             processes=True,
-            dashboard_address=None,
+            dashboard_address=":0",  # a free port: None means the default, 8787, maybe taken
             # A worker's failure reaches the command as its exception, said in one line.
             silence_logs=logging.CRITICAL,
         )
