@@ -311,7 +311,7 @@ class ClusterSource:
         self.file.close()
 
     def chunks(self, chunk_rows: int) -> Iterator[Chunk]:
-        """One pass read into this process, partition after partition (a pass that needs it)."""
+        """One pass read here, partition after partition (reductions go through map_reduce)."""
         return self.source.chunks(min(chunk_rows, GRID_ROWS))
 
     def map_reduce(self, from_chunk: Callable[..., Any], chunk_rows: int) -> Any:
