@@ -22,6 +22,7 @@ pa = pytest.importorskip("pyarrow")
 pq = pytest.importorskip("pyarrow.parquet")
 
 import magalign.io.tables as tables  # noqa: E402 - after the importorskip
+from magalign.io.datasets import open_dataset_writer  # noqa: E402
 from magalign.io.delayed import DelayShift  # noqa: E402
 from magalign.io.tables import open_table, open_writer  # noqa: E402
 
@@ -91,11 +92,17 @@ def test_parquet_row_groups_are_flushed_at_their_bounds(tmp_path, monkeypatch, b
     assert pq.read_table(path).equals(pa.Table.from_batches(batches))
 
 
-def test_parquet_output_dictionary_encodes_only_columns_that_are_not_floating(tmp_path):
-    path = tmp_path / "out.parquet"
+@pytest.mark.parametrize("output", ["file", "dataset"])
+def test_parquet_output_dictionary_encodes_only_columns_that_are_not_floating(tmp_path, output):
     batch = _wide_batch(0, 5000).append_column("flag", pa.array(np.arange(5000) % 3))
-    with open_writer(path, batch.schema) as writer:
-        writer.write_batch(batch)
+    if output == "file":
+        path = tmp_path / "out.parquet"
+        with open_writer(path, batch.schema) as writer:
+            writer.write_batch(batch)
+    else:  # the parts of a dataset follow the same layout
+        with open_dataset_writer(tmp_path / "out", batch.schema) as writer:
+            writer.write_batch(batch)
+        path = tmp_path / "out" / "part-00000.parquet"
     group = pq.ParquetFile(path).metadata.row_group(0)
     encodings = {group.column(i).path_in_schema: group.column(i).encodings for i in range(12)}
     dictionary = {"PLAIN_DICTIONARY", "RLE_DICTIONARY"}

@@ -49,6 +49,11 @@ from typing import TYPE_CHECKING, Any, Self
 
 from magalign._atomic import write_failure
 from magalign.errors import option
+from magalign.io.parquet_layout import (
+    PARQUET_ROW_GROUP_BYTES,
+    PARQUET_ROW_GROUP_ROWS,
+    dictionary_columns,
+)
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -77,10 +82,6 @@ PART_ROWS = 1 << 22
 """Rows per part written by :class:`DatasetWriter` (about 100 MB of float64 for three sensors):
 few enough files for a file system, small enough that a worker reads one part at a time."""
 
-# Row groups of a part, as magalign.io.tables writes a Parquet file: about this many rows or
-# bytes, whichever comes first (reading back many tiny row groups is slow).
-_ROW_GROUP_ROWS = 1 << 18
-_ROW_GROUP_BYTES = 16 << 20
 _GLOB_CHARACTERS = frozenset("*?[")
 # Endings of the files magalign reads (tables, compressed CSV, drone logs).
 _FILE_SUFFIXES = frozenset({".csv", ".parquet", ".pq", ".gz", ".bz2", ".zst", ".bin", ".ulg"})
@@ -599,7 +600,10 @@ class DatasetWriter:
         self._pending_rows += rows
         self._pending_bytes += size
         self.rows_written += rows
-        if self._pending_rows >= _ROW_GROUP_ROWS or self._pending_bytes >= _ROW_GROUP_BYTES:
+        if (
+            self._pending_rows >= PARQUET_ROW_GROUP_ROWS
+            or self._pending_bytes >= PARQUET_ROW_GROUP_BYTES
+        ):
             self._flush()
         if self._part_rows_written + self._pending_rows >= self.part_rows:
             self._flush()
@@ -616,7 +620,11 @@ class DatasetWriter:
         self._pending, self._pending_rows, self._pending_bytes = [], 0, 0
         try:
             if self._writer is None:
-                self._writer = pq.ParquetWriter(str(self.part_path(self.parts)), self.schema)
+                self._writer = pq.ParquetWriter(
+                    str(self.part_path(self.parts)),
+                    self.schema,
+                    use_dictionary=dictionary_columns(self.schema),
+                )
                 self.parts += 1
             self._writer.write_table(table, row_group_size=table.num_rows)
         except (pa.ArrowException, OSError) as error:

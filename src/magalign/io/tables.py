@@ -83,6 +83,11 @@ from magalign.io._csvtext import (
 )
 from magalign.io.columns import list_columns
 from magalign.io.datasets import is_dataset
+from magalign.io.parquet_layout import (
+    PARQUET_ROW_GROUP_BYTES,
+    PARQUET_ROW_GROUP_ROWS,
+    dictionary_columns,
+)
 
 if TYPE_CHECKING:
     import pyarrow as pa
@@ -1013,33 +1018,6 @@ def _block_bytes(sample: bytes, skip_rows: int, batch_rows: int, largest: int) -
 # as fast as whole column chunks, and pyarrow's pool peaks at 22 MB instead of 78 MB.
 PARQUET_READ_BUFFER_BYTES = 1 << 16
 
-# Parquet row groups of about this many rows (or bytes, whichever comes first): every write
-# starts a row group, and the ~8,000-row batches of a CSV reader would make a file of thousands
-# of tiny ones, slow to read back. The bytes bound keeps the memory of a wide table small: the
-# batches of a row group are held until it is written (about 116,000 rows of ten float64
-# columns; pyarrow's writer then holds about as much again while it encodes them).
-PARQUET_ROW_GROUP_ROWS = 1 << 18
-PARQUET_ROW_GROUP_BYTES = 8 << 20
-
-
-def _dictionary_columns(schema: pa.Schema) -> list[str]:
-    """The columns a Parquet output dictionary-encodes: all but floating-point ones.
-
-    pyarrow's default tries a dictionary for every column, holding each column's values in a
-    hash table and its pages in memory until the dictionary passes 1 MiB and it falls back to
-    plain pages. Sensor values hardly ever repeat, so for them that is only cost: measured on
-    2,000,000 rows of nine float64 columns, 2.7 s and 73 MB of pyarrow's pool with it, 1.1 s
-    and 42 MB without. Text and integer columns (a CSV file's passed-through text, flags,
-    counters) keep it, where it pays.
-    """
-    import pyarrow as pa
-
-    return [
-        field.name
-        for field in schema
-        if not pa.types.is_floating(field.type) and not pa.types.is_nested(field.type)
-    ]
-
 
 def use_streaming_memory_pool() -> str:
     """Make jemalloc pyarrow's memory pool, where this pyarrow has it; the pool's name.
@@ -1112,7 +1090,7 @@ class TableWriter:
         temporary = self._stack.enter_context(atomic_path(self.path, replace=self.replace))
         if self.format == "parquet":
             self._writer = pq.ParquetWriter(
-                str(temporary), self.schema, use_dictionary=_dictionary_columns(self.schema)
+                str(temporary), self.schema, use_dictionary=dictionary_columns(self.schema)
             )
             return
         sink = self._stack.enter_context(pa.OSFile(str(temporary), "wb"))
