@@ -42,6 +42,8 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
             "magalign.gradient",
             "magalign.simulation",
             "magalign.geomagnetic",
+            "magalign.attitude",
+            "magalign.imu_simulation",
         ),
     ),
     ("autopilots", ("magalign.autopilots",)),

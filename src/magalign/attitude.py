@@ -1,0 +1,119 @@
+r"""Attitudes as references: quaternions and their conventions, the Earth's field seen by a body.
+
+An attitude :math:`q_t` here is the rotation that carries a vector's coordinates in the body
+frame into the world frame, :math:`v_{world} = R(q_t)\, v_{body}` (Hamilton's convention, as
+the attitude of PX4's ``vehicle_attitude``, ArduPilot's ``ATT``, optical trackers and
+:class:`scipy.spatial.transform.Rotation`). The world frame is east-north-up (``"ENU"``) or
+north-east-down (``"NED"``, the autopilots'). A field fixed in the world, given by its east,
+north and up components :math:`m_E`, is seen by the body as
+
+.. math::
+
+    b_t = R(q_t)^T m_{world}, \qquad m_{world} = m_E \ (\text{ENU}),\ (N, E, -U) \ (\text{NED}).
+
+Quaternions are given scalar first (``"wxyz"``) or last (``"xyzw"``), and need not be of unit
+norm (they are normalised); a quaternion and its negative are the same attitude.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from magalign._validation import as_choice
+
+__all__ = [
+    "FRAMES",
+    "QUATERNION_CONVENTIONS",
+    "field_in_body",
+    "rotation_matrices",
+    "world_vector",
+]
+
+QUATERNION_CONVENTIONS = ("wxyz", "xyzw")
+"""Orders of a quaternion's components: the scalar first or last."""
+
+FRAMES = ("ENU", "NED")
+"""World frames an attitude may rotate into: east-north-up, north-east-down."""
+
+
+def rotation_matrices(attitude: ArrayLike, convention: str = "wxyz") -> NDArray[np.float64]:
+    """Body-to-world rotation matrices of attitudes, ``(N, 3, 3)``.
+
+    Parameters
+    ----------
+    attitude : array_like
+        Quaternions, ``(N, 4)``, in the order ``convention`` names. Rows that are not finite
+        give NaN matrices.
+    convention : str, optional
+        ``"wxyz"`` (scalar first) or ``"xyzw"`` (scalar last).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``R(q_t)``, shape ``(N, 3, 3)``.
+
+    Raises
+    ------
+    ValueError
+        For a shape other than ``(N, 4)``, an unknown convention, or a quaternion of zero norm.
+    """
+    convention = as_choice(convention, "convention", QUATERNION_CONVENTIONS)
+    q = np.asarray(attitude, dtype=np.float64)
+    if q.ndim != 2 or q.shape[1] != 4:
+        raise ValueError(f"Expected quaternions of shape (N, 4), got {q.shape}.")
+    if convention == "xyzw":
+        q = q[:, [3, 0, 1, 2]]
+    norm = np.linalg.norm(q, axis=1)
+    finite = np.isfinite(norm)
+    if np.any(finite & ~(norm > 0.0)):
+        row = int(np.flatnonzero(finite & ~(norm > 0.0))[0])
+        raise ValueError(f"The quaternion of row {row} has zero norm: it is no attitude.")
+    w, x, y, z = (q / norm[:, None]).T
+    matrices = np.empty((q.shape[0], 3, 3))
+    matrices[:, 0, 0] = 1.0 - 2.0 * (y * y + z * z)
+    matrices[:, 0, 1] = 2.0 * (x * y - w * z)
+    matrices[:, 0, 2] = 2.0 * (x * z + w * y)
+    matrices[:, 1, 0] = 2.0 * (x * y + w * z)
+    matrices[:, 1, 1] = 1.0 - 2.0 * (x * x + z * z)
+    matrices[:, 1, 2] = 2.0 * (y * z - w * x)
+    matrices[:, 2, 0] = 2.0 * (x * z - w * y)
+    matrices[:, 2, 1] = 2.0 * (y * z + w * x)
+    matrices[:, 2, 2] = 1.0 - 2.0 * (x * x + y * y)
+    return matrices
+
+
+def world_vector(field_enu: ArrayLike, frame: str = "ENU") -> NDArray[np.float64]:
+    """A vector given as east, north, up in the coordinates of the world ``frame``, ``(3,)``."""
+    frame = as_choice(frame, "frame", FRAMES)
+    east, north, up = np.asarray(field_enu, dtype=np.float64).reshape(3)
+    if frame == "NED":
+        return np.array([north, east, -up])
+    return np.array([east, north, up])
+
+
+def field_in_body(
+    attitude: ArrayLike, field_enu: ArrayLike, *, convention: str = "wxyz", frame: str = "ENU"
+) -> NDArray[np.float64]:
+    r"""The field :math:`R(q_t)^T m_{world}` the body sees at each attitude, ``(N, 3)``.
+
+    Parameters
+    ----------
+    attitude : array_like
+        Quaternions, ``(N, 4)`` (:func:`rotation_matrices`).
+    field_enu : array_like
+        The world's field as east, north, up, ``(3,)``, in any unit (the result's).
+    convention : str, optional
+        The quaternions' order.
+    frame : str, optional
+        The world frame the attitudes rotate into, ``"ENU"`` or ``"NED"``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(N, 3)``; NaN rows where the attitude is not finite.
+    """
+    matrices = rotation_matrices(attitude, convention)
+    return np.asarray(
+        np.einsum("tji,j->ti", matrices, world_vector(field_enu, frame)), dtype=np.float64
+    )
