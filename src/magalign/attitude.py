@@ -25,6 +25,7 @@ from magalign._validation import as_choice
 __all__ = [
     "FRAMES",
     "QUATERNION_CONVENTIONS",
+    "body_rates",
     "field_in_body",
     "rotation_matrices",
     "world_vector",
@@ -117,3 +118,58 @@ def field_in_body(
     return np.asarray(
         np.einsum("tji,j->ti", matrices, world_vector(field_enu, frame)), dtype=np.float64
     )
+
+
+def body_rates(
+    attitude: ArrayLike, times: ArrayLike, *, convention: str = "wxyz"
+) -> NDArray[np.float64]:
+    r"""The body's angular rate in its own frame from a series of attitudes, rad/s, ``(N, 3)``.
+
+    Between consecutive attitudes the body turns by :math:`R_t^T R_{t+1} =
+    \exp([\omega\, \Delta t]_\times)` (the rate in the body frame), which gives the rate at
+    the midpoint of each interval exactly for a constant rate; the rate at a sample is the
+    mean of those on either side of it, weighted for uneven intervals (second order in the
+    interval), and that of the one interval at either end.
+
+    Parameters
+    ----------
+    attitude : array_like
+        Quaternions, ``(N, 4)``, body to world (:func:`rotation_matrices`), ``N >= 2``.
+    times : array_like
+        The attitudes' instants, seconds, increasing, ``(N,)``.
+    convention : str, optional
+        The quaternions' order.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(N, 3)``; NaN beside an attitude that is not finite.
+    """
+    matrices = rotation_matrices(attitude, convention)
+    t = np.asarray(times, dtype=np.float64).reshape(-1)
+    if t.size != matrices.shape[0] or t.size < 2:
+        raise ValueError(
+            f"Expected as many increasing times as attitudes (at least 2), got {t.size} times "
+            f"for {matrices.shape[0]} attitudes."
+        )
+    steps = np.diff(t)
+    if not np.all(steps > 0.0):
+        raise ValueError("The attitudes' times must increase strictly.")
+    relative = np.einsum("tji,tjk->tik", matrices[:-1], matrices[1:])
+    midpoint = _rotation_vectors(relative) / steps[:, None]
+    rates = np.empty((t.size, 3))
+    rates[0], rates[-1] = midpoint[0], midpoint[-1]
+    before, after = steps[:-1, None], steps[1:, None]
+    rates[1:-1] = (midpoint[:-1] * after + midpoint[1:] * before) / (before + after)
+    return rates
+
+
+def _rotation_vectors(matrices: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The rotation vectors (axis times angle, rad) of rotation matrices, ``(N, 3)``."""
+    from scipy.spatial.transform import Rotation
+
+    finite = np.all(np.isfinite(matrices), axis=(1, 2))
+    vectors = np.full((matrices.shape[0], 3), np.nan)
+    if np.any(finite):
+        vectors[finite] = Rotation.from_matrix(matrices[finite]).as_rotvec()
+    return vectors
