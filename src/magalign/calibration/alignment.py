@@ -143,6 +143,16 @@ class Alignment(ParameterEstimate, CalibrationDocument):
     current_peak : float or None
         The largest magnitude of the current in the fitted data, in its unit; None where no
         current was fitted.
+    reference_kind : str or None
+        What the reference is (:data:`magalign.calibration.schema.REFERENCE_KINDS`):
+        ``"magnetometer"``, ``"attitude"`` (the body frame of an attitude, the reference
+        being the Earth's field seen through it) or ``"gyroscope"`` (the gyroscope's frame);
+        None (files before it was recorded, and fits of two magnetometers) means a magnetometer.
+    reference_field : numpy.ndarray or None
+        For an attitude's reference, the Earth's field it was built with as east, north, up,
+        ``(3,)``, in :attr:`unit`; None otherwise.
+    reference_field_source : str or None
+        Where :attr:`reference_field` came from: ``"given"``, ``"IGRF …"`` or ``"fitted"``.
     """
 
     TYPE: ClassVar[str] = "alignment"
@@ -180,6 +190,9 @@ class Alignment(ParameterEstimate, CalibrationDocument):
     interference: NDArray[np.float64] = field(default_factory=lambda: np.zeros(3))
     current_name: str | None = None
     current_peak: float | None = None
+    reference_kind: str | None = None
+    reference_field: NDArray[np.float64] | None = None
+    reference_field_source: str | None = None
 
     def __repr__(self) -> str:
         pair = ""
@@ -355,6 +368,11 @@ class Alignment(ParameterEstimate, CalibrationDocument):
             "delay_samples": self.delay_samples,
             "delay_stderr_samples": self.delay_stderr_samples,
             "delay_rate_hz": self.delay_rate_hz,
+            "reference_kind": self.reference_kind,
+            "reference_field": (
+                None if self.reference_field is None else self.reference_field.tolist()
+            ),
+            "reference_field_source": self.reference_field_source,
             # JSON has no infinity: an exact reference's ratio is written as the string "inf".
             "noise_ratio": (
                 "inf"
@@ -417,5 +435,8 @@ class Alignment(ParameterEstimate, CalibrationDocument):
             delay_samples=values["delay_samples"],
             delay_stderr_samples=values["delay_stderr_samples"],
             delay_rate_hz=values["delay_rate_hz"],
+            reference_kind=values["reference_kind"],
+            reference_field=values["reference_field"],
+            reference_field_source=values["reference_field_source"],
             **interference,
         )

@@ -666,6 +666,26 @@ def _at_most_samples(count: int, values: Mapping[str, Any]) -> None:
         )
 
 
+REFERENCE_KINDS = ("magnetometer", "attitude", "gyroscope")
+"""What an alignment's reference is: another magnetometer, an attitude with the Earth's field
+(:func:`magalign.fit_to_attitude`), or a gyroscope (:func:`magalign.fit_to_gyroscope`)."""
+
+
+def _with_attitude(value: Any, values: Mapping[str, Any]) -> None:
+    if value is not None and values.get("reference_kind") != "attitude":
+        raise ValueError(
+            "Calibration field 'reference_field' is given, but reference_kind is not "
+            "'attitude': only an attitude's reference is built from a field."
+        )
+
+
+def _with_reference_field(value: Any, values: Mapping[str, Any]) -> None:
+    if (value is None) != (values.get("reference_field") is None):
+        raise ValueError(
+            "Calibration fields 'reference_field' and 'reference_field_source' go together."
+        )
+
+
 # --- The tables ---------------------------------------------------------------------------
 
 _NAME = "not empty"
@@ -826,6 +846,34 @@ ALIGNMENT = DocumentSchema(
             above=True,
             rule="null where delay_samples is, or where the rate was not known",
             check=_with_delay,
+        ),
+        Field(
+            "reference_kind",
+            "string",
+            required=False,
+            null=True,
+            values=REFERENCE_KINDS,
+            rule="absent or null: a magnetometer",
+        ),
+        Field(
+            "reference_field",
+            "numbers",
+            required=False,
+            null=True,
+            shape=(3,),
+            minimum=-LARGEST_VALUE,
+            maximum=LARGEST_VALUE,
+            rule="null unless reference_kind is `attitude`",
+            check=_with_attitude,
+        ),
+        Field(
+            "reference_field_source",
+            "string",
+            required=False,
+            null=True,
+            nonempty=True,
+            rule="not empty; null where reference_field is",
+            check=_with_reference_field,
         ),
         Field(
             "current_name",
