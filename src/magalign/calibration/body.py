@@ -21,8 +21,9 @@ from magalign.calibration.intrinsic import Intrinsic
 
 __all__ = ["FIELD_NAMES", "GYRO_BIAS_NAMES", "REFERENCE_KINDS", "BodyAlignment"]
 
-REFERENCE_KINDS = ("attitude", "gyroscope")
-"""What a magnetometer is aligned to by a :class:`BodyAlignment`."""
+REFERENCE_KINDS = ("magnetometer", "attitude", "gyroscope")
+"""What a magnetometer is aligned to by a :class:`BodyAlignment`
+(:mod:`magalign.estimators.references`)."""
 
 FIELD_NAMES = ("field_east", "field_north", "field_up")
 """The Earth's field's parameters where it is fitted, in the alignment's unit."""
@@ -43,7 +44,8 @@ class BodyAlignment(ParameterEstimate):
         the marginal of :attr:`covariance`; where a delay was fitted it holds it too
         (``delay_samples`` at ``delay_rate_hz``), for ``apply`` to shift the readings by.
     reference : str
-        ``"attitude"`` or ``"gyroscope"``.
+        ``"attitude"``, ``"gyroscope"``, or ``"magnetometer"`` (another magnetometer, through
+        :func:`magalign.estimators.references.fit_to_reference`).
     parameter_names : tuple of str
         The order of :attr:`parameters` and :attr:`covariance`: the alignment's parameter
         names, then :data:`FIELD_NAMES` where the field was fitted, :data:`GYRO_BIAS_NAMES`
