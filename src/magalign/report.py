@@ -12,6 +12,7 @@ from numpy.typing import NDArray
 from magalign.calibration._text import register_summary
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
+from magalign.calibration.body import GYRO_BIAS_NAMES, BodyAlignment
 from magalign.calibration.document import Fields
 from magalign.calibration.intrinsic import Intrinsic
 from magalign.errors import option
@@ -24,6 +25,7 @@ __all__ = [
     "alignment_summary",
     "array_summary",
     "intrinsic_summary",
+    "reference_summary",
     "simulation_truth_summary",
     "write_html",
 ]
@@ -163,6 +165,20 @@ def _covariance_line(result: Alignment | Intrinsic) -> str:
     return f"  standard errors: residuals taken as {kind}"
 
 
+def _reference_line(alignment: Alignment) -> str:
+    """What an attitude's or a gyroscope's reference was, from the calibration alone."""
+    if alignment.reference_kind == "gyroscope":
+        return "a gyroscope's frame (H carries the sensor into it)"
+    text = "a body's frame, from its attitude and the Earth's field (H carries the sensor into it)"
+    if alignment.reference_field is not None:
+        east, north, up = alignment.reference_field
+        text += (
+            f"; the field ({east:.6g}, {north:.6g}, {up:.6g}) {alignment.unit} east, north, up, "
+            f"{alignment.reference_field_source}"
+        )
+    return text
+
+
 def alignment_summary(
     alignment: Alignment,
     *,
@@ -200,6 +216,8 @@ def alignment_summary(
         f"{_DIRECTIONS[alignment.model]}"
         + ("" if alignment.current_name is None else " + k · current"),
     ]
+    if alignment.reference_kind in ("attitude", "gyroscope"):
+        lines.append(f"  the reference: {_reference_line(alignment)}")
     noise = _noise_line(alignment)
     if noise is not None:
         lines.append(noise)
@@ -265,6 +283,91 @@ def alignment_summary(
             f"and set aside (given {weight})"
         )
     for warning in alignment.warnings:
+        lines.append(f"  warning: {warning}")
+    return "\n".join(lines)
+
+
+def reference_summary(
+    fit: BodyAlignment,
+    description: str | None = None,
+    *,
+    rows_read: int | None = None,
+    rows_skipped: int | None = None,
+) -> str:
+    """Human summary of a magnetometer aligned to an attitude, a gyroscope or a magnetometer.
+
+    The alignment's own summary (:func:`alignment_summary`), then what was fitted with it:
+    the Earth's field (magnitude, dip, direction), the gyroscope's bias, the delay, each with
+    its standard error from the joint covariance.
+
+    Parameters
+    ----------
+    fit : BodyAlignment
+        The result of :func:`magalign.fit_to_attitude`, :func:`magalign.fit_to_gyroscope` or
+        :func:`magalign.estimators.references.fit_to_reference`.
+    description : str, optional
+        One line of what the reference is (``Reference.describe()``).
+    rows_read, rows_skipped : int, optional
+        Row counts of the file it was fitted on.
+
+    Returns
+    -------
+    str
+        Several lines, no trailing newline.
+    """
+    unit = fit.alignment.unit
+    lines = [f"Reference: {description or fit.reference}"]
+    if fit.intrinsic is not None:
+        lines.append(intrinsic_summary(fit.intrinsic))
+    lines.append(alignment_summary(fit.alignment, rows_read=rows_read, rows_skipped=rows_skipped))
+    names = fit.parameter_names
+    stderr = fit.stderr
+
+    def error(name: str, scale: float = 1.0) -> str:
+        if stderr is None or name not in names:
+            return ""
+        return f" ± {scale * stderr[names.index(name)]:.2g}"
+
+    if fit.field is not None:
+        east, north, up = fit.field
+        lines.append(
+            f"  Earth's field ({fit.field_source}): east {east:.6g}{error('field_east')}, "
+            f"north {north:.6g}{error('field_north')}, up {up:.6g}{error('field_up')} {unit}"
+        )
+        if fit.field_covariance is not None:
+            lines.append(
+                f"    magnitude {fit.magnitude:.6g} ± {fit.magnitude_stderr:.2g} {unit}, dip "
+                f"{fit.dip_degrees:+.3f}° ± {fit.dip_stderr_degrees:.2g}°, direction "
+                f"{fit.declination_degrees:+.2f}° ± {fit.declination_stderr_degrees:.2g}° east "
+                "of the world's north"
+            )
+        else:
+            lines.append(
+                f"    magnitude {fit.magnitude:.6g} {unit}, dip {fit.dip_degrees:+.3f}°, "
+                f"direction {fit.declination_degrees:+.2f}° east of the world's north"
+            )
+    if fit.gyro_bias is not None:
+        axes = ", ".join(
+            f"{axis} {np.degrees(value):+.4f}{error(name, float(np.degrees(1.0)))}"
+            for axis, value, name in zip("xyz", fit.gyro_bias, GYRO_BIAS_NAMES, strict=True)
+        )
+        lines.append(f"  gyroscope bias: {axes} °/s")
+    if fit.delay_seconds is not None:
+        delay_error = fit.delay_stderr_seconds
+        shown = "" if delay_error is None else f" ± {1e3 * delay_error:.2g}"
+        rate = "" if fit.rate_hz is None else f" at {fit.rate_hz:.6g} Hz"
+        lines.append(
+            f"  delay of the magnetometer: {1e3 * fit.delay_seconds:+.4g}{shown} ms{rate} "
+            "(its row taken that long after the reference's; negative: it lags)"
+        )
+    if fit.reference != "magnetometer":
+        residual = ", ".join(f"{value:.4g}" for value in fit.residual_rms)
+        lines.append(
+            f"  joint fit: {fit.n_samples} samples, residual RMS ({residual}) "
+            f"{fit.residual_unit}; standard errors: {fit.covariance_kind}"
+            + ("" if fit.converged else "; NOT CONVERGED")
+        )
+    for warning in fit.warnings:
         lines.append(f"  warning: {warning}")
     return "\n".join(lines)
 
@@ -465,3 +568,4 @@ def write_html(path: Any, data: Any, calibration: Any, **options: Any) -> str:
 register_summary("Alignment", alignment_summary)
 register_summary("Intrinsic", intrinsic_summary)
 register_summary("ArrayCalibration", array_summary)
+register_summary("BodyAlignment", reference_summary)

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from magalign.calibration._text import summary_of
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.document import ParameterEstimate
 from magalign.calibration.intrinsic import Intrinsic
@@ -127,6 +128,10 @@ class BodyAlignment(ParameterEstimate):
             f"<BodyAlignment to the {self.reference}: {self.alignment.model}, angles "
             f"({angles})°{extra}, {self.n_samples} samples>"
         )
+
+    def summary(self) -> str:
+        """The summary ``magalign fit --attitude`` and ``--gyro`` print (:mod:`magalign.report`)."""
+        return summary_of(self)
 
     # --- Parts of the joint estimate, with their errors ---------------------------------------
 
