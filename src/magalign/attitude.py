@@ -12,7 +12,17 @@ north and up components :math:`m_E`, is seen by the body as
     b_t = R(q_t)^T m_{world}, \qquad m_{world} = m_E \ (\text{ENU}),\ (N, E, -U) \ (\text{NED}).
 
 Quaternions are given scalar first (``"wxyz"``) or last (``"xyzw"``), and need not be of unit
-norm (they are normalised); a quaternion and its negative are the same attitude.
+norm (they are normalised); a quaternion and its negative are the same attitude. Euler angles
+are given as the columns roll, pitch, yaw, in degrees (``"rpy-deg"``) or radians
+(``"rpy-rad"``), for the aerospace sequence z-y-x of ArduPilot's ``ATT`` message,
+
+.. math::
+
+    R(q_t) = R_z(\psi_t)\, R_y(\theta_t)\, R_x(\phi_t)
+    \qquad (\phi \text{ roll}, \theta \text{ pitch}, \psi \text{ yaw}),
+
+which is :func:`magalign.euler_to_matrix` ``(yaw, pitch, roll)``; as with quaternions, the
+angles carry the body's coordinates into the world frame's.
 """
 
 from __future__ import annotations
@@ -21,8 +31,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from magalign._validation import as_choice
+from magalign.errors import option
+from magalign.rotation import euler_to_matrix
 
 __all__ = [
+    "ATTITUDE_CONVENTIONS",
+    "EULER_CONVENTIONS",
     "FRAMES",
     "QUATERNION_CONVENTIONS",
     "body_rates",
@@ -34,6 +48,12 @@ __all__ = [
 QUATERNION_CONVENTIONS = ("wxyz", "xyzw")
 """Orders of a quaternion's components: the scalar first or last."""
 
+EULER_CONVENTIONS = ("rpy-deg", "rpy-rad")
+"""Euler angles as the columns roll, pitch, yaw (z-y-x), in degrees or radians."""
+
+ATTITUDE_CONVENTIONS = QUATERNION_CONVENTIONS + EULER_CONVENTIONS
+"""Every way an attitude may be given: quaternions scalar first or last, Euler angles."""
+
 FRAMES = ("ENU", "NED")
 """World frames an attitude may rotate into: east-north-up, north-east-down."""
 
@@ -44,10 +64,12 @@ def rotation_matrices(attitude: ArrayLike, convention: str = "wxyz") -> NDArray[
     Parameters
     ----------
     attitude : array_like
-        Quaternions, ``(N, 4)``, in the order ``convention`` names. Rows that are not finite
-        give NaN matrices.
+        Quaternions, ``(N, 4)``, in the order ``convention`` names, or Euler angles roll,
+        pitch, yaw, ``(N, 3)``, in degrees (``"rpy-deg"``) or radians (``"rpy-rad"``). Rows
+        that are not finite give NaN matrices.
     convention : str, optional
-        ``"wxyz"`` (scalar first) or ``"xyzw"`` (scalar last).
+        ``"wxyz"`` (scalar first), ``"xyzw"`` (scalar last), ``"rpy-deg"`` or ``"rpy-rad"``
+        (:data:`ATTITUDE_CONVENTIONS`, module notes).
 
     Returns
     -------
@@ -57,12 +79,29 @@ def rotation_matrices(attitude: ArrayLike, convention: str = "wxyz") -> NDArray[
     Raises
     ------
     ValueError
-        For a shape other than ``(N, 4)``, an unknown convention, or a quaternion of zero norm.
+        For a shape other than ``(N, 4)`` (quaternions) or ``(N, 3)`` (Euler angles), an
+        unknown convention, or a quaternion of zero norm.
     """
-    convention = as_choice(convention, "convention", QUATERNION_CONVENTIONS)
+    convention = as_choice(convention, "convention", ATTITUDE_CONVENTIONS)
     q = np.asarray(attitude, dtype=np.float64)
+    if convention in EULER_CONVENTIONS:
+        if q.ndim != 2 or q.shape[1] != 3:
+            raise ValueError(
+                f"Expected Euler angles (roll, pitch, yaw) of shape (N, 3) for "
+                f"{option('convention', repr(convention), flag_value=convention)}, got {q.shape}."
+            )
+        roll, pitch, yaw = q.T
+        return np.asarray(
+            euler_to_matrix(yaw, pitch, roll, degrees=convention == "rpy-deg").reshape(-1, 3, 3),
+            dtype=np.float64,
+        )
     if q.ndim != 2 or q.shape[1] != 4:
-        raise ValueError(f"Expected quaternions of shape (N, 4), got {q.shape}.")
+        euler = option("convention", "'rpy-deg'", flag_value="rpy-deg")
+        raise ValueError(
+            f"Expected quaternions of shape (N, 4) for "
+            f"{option('convention', repr(convention), flag_value=convention)}, got {q.shape} "
+            f"(Euler angles roll, pitch, yaw of shape (N, 3) take {euler})."
+        )
     if convention == "xyzw":
         q = q[:, [3, 0, 1, 2]]
     norm = np.linalg.norm(q, axis=1)
@@ -101,11 +140,11 @@ def field_in_body(
     Parameters
     ----------
     attitude : array_like
-        Quaternions, ``(N, 4)`` (:func:`rotation_matrices`).
+        Quaternions ``(N, 4)`` or Euler angles ``(N, 3)`` (:func:`rotation_matrices`).
     field_enu : array_like
         The world's field as east, north, up, ``(3,)``, in any unit (the result's).
     convention : str, optional
-        The quaternions' order.
+        The attitudes' convention (:data:`ATTITUDE_CONVENTIONS`).
     frame : str, optional
         The world frame the attitudes rotate into, ``"ENU"`` or ``"NED"``.
 
@@ -134,11 +173,12 @@ def body_rates(
     Parameters
     ----------
     attitude : array_like
-        Quaternions, ``(N, 4)``, body to world (:func:`rotation_matrices`), ``N >= 2``.
+        Quaternions ``(N, 4)`` or Euler angles ``(N, 3)``, body to world
+        (:func:`rotation_matrices`), ``N >= 2``.
     times : array_like
         The attitudes' instants, seconds, increasing, ``(N,)``.
     convention : str, optional
-        The quaternions' order.
+        The attitudes' convention (:data:`ATTITUDE_CONVENTIONS`).
 
     Returns
     -------

@@ -1,4 +1,4 @@
-"""The local field magnitude from a geomagnetic model (IGRF), for intrinsic calibration.
+"""The local field from a geomagnetic model (IGRF): its magnitude, or its east, north, up.
 
 An intrinsic calibration scales each sensor so that the calibrated magnitude equals the local
 field. Where it has not been measured, the International Geomagnetic Reference Field gives it
@@ -19,16 +19,17 @@ import datetime as dt
 import io
 
 import numpy as np
+from numpy.typing import NDArray
 
 from magalign.errors import option
 
-__all__ = ["field_magnitude"]
+__all__ = ["field_magnitude", "field_vector"]
 
 
-def field_magnitude(
+def field_vector(
     latitude: float, longitude: float, altitude: float, date: dt.date | str
-) -> float:
-    """Magnitude of the IGRF main field at a place and date, nT.
+) -> NDArray[np.float64]:
+    """The IGRF main field at a place and date as east, north, up, nT, ``(3,)``.
 
     Parameters
     ----------
@@ -41,8 +42,9 @@ def field_magnitude(
 
     Returns
     -------
-    float
-        ``|B|`` in nT.
+    numpy.ndarray
+        ``(east, north, up)`` in nT, geodetic (the local horizontal and vertical of the
+        ellipsoid); the field dips below the horizon (``up < 0``) in the northern hemisphere.
 
     Raises
     ------
@@ -87,7 +89,34 @@ def field_magnitude(
         east, north, up = ppigrf.igrf(
             longitude, latitude, altitude / 1000.0, dt.datetime(date.year, date.month, date.day)
         )
-    magnitude = float(np.sqrt(np.square(east) + np.square(north) + np.square(up)).squeeze())
-    if not np.isfinite(magnitude):
+    vector = np.array([np.asarray(part, dtype=np.float64).squeeze() for part in (east, north, up)])
+    if not np.all(np.isfinite(vector)):
         raise ValueError(f"The IGRF model gives no field at {latitude}, {longitude} on {date}.")
-    return magnitude
+    return vector
+
+
+def field_magnitude(
+    latitude: float, longitude: float, altitude: float, date: dt.date | str
+) -> float:
+    """Magnitude of the IGRF main field at a place and date, nT.
+
+    Parameters
+    ----------
+    latitude, longitude : float
+        Geodetic coordinates, degrees (north and east positive).
+    altitude : float
+        Height above the WGS-84 ellipsoid, metres.
+    date : datetime.date or str
+        The date, or ``"YYYY-MM-DD"``.
+
+    Returns
+    -------
+    float
+        ``|B|`` in nT (of :func:`field_vector`).
+
+    Raises
+    ------
+    ValueError
+        As for :func:`field_vector`.
+    """
+    return float(np.linalg.norm(field_vector(latitude, longitude, altitude, date)))

@@ -1,0 +1,901 @@
+r"""A magnetometer aligned to a body whose attitude is known, against the Earth's field.
+
+The reference is not a second magnetometer but the body's attitude :math:`R_t` (body to world,
+:mod:`magalign.attitude`) and the world's field :math:`m_E`: the body sees
+:math:`b_t = R_t^T m_{world}`, and the magnetometer's readings :math:`m_t` are mapped into the
+body's frame by the alignment,
+
+.. math::
+
+    r_t(\theta) = R_t^T m_{world}(m_E) - \big(H\, Y(t_t - \tau) + o\big), \qquad
+    \min_\theta \sum_t \lVert r_t \rVert^2 ,
+
+with :math:`H` a rotation (3 parameters), a general matrix (9) or a matrix and an offset
+:math:`o` (12), :math:`Y` the magnetometer's readings (its cubic spline through the rows,
+:mod:`magalign.resample`, where a delay :math:`\tau` is fitted: the magnetometer's row
+:math:`i` taken :math:`\tau` seconds after the attitude's row :math:`i`, the sign of
+:class:`magalign.DelayFit`), and :math:`m_{world}` the field's east, north, up in the world
+frame's coordinates (``"ENU"`` or ``"NED"``).
+
+The field is given, taken from the IGRF at a place and date (:func:`magalign.geomagnetic.
+field_vector`), or fitted with the alignment. Given, :math:`b_t` is an ordinary reference and
+the fit is :func:`magalign.fit_alignment` (or :func:`magalign.fit_delay` with a rate).
+Fitted, the problem is solved by Gauss-Newton over rows (:func:`magalign.estimators.row_fit.
+fit_rows`), with a rotation's unknown a small turn :math:`\delta\theta` of
+:math:`H = \exp([\delta\theta]_\times) H_0`, whose Jacobian is
+:math:`\partial r_t / \partial \delta\theta = [H Y_t]_\times J_l(\delta\theta)` (:math:`J_l`
+the left Jacobian of SO(3)), the field's
+:math:`\partial r_t / \partial m_E = R_t^T P` (:math:`P` the map from east, north, up to the
+world frame's coordinates) and the delay's :math:`\partial r_t / \partial \tau = H\, \dot Y(t_t -
+\tau)`. The start is the alternating solution: the field as the mean of
+:math:`R_t H m_t` (the world-frame magnetometer), the rotation by Wahba's problem at that field,
+repeated until neither changes, and, with a rate, :func:`magalign.fit_delay` at that field.
+
+A linear or affine :math:`H` scales with the field: :math:`(cH, c\, m_E)` fits as well as
+:math:`(H, m_E)`, so the field's magnitude is not identifiable with them. It is then fixed (to
+``field_magnitude``, or the IGRF's magnitude at ``location`` and ``date``) and only its
+direction is fitted, by two parameters of a tangent plane; the reported east, north, up carry
+the rank-2 covariance of that direction. The same holds after an intrinsic calibration, whose
+readings have the target magnitude by construction.
+
+Covariance. Where the residuals are correlated in time (real recordings: a field not quite
+uniform, the attitude's own errors) the reported covariance is the delete-one-batch jackknife
+over consecutive batches of rows, else the sandwich for independent rows
+(:mod:`magalign.estimators.long_run`); ``covariance_kind`` says which.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from magalign._validation import as_choice, as_field_magnitude, as_name, as_positive, as_unit
+from magalign.attitude import FRAMES, rotation_matrices, world_vector
+from magalign.calibration.body import FIELD_NAMES, BodyAlignment
+from magalign.calibration.intrinsic import Intrinsic
+from magalign.errors import CalibrationWarning, DegenerateDataError, option
+from magalign.estimators.alignment import fit_alignment
+from magalign.estimators.delay import fit_delay
+from magalign.estimators.intrinsic import fit_intrinsic
+from magalign.estimators.row_fit import RowFit, fit_rows
+from magalign.models import ALIGNMENT_MODELS, DEFAULT_METHOD, alignment_parameter_names
+from magalign.resample import spline
+from magalign.rotation import matrix_to_euler, nearest_rotation, skew, turn_to_euler
+from magalign.units import scale_between
+
+__all__ = ["ATTITUDE_MODELS", "INVERTED_RATIO", "fit_to_attitude"]
+
+ATTITUDE_MODELS = (*ALIGNMENT_MODELS, "intrinsic")
+"""Models of :func:`fit_to_attitude`: the alignment's, and an intrinsic fit then a rotation."""
+
+INVERTED_RATIO = 3.0
+"""The fitted-field residual with the attitudes conjugated this many times smaller than with
+them as given says they were given world to body: a body to world attitude turned the wrong
+way leaves a residual of the order of the field, the right way the sensor's noise."""
+
+# Alternations of the start (field as the mean world-frame reading, rotation by Wahba's
+# problem): they converge linearly, to a change of a micro-radian within a few tens.
+_ALTERNATIONS = 60
+_ALTERNATION_TOLERANCE = 1e-9
+# Rounds of the delay (fit_delay at the field) and the alignment and field (at the delay), and
+# the change of the delay, in its standard errors, that ends them.
+_DELAY_ROUNDS = 6
+_DELAY_TOLERANCE = 0.02
+
+
+def fit_to_attitude(
+    magnetometer: ArrayLike,
+    attitude: ArrayLike,
+    *,
+    convention: str = "wxyz",
+    frame: str = "ENU",
+    field: ArrayLike | str | None = None,
+    location: Sequence[float] | None = None,
+    date: str | None = None,
+    field_magnitude: float | None = None,
+    rate_hz: float | None = None,
+    max_delay_samples: float = 5.0,
+    model: str = "rotation",
+    method: str | None = None,
+    unit: str = "nT",
+    reference_name: str | None = None,
+    sensor_name: str | None = None,
+    time_ordered: bool = True,
+) -> BodyAlignment:
+    r"""Align a magnetometer to a body whose attitude is known, against the Earth's field.
+
+    Fits ``body ≈ H @ magnetometer + offset`` from the field the body sees at each attitude,
+    :math:`R_t^T m_{world}`, with :math:`R_t` the attitude's rotation (body to world) and the
+    field :math:`m_E` given, from the IGRF, or fitted jointly (module notes):
+
+    .. math::
+
+        \min \sum_t \big\lVert R_t^T m_{world}(m_E) - H\, m(t_t - \tau) - o \big\rVert^2 .
+
+    Parameters
+    ----------
+    magnetometer : array_like
+        Readings, ``(N, 3)``, in ``unit``, in the magnetometer's frame, row for row with
+        ``attitude``.
+    attitude : array_like
+        The body's attitude at each row, body to world (:mod:`magalign.attitude`):
+        quaternions ``(N, 4)`` (``"wxyz"`` or ``"xyzw"``) or Euler angles roll, pitch, yaw
+        ``(N, 3)`` (``"rpy-deg"``, ``"rpy-rad"``: :math:`R_z(\psi) R_y(\theta) R_x(\phi)`).
+    convention : str, optional
+        One of :data:`magalign.attitude.ATTITUDE_CONVENTIONS`; default ``"wxyz"``.
+    frame : {"ENU", "NED"}, optional
+        The world frame the attitude rotates into. The field is always given as east, north,
+        up.
+    field : array_like or "fit" or None, optional
+        The world's field as east, north, up, ``(3,)``, in ``unit`` (``field_source`` "given");
+        ``"fit"`` to fit it with the alignment; None (default) for the IGRF's at ``location``
+        and ``date``.
+    location : sequence of float, optional
+        ``(latitude, longitude, altitude)``: degrees, degrees, metres above the WGS-84
+        ellipsoid, for the IGRF (optional package ``ppigrf``). With ``field="fit"``, its
+        magnitude fixes the fitted field's.
+    date : str, optional
+        ``"YYYY-MM-DD"``, for the IGRF.
+    field_magnitude : float, optional
+        With ``field="fit"``: the field's magnitude in ``unit``, fixed, so that only its
+        direction is fitted (needed for the linear, affine and intrinsic models, where the
+        magnitude scales with :math:`H` and cannot be fitted).
+    rate_hz : float, optional
+        The rows' sampling rate, Hz: fits the delay :math:`\tau` (seconds) too, the rows in
+        time order at this constant rate. Default: no delay.
+    max_delay_samples : float, optional
+        Largest delay searched, either sign, in samples; ``ceil(max_delay_samples) + 1`` rows
+        are left out at each end.
+    model : {"rotation", "linear", "affine", "intrinsic"}, optional
+        :math:`H` a rotation (default), a matrix, a matrix and an offset; or ``"intrinsic"``:
+        the ellipsoid of :func:`magalign.fit_intrinsic` (to the field's magnitude), then a
+        rotation of the calibrated readings (:attr:`BodyAlignment.intrinsic`). The rotation's
+        covariance is then conditional on the intrinsic calibration (its errors are not
+        propagated).
+    method : str, optional
+        For a given field without a delay, the method of :func:`magalign.fit_alignment`
+        (default ``"tls"``); the fits with a delay or a fitted field are least squares
+        (``"lstsq"``, the only one they take).
+    unit : str, optional
+        Unit of the readings and of ``field`` (default nT).
+    reference_name, sensor_name : str, optional
+        Names recorded in the alignment.
+    time_ordered : bool, optional
+        Whether the rows are in time order (default): the covariance is then tested for
+        residuals correlated in time, and is the jackknife over batches where they are.
+
+    Returns
+    -------
+    BodyAlignment
+        The alignment (``body ≈ alignment.matrix @ magnetometer + offset``, the delay in its
+        ``delay_samples`` where fitted), with the joint ``parameters`` and ``covariance`` in
+        the order ``parameter_names``: Euler angles ``alpha, beta, gamma`` (rad; the turn's
+        covariance carried to the angles) or matrix entries and offset; then ``field_east,
+        field_north, field_up`` (``unit``) where the field was fitted; then ``"delay"``
+        (seconds) where a rate was given. The covariance is that of the least-squares estimate
+        over repeated recordings: the batch jackknife where the residuals are correlated in
+        time, else the sandwich of independent rows (``covariance_kind``). For a given field
+        it is :func:`magalign.fit_alignment`'s (no delay) or the joint one of the alignment
+        and the delay at :func:`magalign.fit_delay`'s estimate.
+
+    Raises
+    ------
+    ValueError
+        For arrays of the wrong shape or length, NaN or inf rows (drop them first; for a delay
+        fit a contiguous stretch), an unknown model, convention, frame or method, no way to
+        know the field, a fitted field whose magnitude cannot be fitted and is not given, or a
+        delay with rows not in time order.
+    DegenerateDataError
+        If the motion does not determine the parameters (too little turning; a field fitted
+        from turns about one world axis only, which cannot tell the field's direction about it
+        from a turn of the magnetometer).
+
+    Warns
+    -----
+    CalibrationWarning
+        If the attitudes look inverted (world to body), the joint fit did not converge, the
+        delay reached ``±max_delay_samples``, or the Euler angles' covariance cannot be given
+        (gimbal lock); and the alignment's own warnings (excitation, the delay fit's).
+    MisfitWarning
+        If the residual is a large part of the field (:mod:`magalign.estimators.misfit`).
+
+    Examples
+    --------
+    >>> import magalign as ma
+    >>> from magalign.estimators.attitude_reference import fit_to_attitude
+    >>> sim = ma.simulate_imu(2000, misalignment=(2.0, -1.0, 0.5), rng=0)
+    >>> fit = fit_to_attitude(sim.magnetometer, sim.attitude, field="fit")
+    >>> bool(abs(fit.magnitude - 50_000.0) < 5 * fit.magnitude_stderr)
+    True
+    """
+    model = as_choice(model, "model", ATTITUDE_MODELS)
+    frame = as_choice(frame, "frame", FRAMES)
+    unit = as_unit(unit)
+    reference_name = as_name(reference_name, "reference_name")
+    sensor_name = as_name(sensor_name, "sensor_name")
+    readings = _as_rows(magnetometer, "magnetometer")
+    matrices = rotation_matrices(attitude, convention)
+    if matrices.shape[0] != readings.shape[0]:
+        raise ValueError(
+            f"`magnetometer` and `attitude` must have the same number of rows (one per "
+            f"sample), got {readings.shape[0]} and {matrices.shape[0]}."
+        )
+    _require_finite_rows(matrices.reshape(-1, 9), "attitude")
+    fitted_field = isinstance(field, str)
+    if fitted_field and field != "fit":
+        raise ValueError(
+            f"Expected `field` to be east, north, up in {unit}, 'fit' or None, got {field!r}."
+        )
+    rate = None if rate_hz is None else as_positive(rate_hz, "rate_hz", "a sampling rate in Hz")
+    limit = as_positive(max_delay_samples, "max_delay_samples", "a positive number of samples")
+    if rate is not None and not time_ordered:
+        raise ValueError(
+            f"A delay needs the rows in time order at a constant rate: drop "
+            f"{option('rate_hz')} or give the rows in order ({option('time_ordered', 'True')})."
+        )
+    if method is not None and (fitted_field or rate is not None) and method != "lstsq":
+        raise ValueError(
+            f"A fit with a delay or a fitted field is least squares: drop {option('method')} "
+            f"or give {option('method', repr('lstsq'), flag_value='lstsq')}."
+        )
+    magnitude_given = as_field_magnitude(field_magnitude, "field_magnitude")
+    if magnitude_given is not None and not fitted_field:
+        raise ValueError(
+            f"{option('field_magnitude')} fixes the magnitude of a fitted field: give it with "
+            f"{option('field', repr('fit'), flag_value='fit')}, or give the field itself."
+        )
+
+    # --- The field: given, the IGRF's, or fitted (with its magnitude fixed where needed) -------
+    known_field: NDArray[np.float64] | None = None
+    source: str
+    fixed_magnitude = magnitude_given
+    if not fitted_field and field is not None:
+        known_field = np.asarray(field, dtype=np.float64).reshape(-1)
+        if known_field.shape != (3,) or not np.all(np.isfinite(known_field)):
+            raise ValueError(
+                f"Expected `field` to be a finite east, north, up in {unit}, shape (3,), got "
+                f"{np.asarray(field).shape}."
+            )
+        if not np.linalg.norm(known_field) > 0.0:
+            raise ValueError("The `field` given is zero: give the world's field, or 'fit'.")
+        source = "given"
+    elif location is not None or date is not None:
+        igrf, source = _igrf(location, date, unit)
+        if fitted_field:
+            if fixed_magnitude is None:
+                fixed_magnitude = float(np.linalg.norm(igrf))
+        else:
+            known_field = igrf
+    elif not fitted_field:
+        raise ValueError(
+            f"The world's field is needed: give it ({option('field')} as east, north, up in "
+            f"{unit}), a place and date for the IGRF ({option('location')} as (latitude, "
+            f"longitude, altitude in m) with {option('date')}), or fit it "
+            f"({option('field', repr('fit'), flag_value='fit')})."
+        )
+    if fitted_field:
+        source = "fitted"
+        if model != "rotation" and fixed_magnitude is None:
+            raise ValueError(
+                f"The {model} model scales with the field, so a fitted field's magnitude is not "
+                f"determined: give {option('field_magnitude')} in {unit}, or "
+                f"{option('location')} and {option('date')} for the IGRF's."
+            )
+
+    # --- The intrinsic calibration first, for the model "intrinsic" ---------------------------
+    intrinsic: Intrinsic | None = None
+    alignment_model = model
+    if model == "intrinsic":
+        target = float(np.linalg.norm(known_field)) if known_field is not None else fixed_magnitude
+        intrinsic = fit_intrinsic(
+            readings,
+            field=target,
+            model="ellipsoid",
+            unit=unit,
+            sensor_name=sensor_name,
+            time_ordered=time_ordered,
+        )
+        readings = np.asarray(intrinsic.apply(readings), dtype=np.float64)
+        alignment_model = "rotation"
+
+    notes: list[str] = []
+    inverted = _inversion_note(matrices, readings, frame)
+    if inverted is not None:
+        notes.append(inverted)
+        warnings.warn(inverted, CalibrationWarning, stacklevel=2)
+
+    context = _Context(unit, reference_name, sensor_name, intrinsic, frame, rate, source)
+    if known_field is not None:
+        reference = np.einsum("tji,j->ti", matrices, world_vector(known_field, frame))
+        if rate is None:
+            alignment = fit_alignment(
+                reference,
+                readings,
+                model=alignment_model,
+                method=DEFAULT_METHOD if method is None else method,
+                time_ordered=time_ordered,
+                unit=unit,
+                reference_name=reference_name,
+                sensor_name=sensor_name,
+            )
+            return BodyAlignment(
+                alignment=alignment,
+                reference="attitude",
+                parameter_names=alignment.parameter_names,
+                parameters=alignment.parameters,
+                covariance=alignment.covariance,
+                covariance_kind=alignment.covariance_kind,
+                effective_samples=float(
+                    alignment.n_samples
+                    if alignment.effective_samples is None
+                    else alignment.effective_samples
+                ),
+                n_samples=alignment.n_samples,
+                residual_rms=alignment.residual_rms,
+                residual_unit=unit,
+                field=known_field,
+                field_source=source,
+                intrinsic=intrinsic,
+                frame=frame,
+                warnings=tuple(notes),
+            )
+        delay = fit_delay(
+            reference,
+            readings,
+            rate_hz=rate,
+            model=alignment_model,
+            max_delay_samples=limit,
+            unit=unit,
+            reference_name=reference_name,
+            sensor_name=sensor_name,
+        )
+        problem = _Problem(
+            matrices, readings, frame, alignment_model, known_field, None, rate, limit
+        )
+        theta = problem.initial(delay.alignment.matrix, delay.alignment.offset, delay.delay_seconds)
+        # The covariance of the joint estimate at fit_delay's: its own alignment block is the
+        # white-noise sandwich, which correlated residuals would contradict.
+        joint = problem.fit(theta, time_ordered, iterations=0)
+        return problem.result(
+            joint,
+            notes=notes,
+            converged=delay.converged,
+            iterations=delay.iterations,
+            field=known_field,
+            context=context,
+        )
+
+    # --- The field fitted jointly ---------------------------------------------------------------
+    matrix, east_north_up = _alternate(matrices, readings, frame, fixed_magnitude)
+    offset = np.zeros(3)
+
+    def reference_of(field_enu: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.asarray(np.einsum("tji,j->ti", matrices, world_vector(field_enu, frame)))
+
+    def problem_at(field_enu: NDArray[np.float64], held_delay: float | None = None) -> _Problem:
+        return _Problem(
+            matrices,
+            readings,
+            frame,
+            alignment_model,
+            None,
+            fixed_magnitude,
+            rate,
+            limit,
+            field_enu,
+            held_delay,
+        )
+
+    if rate is None:
+        if alignment_model != "rotation":
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", CalibrationWarning)  # the final fit emits them
+                start = fit_alignment(
+                    reference_of(east_north_up), readings, model=alignment_model, method="lstsq"
+                )
+            matrix, offset = start.matrix, start.offset
+        problem = problem_at(east_north_up)
+        joint = problem.fit(problem.initial(matrix, offset, 0.0), time_ordered)
+        return problem.result(
+            joint,
+            notes=notes,
+            converged=joint.converged,
+            iterations=joint.iterations,
+            field=None,
+            context=context,
+        )
+
+    # With a delay: the plain least-squares delay is pulled towards the half-samples by the
+    # spline's resampled noise (magalign.estimators.delay), so the delay is fit_delay's (which
+    # takes that off) at the current field, and the alignment and the field are refitted at it,
+    # until the delay moves by under a fiftieth of its standard error.
+    delay_seconds = 0.0
+    converged = False
+    steps = 0
+    for _ in range(_DELAY_ROUNDS):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", CalibrationWarning)  # the final fit emits them
+            at_field = fit_delay(
+                reference_of(east_north_up),
+                readings,
+                rate_hz=rate,
+                model=alignment_model,
+                max_delay_samples=limit,
+            )
+        moved = abs(at_field.delay_seconds - delay_seconds)
+        delay_seconds = at_field.delay_seconds
+        held = problem_at(east_north_up, delay_seconds)
+        inner = held.fit(
+            held.initial(at_field.alignment.matrix, at_field.alignment.offset, delay_seconds),
+            time_ordered,
+        )
+        steps += inner.iterations
+        matrix, offset = held.matrix_and_offset(inner.parameters)
+        east_north_up = held.field_and_gradient(inner.parameters)[0]
+        if steps > inner.iterations and moved < _DELAY_TOLERANCE * at_field.stderr_seconds:
+            converged = inner.converged
+            break
+    # The joint covariance of the alignment, the field and the delay at that estimate.
+    problem = problem_at(east_north_up)
+    joint = problem.fit(problem.initial(matrix, offset, delay_seconds), time_ordered, 0)
+    return problem.result(
+        joint,
+        notes=notes,
+        converged=converged,
+        iterations=steps,
+        field=None,
+        context=context,
+    )
+
+
+@dataclass(frozen=True)
+class _Context:
+    """What the result records besides the estimate."""
+
+    unit: str
+    reference_name: str | None
+    sensor_name: str | None
+    intrinsic: Intrinsic | None
+    frame: str
+    rate_hz: float | None
+    field_source: str
+
+
+# --- Inputs -----------------------------------------------------------------------------------
+
+
+def _as_rows(value: ArrayLike, name: str) -> NDArray[np.float64]:
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"Expected `{name}` to be numeric of shape (N, 3): {error}.") from None
+    if array.ndim != 2 or array.shape[1] != 3:
+        raise ValueError(f"Expected `{name}` to have shape (N, 3), got {array.shape}.")
+    _require_finite_rows(array, name)
+    return array
+
+
+def _require_finite_rows(array: NDArray[np.float64], name: str) -> None:
+    bad = ~np.all(np.isfinite(array), axis=1)
+    if bad.any():
+        raise ValueError(
+            f"`{name}` has {int(bad.sum())} row(s) that are not finite (NaN or inf), the first "
+            f"row {int(np.flatnonzero(bad)[0])}: drop those rows of both arrays first (for a "
+            "delay, fit a contiguous stretch of valid rows)."
+        )
+
+
+def _igrf(
+    location: Sequence[float] | None, date: str | None, unit: str
+) -> tuple[NDArray[np.float64], str]:
+    """The IGRF's east, north, up at ``location`` and ``date`` in ``unit``, and its source."""
+    from magalign.geomagnetic import field_vector
+
+    if location is None or date is None:
+        raise ValueError(
+            f"The IGRF's field needs both {option('location')} (latitude, longitude, altitude "
+            f"in m) and {option('date')} (YYYY-MM-DD)."
+        )
+    place = np.asarray(location, dtype=np.float64).reshape(-1)
+    if place.shape != (3,):
+        raise ValueError(
+            f"Expected {option('location')} as (latitude, longitude, altitude in m), got "
+            f"{len(place)} numbers."
+        )
+    latitude, longitude, altitude = (float(value) for value in place)
+    vector = field_vector(latitude, longitude, altitude, date) * scale_between("nT", unit)
+    day = date if isinstance(date, str) else date.isoformat()
+    return vector, f"IGRF at {latitude:g}, {longitude:g}, {altitude:g} m on {day}"
+
+
+# --- The start: alternating field and rotation ------------------------------------------------
+
+
+def _wahba(cross: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The rotation maximising ``tr(Rᵀ B)`` for ``B = Σ b xᵀ`` (never a reflection)."""
+    return nearest_rotation(cross)
+
+
+def _alternate(
+    matrices: NDArray[np.float64],
+    readings: NDArray[np.float64],
+    frame: str,
+    magnitude: float | None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The rotation and the field (east, north, up) of the alternating least squares (notes)."""
+    # East, north, up → the world frame's coordinates (orthogonal).
+    permutation = np.column_stack([world_vector(axis, frame) for axis in np.eye(3)])
+    rotation = np.eye(3)
+    world = np.zeros(3)
+    for _ in range(_ALTERNATIONS):
+        # The field: the mean world-frame reading (its magnitude fixed where given).
+        world = np.einsum("tij,tj->i", matrices, readings @ rotation.T) / readings.shape[0]
+        if magnitude is not None:
+            world *= magnitude / np.linalg.norm(world)
+        # The rotation at that field: Wahba's problem of R_tᵀ m_world against the readings.
+        seen = np.einsum("tji,j->ti", matrices, world)
+        updated = _wahba(seen.T @ readings)
+        change = np.linalg.norm(updated - rotation)
+        rotation = updated
+        if change < _ALTERNATION_TOLERANCE:
+            break
+    return rotation, permutation.T @ world
+
+
+def _inversion_note(
+    matrices: NDArray[np.float64], readings: NDArray[np.float64], frame: str
+) -> str | None:
+    """A warning where the conjugated attitudes fit several times better (a field fitted)."""
+    rms = []
+    for candidate in (matrices, np.swapaxes(matrices, 1, 2)):
+        rotation, east_north_up = _alternate(candidate, readings, frame, None)
+        seen = np.einsum("tji,j->ti", candidate, world_vector(east_north_up, frame))
+        rms.append(float(np.sqrt(np.mean(np.sum(np.square(seen - readings @ rotation.T), 1)))))
+    as_given, conjugated = rms
+    if not conjugated * INVERTED_RATIO < as_given:
+        return None
+    return (
+        f"The attitudes look inverted (world to body): with them conjugated the residual of a "
+        f"fitted field is {as_given / max(conjugated, 1e-300):.3g} times smaller "
+        f"({conjugated:.3g} against {as_given:.3g} RMS). Conjugate them (negate the "
+        "quaternions' x, y, z; transpose the matrices) or use an attitude that carries the "
+        "body's coordinates into the world's."
+    )
+
+
+# --- The joint problem ------------------------------------------------------------------------
+
+
+def _left_jacobian(turn: NDArray[np.float64]) -> NDArray[np.float64]:
+    r"""The left Jacobian of SO(3), ``(3, 3)``.
+
+    :math:`\exp([\phi + d\phi]_\times) = \exp([J_l(\phi)\, d\phi]_\times) \exp([\phi]_\times)`
+    to first order.
+    """
+    angle = float(np.linalg.norm(turn))
+    k = skew(turn)
+    if angle < 1e-6:
+        return np.asarray(np.eye(3) + 0.5 * k + k @ k / 6.0, dtype=np.float64)
+    return np.asarray(
+        np.eye(3)
+        + (1.0 - math.cos(angle)) / angle**2 * k
+        + (angle - math.sin(angle)) / angle**3 * (k @ k),
+        dtype=np.float64,
+    )
+
+
+def _turn_matrix(turn: NDArray[np.float64]) -> NDArray[np.float64]:
+    from scipy.spatial.transform import Rotation
+
+    return np.asarray(Rotation.from_rotvec(turn).as_matrix(), dtype=np.float64)
+
+
+def _skews(vectors: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``[v_t]×`` of each row, ``(N, 3, 3)``."""
+    x, y, z = vectors.T
+    zero = np.zeros_like(x)
+    return np.stack(
+        [np.stack([zero, -z, y], 1), np.stack([z, zero, -x], 1), np.stack([-y, x, zero], 1)], 1
+    )
+
+
+class _Problem:
+    """The residuals of the module notes over the kept rows, and the result they give."""
+
+    def __init__(
+        self,
+        matrices: NDArray[np.float64],
+        readings: NDArray[np.float64],
+        frame: str,
+        model: str,
+        known_field: NDArray[np.float64] | None,
+        magnitude: float | None,
+        rate: float | None,
+        limit: float,
+        start_field: NDArray[np.float64] | None = None,
+        held_delay: float | None = None,
+    ) -> None:
+        self.model = model
+        self.frame = frame
+        self.rate = rate
+        self.limit = limit
+        self.known_field = known_field
+        self.magnitude = magnitude
+        count = readings.shape[0]
+        # East, north, up → the world frame's coordinates.
+        self.permutation = np.column_stack([world_vector(axis, frame) for axis in np.eye(3)])
+        if rate is None:
+            self.kept = slice(0, count)
+            self.spline = None
+        else:
+            margin = math.ceil(limit) + 1
+            if count - 2 * margin < 20:
+                raise ValueError(
+                    f"A delay fit needs at least {20 + 2 * margin} rows for "
+                    f"{option('max_delay_samples', f'{limit:g}')}; got {count}."
+                )
+            self.kept = slice(margin, count - margin)
+            self.spline = spline(np.arange(count) / rate, readings)
+            self.times = np.arange(count)[self.kept] / rate
+        self.readings = readings[self.kept]
+        self.matrices = matrices[self.kept]
+        self.n = self.readings.shape[0]
+        self.alignment_size = {"rotation": 3, "linear": 9, "affine": 12}[model]
+        if known_field is not None:
+            self.field_size = 0
+        elif magnitude is None:
+            self.field_size = 3
+        else:
+            self.field_size = 2
+        if start_field is not None:
+            direction = start_field / np.linalg.norm(start_field)
+            # An orthonormal pair across the start's direction: the tangent plane's axes.
+            helper = np.eye(3)[int(np.argmin(np.abs(direction)))]
+            first = np.cross(direction, helper)
+            first /= np.linalg.norm(first)
+            self.tangent = np.column_stack([first, np.cross(direction, first)])
+            self.direction = direction
+            self.start_field = start_field
+        self.base = np.eye(3)
+        # A delay held fixed is no unknown: the readings are taken at it.
+        self.held_delay = held_delay
+        self.delay_free = rate is not None and held_delay is None
+        self.size = self.alignment_size + self.field_size + int(self.delay_free)
+
+    # The unknowns: the alignment's (a turn about ``base``, or entries), the field's, the delay.
+
+    def initial(
+        self, matrix: NDArray[np.float64], offset: NDArray[np.float64], delay_seconds: float
+    ) -> NDArray[np.float64]:
+        parts = []
+        if self.model == "rotation":
+            self.base = nearest_rotation(matrix)
+            parts.append(np.zeros(3))
+        else:
+            parts.append(np.asarray(matrix, dtype=np.float64).ravel())
+            if self.model == "affine":
+                parts.append(np.asarray(offset, dtype=np.float64))
+        if self.field_size == 3:
+            parts.append(self.start_field)
+        elif self.field_size == 2:
+            parts.append(np.zeros(2))
+        if self.delay_free:
+            parts.append(np.array([delay_seconds]))
+        return np.concatenate(parts)
+
+    def _split(
+        self, theta: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float]:
+        a = self.alignment_size
+        f = a + self.field_size
+        if self.held_delay is not None:
+            delay = self.held_delay
+        else:
+            delay = float(theta[f]) if self.rate is not None else 0.0
+        return theta[:a], theta[a:f], theta[f:], delay
+
+    def matrix_and_offset(
+        self, theta: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        alignment = theta[: self.alignment_size]
+        if self.model == "rotation":
+            return _turn_matrix(alignment) @ self.base, np.zeros(3)
+        offset = alignment[9:12] if self.model == "affine" else np.zeros(3)
+        return alignment[:9].reshape(3, 3), offset
+
+    def field_and_gradient(
+        self, theta: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The field east, north, up ``(3,)`` and its derivative by the field's unknowns."""
+        _, part, _, _ = self._split(theta)
+        if self.known_field is not None:
+            return self.known_field, np.zeros((3, 0))
+        if self.field_size == 3:
+            return part, np.eye(3)
+        assert self.magnitude is not None
+        vector = self.direction + self.tangent @ part
+        length = float(np.linalg.norm(vector))
+        unit_vector = vector / length
+        projector = (np.eye(3) - np.outer(unit_vector, unit_vector)) / length
+        return self.magnitude * unit_vector, self.magnitude * projector @ self.tangent
+
+    def sensor(
+        self, theta: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
+        """The readings at the kept rows' instants (shifted by the delay), and their rate."""
+        if self.spline is None:
+            return self.readings, None
+        delay = self._split(theta)[3]
+        at = self.times - delay
+        return (
+            np.asarray(self.spline(at), dtype=np.float64),
+            np.asarray(self.spline(at, 1), dtype=np.float64),
+        )
+
+    def __call__(
+        self, theta: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        matrix, offset = self.matrix_and_offset(theta)
+        east_north_up, field_gradient = self.field_and_gradient(theta)
+        values, rates = self.sensor(theta)
+        mapped = values @ matrix.T
+        seen = np.einsum("tji,j->ti", self.matrices, self.permutation @ east_north_up)
+        residuals = seen - mapped - offset
+        jacobian = np.empty((self.n, 3, self.size))
+        a = self.alignment_size
+        if self.model == "rotation":
+            turn = theta[:3]
+            jacobian[:, :, :3] = _skews(mapped) @ _left_jacobian(turn)
+        else:
+            jacobian[:, :, :a] = 0.0
+            for row in range(3):
+                jacobian[:, row, 3 * row : 3 * row + 3] = -values
+            if self.model == "affine":
+                jacobian[:, :, 9:12] = -np.eye(3)
+        f = a + self.field_size
+        if self.field_size:
+            jacobian[:, :, a:f] = np.einsum(
+                "tji,jk->tik", self.matrices, self.permutation @ field_gradient
+            )
+        if self.delay_free:
+            assert rates is not None
+            jacobian[:, :, f] = rates @ matrix.T
+        return residuals, jacobian
+
+    def fit(self, theta: NDArray[np.float64], time_ordered: bool, iterations: int = 50) -> RowFit:
+        try:
+            return fit_rows(self, theta, time_ordered=time_ordered, max_iterations=iterations)
+        except np.linalg.LinAlgError:
+            raise DegenerateDataError(
+                "The attitudes do not determine the alignment with a fitted field: turns about "
+                "one world axis only cannot tell the field's direction about it from a turn of "
+                f"the magnetometer; give the field ({option('field')}, or {option('location')} "
+                "and a date), or turn the body about more than one axis."
+            ) from None
+
+    def result(
+        self,
+        joint: RowFit,
+        *,
+        notes: list[str],
+        converged: bool,
+        iterations: int,
+        field: NDArray[np.float64] | None,
+        context: _Context,
+    ) -> BodyAlignment:
+        theta = joint.parameters
+        matrix, offset = self.matrix_and_offset(theta)
+        east_north_up, field_gradient = self.field_and_gradient(theta)
+        values, _ = self.sensor(theta)
+        delay = self._split(theta)[3]
+        names = alignment_parameter_names(self.model)
+        # The unknowns → the reported parameters: a turn → Euler angles, a direction → east,
+        # north, up (rank 2), the delay as it is.
+        reported: list[NDArray[np.float64]] = []
+        blocks: list[NDArray[np.float64]] = []
+        covariance_ok = True
+        if self.model == "rotation":
+            angles = matrix_to_euler(matrix)
+            to_angles = turn_to_euler(angles)
+            reported.append(angles)
+            if to_angles is None:
+                covariance_ok = False
+                blocks.append(np.eye(3))
+            else:
+                blocks.append(to_angles @ _left_jacobian(theta[:3]))
+        else:
+            reported.append(theta[: self.alignment_size])
+            blocks.append(np.eye(self.alignment_size))
+        if self.known_field is None:
+            names = names + FIELD_NAMES
+            reported.append(east_north_up)
+            blocks.append(field_gradient)
+        if self.delay_free:
+            names = (*names, "delay")
+            reported.append(np.array([delay]))
+            blocks.append(np.eye(1))
+        rows = sum(block.shape[0] for block in blocks)
+        carry = np.zeros((rows, self.size))
+        row = column = 0
+        for block in blocks:
+            carry[row : row + block.shape[0], column : column + block.shape[1]] = block
+            row += block.shape[0]
+            column += block.shape[1]
+        covariance: NDArray[np.float64] | None = carry @ joint.covariance @ carry.T
+        if not covariance_ok:
+            covariance = None
+            note = (
+                "The rotation is at gimbal lock (beta at ±90°): its Euler angles' covariance "
+                "cannot be given."
+            )
+            notes.append(note)
+            warnings.warn(note, CalibrationWarning, stacklevel=3)
+        if self.delay_free and abs(delay) * self.rate >= self.limit:
+            note = (
+                f"The delay reached the end of the search range, "
+                f"{option('max_delay_samples', f'{self.limit:g}')}: raise it."
+            )
+            notes.append(note)
+            warnings.warn(note, CalibrationWarning, stacklevel=3)
+        if not converged:
+            note = f"The joint fit did not converge in {iterations} Gauss-Newton steps."
+            notes.append(note)
+            warnings.warn(note, CalibrationWarning, stacklevel=3)
+        reference = np.einsum("tji,j->ti", self.matrices, self.permutation @ east_north_up)
+        # The alignment at the joint estimate, for its excitation, misfit and residual figures.
+        conditional = fit_alignment(
+            reference,
+            values,
+            model=self.model,
+            method="lstsq",
+            unit=context.unit,
+            reference_name=context.reference_name,
+            sensor_name=context.sensor_name,
+        )
+        size = len(alignment_parameter_names(self.model))
+        alignment_covariance = None if covariance is None else covariance[:size, :size]
+        delay_fields: dict[str, float | None] = {}
+        if self.delay_free and self.rate is not None:
+            delay_variance = joint.covariance[-1, -1]
+            delay_fields = {
+                "delay_samples": delay * self.rate,
+                "delay_stderr_samples": math.sqrt(max(delay_variance, 0.0)) * self.rate,
+                "delay_rate_hz": self.rate,
+            }
+        alignment = dataclasses.replace(
+            conditional,
+            matrix=matrix,
+            offset=offset,
+            covariance=alignment_covariance,
+            covariance_kind=joint.long_run.kind,
+            effective_samples=joint.long_run.effective_samples,
+            residual_rms=joint.residual_rms,
+            **delay_fields,  # type: ignore[arg-type]
+        )
+        return BodyAlignment(
+            alignment=alignment,
+            reference="attitude",
+            parameter_names=names,
+            parameters=np.concatenate(reported),
+            covariance=covariance,
+            covariance_kind=joint.long_run.kind,
+            effective_samples=joint.long_run.effective_samples,
+            n_samples=self.n,
+            residual_rms=joint.residual_rms,
+            residual_unit=context.unit,
+            field=east_north_up if field is None else field,
+            field_source=context.field_source,
+            delay_seconds=None if self.rate is None else delay,
+            rate_hz=context.rate_hz,
+            intrinsic=context.intrinsic,
+            frame=context.frame,
+            iterations=iterations,
+            converged=converged,
+            warnings=tuple(notes),
+        )
