@@ -91,10 +91,11 @@ def rotation_matrices(attitude: ArrayLike, convention: str = "wxyz") -> NDArray[
                 f"{option('convention', repr(convention), flag_value=convention)}, got {q.shape}."
             )
         roll, pitch, yaw = q.T
-        return np.asarray(
-            euler_to_matrix(yaw, pitch, roll, degrees=convention == "rpy-deg").reshape(-1, 3, 3),
-            dtype=np.float64,
-        )
+        matrices = euler_to_matrix(yaw, pitch, roll, degrees=convention == "rpy-deg")
+        matrices = np.asarray(matrices, dtype=np.float64).reshape(-1, 3, 3)
+        # One angle missing leaves some entries finite: the whole attitude is unknown.
+        matrices[~np.all(np.isfinite(q), axis=1)] = np.nan
+        return matrices
     if q.ndim != 2 or q.shape[1] != 4:
         euler = option("convention", "'rpy-deg'", flag_value="rpy-deg")
         raise ValueError(

@@ -836,7 +836,7 @@ class _Problem:
             )
             notes.append(note)
             warnings.warn(note, CalibrationWarning, stacklevel=3)
-        if self.delay_free and abs(delay) * self.rate >= self.limit:
+        if self.delay_free and abs(delay) * (self.rate or 0.0) >= self.limit:
             note = (
                 f"The delay reached the end of the search range, "
                 f"{option('max_delay_samples', f'{self.limit:g}')}: raise it."
