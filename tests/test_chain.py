@@ -157,7 +157,12 @@ def test_fit_results_are_taken_with_their_joint_covariance():
     sim = ma.simulate_turning(3000, rate_hz=100.0, delay_samples=0.3, noise=1.0, rng=0)
     fit = ma.fit_delay(sim.reference, sim.sensor, rate_hz=100.0, model="rotation")
     estimate = as_rotation_estimate(fit)
-    np.testing.assert_allclose(estimate.covariance, fit.covariance[:3, :3])
+    # The alignment's own covariance given the delay, plus the delay's share of the joint's.
+    joint = fit.covariance
+    share = np.outer(joint[:3, 3], joint[:3, 3]) / joint[3, 3]
+    np.testing.assert_allclose(estimate.covariance, fit.alignment.covariance + share)
+    # Where the residuals are white, that is the joint's block to within its own error.
+    np.testing.assert_allclose(np.diag(estimate.covariance), np.diag(joint[:3, :3]), rtol=0.1)
     np.testing.assert_allclose(estimate.matrix, fit.alignment.matrix, atol=1e-12)
     alone = as_rotation_estimate(fit.alignment)
     np.testing.assert_allclose(alone.covariance, fit.alignment.covariance)

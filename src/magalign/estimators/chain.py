@@ -181,14 +181,19 @@ RotationLike = RotationEstimate | Alignment | DelayFit | BodyAlignment | tuple[A
 
 
 def as_rotation_estimate(value: RotationLike, name: str = "rotation") -> RotationEstimate:
-    """A rotation with its Euler angles' covariance, from a fit's result or a pair.
+    r"""A rotation with its Euler angles' covariance, from a fit's result or a pair.
 
     Parameters
     ----------
     value : RotationEstimate, Alignment, DelayFit, BodyAlignment or (matrix, covariance)
-        An :class:`Alignment` of the rotation model (its covariance); a :class:`DelayFit` or
-        :class:`BodyAlignment` whose alignment is one (the marginal of the joint covariance,
-        which holds the delay's and the field's share); or a rotation matrix ``(3, 3)`` with
+        An :class:`Alignment` of the rotation model (its covariance); a :class:`BodyAlignment`
+        whose alignment is one (the marginal of the joint covariance, which holds the delay's
+        and the field's share); a :class:`DelayFit` of the rotation model (its alignment's
+        covariance, conditional on the delay and the jackknife over batches where the
+        residuals are correlated in time, plus the delay's share
+        :math:`\Sigma_{p\tau} \Sigma_{\tau\tau}^{-1} \Sigma_{\tau p}` from the joint
+        covariance, whose angle block is the sandwich over a few lags only and understates
+        the error of residuals correlated over longer); or a rotation matrix ``(3, 3)`` with
         the covariance of its Euler angles, rad², ``(3, 3)``.
     name : str, optional
         The argument's name in messages.
@@ -216,7 +221,7 @@ def as_rotation_estimate(value: RotationLike, name: str = "rotation") -> Rotatio
                 "model (fit it with model='rotation')."
             )
         joint = alignment.covariance if isinstance(value, Alignment) else value.covariance
-        if joint is None:
+        if joint is None or (isinstance(value, DelayFit) and alignment.covariance is None):
             raise ValueError(
                 f"`{name}` has no covariance (gimbal lock, or a fit without errors): its "
                 "errors cannot be carried along."
@@ -224,6 +229,8 @@ def as_rotation_estimate(value: RotationLike, name: str = "rotation") -> Rotatio
         names = alignment.parameter_names if isinstance(value, Alignment) else value.parameter_names
         index = [names.index(angle) for angle in _EULER_NAMES]
         matrix, covariance = alignment.matrix, np.asarray(joint)[np.ix_(index, index)]
+        if isinstance(value, DelayFit) and alignment.covariance is not None:
+            covariance = _with_delay_share(np.asarray(joint), alignment.covariance)
     else:
         matrix, covariance = value
     rotation = as_matrix(matrix, f"{name} matrix")
@@ -317,6 +324,20 @@ def rotation_difference(first: RotationLike, second: RotationLike) -> RotationDi
     return RotationDifference(
         turn=turn, covariance=symmetric(jacobian_inverse @ spread @ jacobian_inverse.T)
     )
+
+
+def _with_delay_share(
+    joint: NDArray[np.float64], conditional: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    r"""The angles' covariance given the delay, plus the delay's share of the marginal one.
+
+    For a joint Gaussian, :math:`\Sigma_{pp} = \Sigma_{p|\tau} + \Sigma_{p\tau}
+    \Sigma_{\tau\tau}^{-1} \Sigma_{\tau p}`; the delay is the joint's last parameter.
+    """
+    across = joint[:3, -1]
+    delay = float(joint[-1, -1])
+    share = np.outer(across, across) / delay if delay > 0.0 else np.zeros((3, 3))
+    return np.asarray(conditional + share, dtype=np.float64)
 
 
 def _left_jacobian_inverse(turn: NDArray[np.float64]) -> NDArray[np.float64]:
