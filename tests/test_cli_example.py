@@ -18,6 +18,8 @@ COLUMNS = {
     "delayed.csv": ["t"] + [f"mag{k}_{a}" for k in (1, 2) for a in "xyz"],
     "spiky.csv": ["t"] + [f"mag{k}_{a}" for k in (1, 2) for a in "xyz"],
     "tumble.csv": ["t", "mag_x", "mag_y", "mag_z"],
+    "imu.csv": ["t", "qw", "qx", "qy", "qz"]
+    + [f"{name}_{a}" for name in ("mag", "gyro", "acc") for a in "xyz"],
 }
 
 

@@ -264,7 +264,11 @@ def alignment_summary(
         before = ", ".join(f"{value:.4g}" for value in residual_rms_before)
         lines.append(f"  RMS reference − sensor before: ({before}) {unit}")
     after = ", ".join(f"{value:.4g}" for value in alignment.residual_rms)
-    lines.append(f"  RMS reference − corrected after: ({after}) {unit}")
+    if alignment.reference_kind == "gyroscope":
+        # The residual of dm/dt = -ω × m, not of a field: per second, and no field to judge it by.
+        lines.append(f"  RMS residual of the field's rate of change: ({after}) {unit}/s")
+    else:
+        lines.append(f"  RMS reference − corrected after: ({after}) {unit}")
     fit_line = _goodness_line(alignment)
     if fit_line is not None:
         lines.append(fit_line)

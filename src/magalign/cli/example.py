@@ -12,7 +12,13 @@ one sensor alone is tumbled for its own calibration:
   (``fit --fit-delay --rate 100``);
 - ``spiky.csv``: a calibrated pair, 5 % of ``mag2``'s rows hit by 1000 nT spikes
   (``fit --robust tukey``);
-- ``tumble.csv``: ``t`` and ``mag``, one raw sensor tumbled (its own intrinsic calibration).
+- ``tumble.csv``: ``t`` and ``mag``, one raw sensor tumbled (its own intrinsic calibration);
+- ``imu.csv``: an IMU tumbled by hand for 60 s (:func:`magalign.imu_simulation.simulate_imu`):
+  ``t``, its attitude ``qw, qx, qy, qz`` (body to ENU, 0.05° of error), the magnetometer
+  ``mag`` (misaligned by :data:`IMU_MISALIGNMENT_DEG` from the body, 50 nT of noise, its rows
+  :data:`IMU_DELAY_S` late), the gyroscope ``gyro`` (rad/s, biased by :data:`IMU_GYRO_BIAS`)
+  and the accelerometer ``acc`` (m/s²), in the field of :data:`FLIGHT_PLACE` on
+  :data:`FLIGHT_UTC`'s date (``fit --attitude``, ``fit --gyro``).
 
 A drone with two compasses is flown through a compass dance, 2 minutes at 25 Hz in the
 Earth's field at a real place and date (:data:`FLIGHT_PLACE`, :data:`FLIGHT_UTC`), and its log
@@ -42,6 +48,7 @@ from numpy.typing import NDArray
 
 from magalign._atomic import atomic_path, check_outputs
 from magalign.cli.common import EXIT_OK, non_negative_int
+from magalign.imu_simulation import simulate_imu
 from magalign.io.files import write_sensors
 from magalign.io.logs.simulated import write_flight_dataflash, write_flight_ulog
 from magalign.rotation import euler_to_matrix
@@ -64,6 +71,9 @@ __all__ = [
     "FLIGHT_RATE_HZ",
     "FLIGHT_SECONDS",
     "FLIGHT_UTC",
+    "IMU_DELAY_S",
+    "IMU_GYRO_BIAS",
+    "IMU_MISALIGNMENT_DEG",
     "RATE_HZ",
     "SPIKE_FRACTION",
     "add_parser",
@@ -189,7 +199,20 @@ _LOGS = {
     "flight.ulg": "PX4 v1.14 ULog, mag0 and mag1: info, fit --array, export --format px4",
 }
 
-FILES = (*_PLAN, *_LOGS)
+IMU_MISALIGNMENT_DEG = (3.0, -1.5, 0.8)
+"""The magnetometer of ``imu.csv`` turned from the body by these Euler angles, degrees
+(``body = H @ mag``, :func:`magalign.euler_to_matrix`)."""
+
+IMU_DELAY_S = -0.008
+"""The magnetometer's rows of ``imu.csv`` show the field of 8 ms before (a lagging filter)."""
+
+IMU_GYRO_BIAS = (0.01, -0.005, 0.002)
+"""The gyroscope's bias in ``imu.csv``, rad/s."""
+
+_IMU = {"imu.csv": "fit --attitude, fit --gyro"}
+_IMU_SECONDS = 60.0
+
+FILES = (*_PLAN, *_IMU, *_LOGS)
 """The files ``magalign example`` writes, in order."""
 
 
@@ -205,7 +228,10 @@ def add_parser(commands: Any) -> None:
             "apply), raw.csv (the three sensors tumbled: fit --array --field 50000), "
             "delayed.csv (a calibrated pair, mag2 0.3 of a sample late: fit --fit-delay "
             "--rate 100), spiky.csv (a calibrated pair, 5 % of mag2's rows spiked: fit "
-            "--robust tukey) and tumble.csv (one raw sensor mag tumbled: its own calibration); "
+            "--robust tukey), tumble.csv (one raw sensor mag tumbled: its own calibration) and "
+            "imu.csv (an IMU tumbled: attitude qw..qz, magnetometer mag a few degrees off the "
+            "body and 8 ms late, gyroscope gyro with a bias, accelerometer acc: fit --attitude, "
+            "fit --gyro); "
             "and the drone logs of a 2-minute compass dance at 25 Hz with two compasses "
             "(compass1 external, compass2 internal with motor-current interference, mounted "
             "yaw 180 degrees plus a few): flight.bin (ArduPilot 4 DataFlash, as logged: "
@@ -345,8 +371,35 @@ def write_examples(
             f"wrote {target}: {rows} rows at {RATE_HZ:g} Hz, sensors {', '.join(readings)} "
             f"in nT (for {_PLAN[name][3]})"
         )
+    lines.append(_write_imu(path / "imu.csv", seed, force=force))
     lines.extend(_write_flight(path, seed, force=force))
     return lines
+
+
+def _write_imu(target: Path, seed: int, *, force: bool) -> str:
+    """Tumble the IMU of ``imu.csv`` in the flight's field and write its streams."""
+    east_north_up = FLIGHT_FIELD_NED[[1, 0, 2]] * np.array([1.0, 1.0, -1.0])
+    imu = simulate_imu(
+        round(_IMU_SECONDS * RATE_HZ),
+        rate_hz=RATE_HZ,
+        misalignment=IMU_MISALIGNMENT_DEG,
+        delay=IMU_DELAY_S,
+        gyro_bias=IMU_GYRO_BIAS,
+        field=east_north_up,
+        attitude_noise=np.deg2rad(0.05),
+        rng=seed,
+    )
+    attitude = {f"q{axis}": imu.attitude[:, k] for k, axis in enumerate("wxyz")}
+    write_sensors(
+        target,
+        {"mag": imu.magnetometer, "gyro": imu.gyroscope, "acc": imu.accelerometer},
+        extra={"t": imu.time, **attitude},
+        force=force,
+    )
+    return (
+        f"wrote {target}: {imu.time.size} rows at {RATE_HZ:g} Hz, attitude qw..qz, sensors "
+        f"mag (nT), gyro (rad/s), acc (m/s²) (for {_IMU['imu.csv']})"
+    )
 
 
 def example_flight(seed: int = DEFAULT_SEED) -> Flight:
