@@ -281,13 +281,22 @@ def compass_map(calibration: Any, *, sensor: str | None = None) -> CompassMap:
             sensor_name=calibration.sensor_name or sensor,
             reference_name=calibration.reference_name,
             covariance=covariance,
-            frame=f"the frame of the reference {calibration.reference_name or '(unnamed)'}, "
-            "taken as uncorrected",
+            frame=_alignment_frame(calibration),
         )
     raise ExportError(
         f"Cannot export a {type(calibration).__name__}: an intrinsic calibration, an alignment "
         "or an array calibration exports."
     )
+
+
+def _alignment_frame(alignment: Alignment) -> str:
+    """The frame an alignment's corrected readings are in, as the export's comments say it."""
+    name = alignment.reference_name or "(unnamed)"
+    if alignment.reference_kind == "attitude":
+        return f"the body frame of the attitude {name} (the vehicle's, if it is the autopilot's)"
+    if alignment.reference_kind == "gyroscope":
+        return f"the frame of the gyroscope {name} (the IMU's)"
+    return f"the frame of the reference {name}, taken as uncorrected"
 
 
 def _array_map(calibration: ArrayCalibration, sensor: str | None) -> CompassMap:
