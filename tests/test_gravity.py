@@ -166,7 +166,7 @@ def test_a_misalignment_spreads_the_dip_and_the_alignment_removes_it():
     assert aligned.spread_degrees < 0.1 * raw.spread_degrees
     assert np.all(np.abs(aligned.dip_degrees - TRUE_DIP) < 5 * aligned.stderr_degrees)
     assert "without the alignment" in aligned.summary()
-    assert "the spread is noise" in aligned.summary()
+    assert "the spread is noise, alignment and field consistent" in aligned.summary()
 
 
 def test_a_tilt_of_the_magnetometer_shows_on_a_level_table():

@@ -73,6 +73,11 @@ __all__ = ["MINIMUM_RESTS", "DipCheck", "check_dip", "dip_angles"]
 MINIMUM_RESTS = 3
 """Fewest rests a check of the dip needs: two give one difference and no spread to judge."""
 
+# Below this angle between the rests' up and field directions, a misalignment by a small turn
+# moves every rest's dip by nearly the same amount (by less than the turn times the angle in
+# radians, a sixth of it at 10°), and a consistent dip says little of the alignment.
+_ORIENTATION_SPAN_MIN_DEG = 10.0
+
 # The part of a window left out at either end of a rest (module notes).
 _EDGE_FRACTION = 8
 
@@ -235,6 +240,13 @@ class DipCheck:
         if raw is not None:
             line += f"; without the alignment {raw:.3f}° spread"
         if self.explained_by_noise:
+            span = max(self.up_span_degrees, self.field_span_degrees)
+            if span < _ORIENTATION_SPAN_MIN_DEG:
+                return line + (
+                    f": the spread is noise, but the rests' orientations are within {span:.0f}° "
+                    "of each other, too close to show a misalignment: only the field's constancy "
+                    "is checked."
+                )
             return line + ": the spread is noise, alignment and field consistent."
         disturbed = self.disturbed_rest
         if disturbed is not None:
