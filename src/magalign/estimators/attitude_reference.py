@@ -1,35 +1,42 @@
 r"""A magnetometer aligned to a body whose attitude is known, against the Earth's field.
 
-The reference is not a second magnetometer but the body's attitude :math:`R_t` (body to world,
-:mod:`magalign.attitude`) and the world's field :math:`m_E`: the body sees
-:math:`b_t = R_t^T m_{world}`, and the magnetometer's readings :math:`m_t` are mapped into the
+The reference is not a second magnetometer but the body's attitude :math:`R(t)` (body to
+world, :mod:`magalign.attitude`) and the world's field :math:`m_E`: the body sees
+:math:`R(t)^T m_{world}`, and the magnetometer's readings :math:`m_t` are mapped into the
 body's frame by the alignment,
 
 .. math::
 
-    r_t(\theta) = R_t^T m_{world}(m_E) - \big(H\, Y(t_t - \tau) + o\big), \qquad
+    r_t(\theta) = R(t_t + \tau)^T P\, m_E - \big(H\, m_t + o\big), \qquad
     \min_\theta \sum_t \lVert r_t \rVert^2 ,
 
 with :math:`H` a rotation (3 parameters), a general matrix (9) or a matrix and an offset
-:math:`o` (12), :math:`Y` the magnetometer's readings (its cubic spline through the rows,
-:mod:`magalign.resample`, where a delay :math:`\tau` is fitted: the magnetometer's row
-:math:`i` taken :math:`\tau` seconds after the attitude's row :math:`i`, the sign of
-:class:`magalign.DelayFit`), and :math:`m_{world}` the field's east, north, up in the world
-frame's coordinates (``"ENU"`` or ``"NED"``).
+:math:`o` (12), :math:`P` the map from east, north, up to the world frame's coordinates
+(``"ENU"`` or ``"NED"``), and :math:`\tau` the delay where a rate is given: the
+magnetometer's row :math:`i` taken :math:`\tau` seconds after the attitude's row :math:`i`
+(the sign of :class:`magalign.DelayFit`; a magnetometer whose output lags shows a negative
+delay), so that the attitude is read between its samples, by the cubic spline of its matrices'
+entries (:mod:`magalign.resample`; orthogonal to fourth order in the step), and the first and
+last ``ceil(max_delay_samples) + 1`` rows are left out. The attitude is interpolated rather
+than the magnetometer because the spline's resampled noise has a variance that depends on the
+fraction of a sample it is read at (:mod:`magalign.estimators.delay`), which pulls a plain
+least-squares delay towards the half-samples: several standard errors for a magnetometer of
+50 nT noise turning at 1 rad/s, measured; an attitude is far less noisy than that, and the
+magnetometer's own noise then enters every row unresampled and independent.
 
-The field is given, taken from the IGRF at a place and date (:func:`magalign.geomagnetic.
-field_vector`), or fitted with the alignment. Given, :math:`b_t` is an ordinary reference and
-the fit is :func:`magalign.fit_alignment` (or :func:`magalign.fit_delay` with a rate).
-Fitted, the problem is solved by Gauss-Newton over rows (:func:`magalign.estimators.row_fit.
-fit_rows`), with a rotation's unknown a small turn :math:`\delta\theta` of
-:math:`H = \exp([\delta\theta]_\times) H_0`, whose Jacobian is
-:math:`\partial r_t / \partial \delta\theta = [H Y_t]_\times J_l(\delta\theta)` (:math:`J_l`
-the left Jacobian of SO(3)), the field's
-:math:`\partial r_t / \partial m_E = R_t^T P` (:math:`P` the map from east, north, up to the
-world frame's coordinates) and the delay's :math:`\partial r_t / \partial \tau = H\, \dot Y(t_t -
-\tau)`. The start is the alternating solution: the field as the mean of
-:math:`R_t H m_t` (the world-frame magnetometer), the rotation by Wahba's problem at that field,
-repeated until neither changes, and, with a rate, :func:`magalign.fit_delay` at that field.
+The field is given, taken from the IGRF at a place and date
+(:func:`magalign.geomagnetic.field_vector`), or fitted with the alignment. Given and without a
+rate, :math:`R_t^T P m_E` is an ordinary reference and the fit is
+:func:`magalign.fit_alignment`. Otherwise the problem is solved by Gauss-Newton over rows
+(:func:`magalign.estimators.row_fit.fit_rows`), with a rotation's unknown a small turn
+:math:`\delta\theta` of :math:`H = \exp([\delta\theta]_\times) H_0`, whose Jacobian is
+:math:`\partial r_t / \partial \delta\theta = [H m_t]_\times J_l(\delta\theta)` (:math:`J_l`
+the left Jacobian of SO(3)), the field's :math:`\partial r_t / \partial m_E = R^T P` and the
+delay's :math:`\partial r_t / \partial \tau = \dot R(t_t + \tau)^T P m_E`. The start is the
+alternating solution: the field as the mean of :math:`R_t H m_t` (the world-frame
+magnetometer), the rotation by Wahba's problem at that field, repeated until neither changes;
+then, with a rate, :func:`magalign.fit_delay` against that field (its whole-sample search and
+fine grid find the delay's basin).
 
 A linear or affine :math:`H` scales with the field: :math:`(cH, c\, m_E)` fits as well as
 :math:`(H, m_E)`, so the field's magnitude is not identifiable with them. It is then fixed (to
@@ -83,10 +90,6 @@ way leaves a residual of the order of the field, the right way the sensor's nois
 # problem): they converge linearly, to a change of a micro-radian within a few tens.
 _ALTERNATIONS = 60
 _ALTERNATION_TOLERANCE = 1e-9
-# Rounds of the delay (fit_delay at the field) and the alignment and field (at the delay), and
-# the change of the delay, in its standard errors, that ends them.
-_DELAY_ROUNDS = 6
-_DELAY_TOLERANCE = 0.02
 
 
 def fit_to_attitude(
@@ -116,7 +119,7 @@ def fit_to_attitude(
 
     .. math::
 
-        \min \sum_t \big\lVert R_t^T m_{world}(m_E) - H\, m(t_t - \tau) - o \big\rVert^2 .
+        \min \sum_t \big\lVert R(t_t + \tau)^T m_{world}(m_E) - H\, m_t - o \big\rVert^2 .
 
     Parameters
     ----------
@@ -181,8 +184,9 @@ def fit_to_attitude(
         (seconds) where a rate was given. The covariance is that of the least-squares estimate
         over repeated recordings: the batch jackknife where the residuals are correlated in
         time, else the sandwich of independent rows (``covariance_kind``). For a given field
-        it is :func:`magalign.fit_alignment`'s (no delay) or the joint one of the alignment
-        and the delay at :func:`magalign.fit_delay`'s estimate.
+        and no rate it is :func:`magalign.fit_alignment`'s; with a rate, that of the joint
+        least squares of the alignment and the delay (started at :func:`magalign.fit_delay`'s
+        estimate).
 
     Raises
     ------
@@ -359,14 +363,14 @@ def fit_to_attitude(
             matrices, readings, frame, alignment_model, known_field, None, rate, limit
         )
         theta = problem.initial(delay.alignment.matrix, delay.alignment.offset, delay.delay_seconds)
-        # The covariance of the joint estimate at fit_delay's: its own alignment block is the
-        # white-noise sandwich, which correlated residuals would contradict.
-        joint = problem.fit(theta, time_ordered, iterations=0)
+        # From fit_delay's estimate, the joint least squares with the attitude interpolated
+        # (module notes): unbiased, and its covariance holds for correlated residuals too.
+        joint = problem.fit(theta, time_ordered)
         return problem.result(
             joint,
             notes=notes,
-            converged=delay.converged,
-            iterations=delay.iterations,
+            converged=joint.converged,
+            iterations=joint.iterations,
             field=known_field,
             context=context,
         )
@@ -378,7 +382,7 @@ def fit_to_attitude(
     def reference_of(field_enu: NDArray[np.float64]) -> NDArray[np.float64]:
         return np.asarray(np.einsum("tji,j->ti", matrices, world_vector(field_enu, frame)))
 
-    def problem_at(field_enu: NDArray[np.float64], held_delay: float | None = None) -> _Problem:
+    def problem_at(field_enu: NDArray[np.float64]) -> _Problem:
         return _Problem(
             matrices,
             readings,
@@ -389,7 +393,6 @@ def fit_to_attitude(
             rate,
             limit,
             field_enu,
-            held_delay,
         )
 
     if rate is None:
@@ -411,44 +414,26 @@ def fit_to_attitude(
             context=context,
         )
 
-    # With a delay: the plain least-squares delay is pulled towards the half-samples by the
-    # spline's resampled noise (magalign.estimators.delay), so the delay is fit_delay's (which
-    # takes that off) at the current field, and the alignment and the field are refitted at it,
-    # until the delay moves by under a fiftieth of its standard error.
-    delay_seconds = 0.0
-    converged = False
-    steps = 0
-    for _ in range(_DELAY_ROUNDS):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", CalibrationWarning)  # the final fit emits them
-            at_field = fit_delay(
-                reference_of(east_north_up),
-                readings,
-                rate_hz=rate,
-                model=alignment_model,
-                max_delay_samples=limit,
-            )
-        moved = abs(at_field.delay_seconds - delay_seconds)
-        delay_seconds = at_field.delay_seconds
-        held = problem_at(east_north_up, delay_seconds)
-        inner = held.fit(
-            held.initial(at_field.alignment.matrix, at_field.alignment.offset, delay_seconds),
-            time_ordered,
+    # With a delay: fit_delay at the start's field for the delay's start, then the joint fit.
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CalibrationWarning)  # the final fit emits them
+        start_delay = fit_delay(
+            reference_of(east_north_up),
+            readings,
+            rate_hz=rate,
+            model=alignment_model,
+            max_delay_samples=limit,
         )
-        steps += inner.iterations
-        matrix, offset = held.matrix_and_offset(inner.parameters)
-        east_north_up = held.field_and_gradient(inner.parameters)[0]
-        if steps > inner.iterations and moved < _DELAY_TOLERANCE * at_field.stderr_seconds:
-            converged = inner.converged
-            break
-    # The joint covariance of the alignment, the field and the delay at that estimate.
     problem = problem_at(east_north_up)
-    joint = problem.fit(problem.initial(matrix, offset, delay_seconds), time_ordered, 0)
+    theta = problem.initial(
+        start_delay.alignment.matrix, start_delay.alignment.offset, start_delay.delay_seconds
+    )
+    joint = problem.fit(theta, time_ordered)
     return problem.result(
         joint,
         notes=notes,
-        converged=converged,
-        iterations=steps,
+        converged=joint.converged,
+        iterations=joint.iterations,
         field=None,
         context=context,
     )
@@ -619,7 +604,6 @@ class _Problem:
         rate: float | None,
         limit: float,
         start_field: NDArray[np.float64] | None = None,
-        held_delay: float | None = None,
     ) -> None:
         self.model = model
         self.frame = frame
@@ -632,7 +616,7 @@ class _Problem:
         self.permutation = np.column_stack([world_vector(axis, frame) for axis in np.eye(3)])
         if rate is None:
             self.kept = slice(0, count)
-            self.spline = None
+            self.attitude_spline = None
         else:
             margin = math.ceil(limit) + 1
             if count - 2 * margin < 20:
@@ -641,7 +625,9 @@ class _Problem:
                     f"{option('max_delay_samples', f'{limit:g}')}; got {count}."
                 )
             self.kept = slice(margin, count - margin)
-            self.spline = spline(np.arange(count) / rate, readings)
+            # The attitude's matrices interpolated at the magnetometer's instants, entry by
+            # entry (orthogonal to fourth order in the step), not the magnetometer's readings.
+            self.attitude_spline = spline(np.arange(count) / rate, matrices.reshape(count, 9))
             self.times = np.arange(count)[self.kept] / rate
         self.readings = readings[self.kept]
         self.matrices = matrices[self.kept]
@@ -663,9 +649,7 @@ class _Problem:
             self.direction = direction
             self.start_field = start_field
         self.base = np.eye(3)
-        # A delay held fixed is no unknown: the readings are taken at it.
-        self.held_delay = held_delay
-        self.delay_free = rate is not None and held_delay is None
+        self.delay_free = rate is not None
         self.size = self.alignment_size + self.field_size + int(self.delay_free)
 
     # The unknowns: the alignment's (a turn about ``base``, or entries), the field's, the delay.
@@ -694,10 +678,7 @@ class _Problem:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float]:
         a = self.alignment_size
         f = a + self.field_size
-        if self.held_delay is not None:
-            delay = self.held_delay
-        else:
-            delay = float(theta[f]) if self.rate is not None else 0.0
+        delay = float(theta[f]) if self.rate is not None else 0.0
         return theta[:a], theta[a:f], theta[f:], delay
 
     def matrix_and_offset(
@@ -725,17 +706,16 @@ class _Problem:
         projector = (np.eye(3) - np.outer(unit_vector, unit_vector)) / length
         return self.magnitude * unit_vector, self.magnitude * projector @ self.tangent
 
-    def sensor(
+    def attitudes(
         self, theta: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64] | None]:
-        """The readings at the kept rows' instants (shifted by the delay), and their rate."""
-        if self.spline is None:
-            return self.readings, None
-        delay = self._split(theta)[3]
-        at = self.times - delay
+        """The attitudes at the magnetometer's instants ``(n, 3, 3)``, and their rates."""
+        if self.attitude_spline is None:
+            return self.matrices, None
+        at = self.times + self._split(theta)[3]
         return (
-            np.asarray(self.spline(at), dtype=np.float64),
-            np.asarray(self.spline(at, 1), dtype=np.float64),
+            np.asarray(self.attitude_spline(at), dtype=np.float64).reshape(-1, 3, 3),
+            np.asarray(self.attitude_spline(at, 1), dtype=np.float64).reshape(-1, 3, 3),
         )
 
     def __call__(
@@ -743,9 +723,11 @@ class _Problem:
     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         matrix, offset = self.matrix_and_offset(theta)
         east_north_up, field_gradient = self.field_and_gradient(theta)
-        values, rates = self.sensor(theta)
+        values = self.readings
+        attitudes, turning = self.attitudes(theta)
         mapped = values @ matrix.T
-        seen = np.einsum("tji,j->ti", self.matrices, self.permutation @ east_north_up)
+        world = self.permutation @ east_north_up
+        seen = np.einsum("tji,j->ti", attitudes, world)
         residuals = seen - mapped - offset
         jacobian = np.empty((self.n, 3, self.size))
         a = self.alignment_size
@@ -761,11 +743,11 @@ class _Problem:
         f = a + self.field_size
         if self.field_size:
             jacobian[:, :, a:f] = np.einsum(
-                "tji,jk->tik", self.matrices, self.permutation @ field_gradient
+                "tji,jk->tik", attitudes, self.permutation @ field_gradient
             )
-        if self.delay_free:
-            assert rates is not None
-            jacobian[:, :, f] = rates @ matrix.T
+        if turning is not None:
+            # r = R(t + τ)ᵀ m_world - H m: ∂r/∂τ = Ṙ(t + τ)ᵀ m_world.
+            jacobian[:, :, f] = np.einsum("tji,j->ti", turning, world)
         return residuals, jacobian
 
     def fit(self, theta: NDArray[np.float64], time_ordered: bool, iterations: int = 50) -> RowFit:
@@ -792,7 +774,8 @@ class _Problem:
         theta = joint.parameters
         matrix, offset = self.matrix_and_offset(theta)
         east_north_up, field_gradient = self.field_and_gradient(theta)
-        values, _ = self.sensor(theta)
+        values = self.readings
+        attitudes, _ = self.attitudes(theta)
         delay = self._split(theta)[3]
         names = alignment_parameter_names(self.model)
         # The unknowns → the reported parameters: a turn → Euler angles, a direction → east,
@@ -847,7 +830,7 @@ class _Problem:
             note = f"The joint fit did not converge in {iterations} Gauss-Newton steps."
             notes.append(note)
             warnings.warn(note, CalibrationWarning, stacklevel=3)
-        reference = np.einsum("tji,j->ti", self.matrices, self.permutation @ east_north_up)
+        reference = np.einsum("tji,j->ti", attitudes, self.permutation @ east_north_up)
         # The alignment at the joint estimate, for its excitation, misfit and residual figures.
         conditional = fit_alignment(
             reference,
