@@ -52,6 +52,7 @@ from magalign._validation import as_matrix
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.body import BodyAlignment
 from magalign.calibration.delay import DelayFit
+from magalign.errors import option
 from magalign.rotation import (
     euler_rate_matrix,
     matrix_to_euler,
@@ -218,7 +219,7 @@ def as_rotation_estimate(value: RotationLike, name: str = "rotation") -> Rotatio
         if alignment.model != "rotation":
             raise ValueError(
                 f"`{name}` is a {alignment.model!r} alignment; chaining needs one of the rotation "
-                "model (fit it with model='rotation')."
+                f"model (fit it with {option('model', repr('rotation'), flag_value='rotation')})."
             )
         joint = alignment.covariance if isinstance(value, Alignment) else value.covariance
         if joint is None or (isinstance(value, DelayFit) and alignment.covariance is None):

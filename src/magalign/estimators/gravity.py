@@ -132,6 +132,12 @@ class DipCheck:
     raw_stderr_degrees: NDArray[np.float64] | None = None
     significance: float = 0.01
 
+    def __repr__(self) -> str:
+        return (
+            f"<DipCheck: {self.rests} rests, dip {self.mean_degrees:.3f}° ± "
+            f"{self.spread_degrees:.3f}° spread, p = {self.p_value:.2g}>"
+        )
+
     @property
     def rests(self) -> int:
         """Number of rests found."""
@@ -365,7 +371,7 @@ def check_dip(
         raise DegenerateDataError(
             f"check_dip found {starts.size} rest(s) of at least "
             f"{option('rest_seconds', f'{seconds:g}')} ({window} rows), and needs "
-            f"{MINIMUM_RESTS}: hold the sensor still in several orientations for rest_seconds "
+            f"{MINIMUM_RESTS}: hold the sensor still in several orientations for {seconds:g} s "
             "each."
         )
     batch = max(1, window // _BATCHES_PER_REST)
