@@ -834,3 +834,12 @@ def test_no_mutated_calibration_crashes_or_corrupts(valid_documents, data, tmp_p
         assert all(np.isfinite(values).all() for values in corrected.values())
     else:
         assert np.isfinite(calibration.apply(readings)).all()
+
+
+def test_the_schema_knows_every_attitude_convention_and_frame():
+    # The schema sits below magalign.attitude and repeats its conventions: they must agree.
+    from magalign import attitude
+    from magalign.calibration import schema
+
+    assert schema.ATTITUDE_CONVENTIONS == attitude.ATTITUDE_CONVENTIONS
+    assert schema.FRAMES == attitude.FRAMES

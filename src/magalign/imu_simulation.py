@@ -183,8 +183,8 @@ def simulate_imu(
     # so that the field is seen from every direction; the rate follows exactly from them.
     phases = generator.uniform(0.0, 2.0 * np.pi, size=(3, _FREQUENCIES.size))
     amplitudes = generator.uniform(0.5, 1.0, size=(3, _FREQUENCIES.size)) / _FREQUENCIES
-    amplitudes[1] *= 0.25  # pitch within about ±80°
-    drift = generator.choice([-1.0, 1.0], size=3) * np.array([0.6, 0.0, 0.9])
+    amplitudes[1] *= 0.6  # pitch swings less than yaw and roll
+    drift = generator.choice([-1.0, 1.0], size=3) * np.array([0.6, 0.6, 0.9])
     span = (n - 1) / rate_hz
 
     def euler(t: NDArray[np.float64], speed: float) -> tuple[NDArray[np.float64], ...]:

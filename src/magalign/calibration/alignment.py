@@ -153,6 +153,11 @@ class Alignment(ParameterEstimate, CalibrationDocument):
         ``(3,)``, in :attr:`unit`; None otherwise.
     reference_field_source : str or None
         Where :attr:`reference_field` came from: ``"given"``, ``"IGRF …"`` or ``"fitted"``.
+    reference_convention, reference_frame : str or None
+        For an attitude's reference, the attitude's convention (``"wxyz"``, ``"xyzw"``,
+        ``"rpy-deg"``, ``"rpy-rad"``) and world frame (``"ENU"``, ``"NED"``), with which its
+        columns (:attr:`reference_name`, comma-separated) give the reference again
+        (``magalign report``); None otherwise.
     """
 
     TYPE: ClassVar[str] = "alignment"
@@ -193,6 +198,8 @@ class Alignment(ParameterEstimate, CalibrationDocument):
     reference_kind: str | None = None
     reference_field: NDArray[np.float64] | None = None
     reference_field_source: str | None = None
+    reference_convention: str | None = None
+    reference_frame: str | None = None
 
     def __repr__(self) -> str:
         pair = ""
@@ -373,6 +380,8 @@ class Alignment(ParameterEstimate, CalibrationDocument):
                 None if self.reference_field is None else self.reference_field.tolist()
             ),
             "reference_field_source": self.reference_field_source,
+            "reference_convention": self.reference_convention,
+            "reference_frame": self.reference_frame,
             # JSON has no infinity: an exact reference's ratio is written as the string "inf".
             "noise_ratio": (
                 "inf"
@@ -438,5 +447,7 @@ class Alignment(ParameterEstimate, CalibrationDocument):
             reference_kind=values["reference_kind"],
             reference_field=values["reference_field"],
             reference_field_source=values["reference_field_source"],
+            reference_convention=values["reference_convention"],
+            reference_frame=values["reference_frame"],
             **interference,
         )

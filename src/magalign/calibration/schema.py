@@ -666,16 +666,22 @@ def _at_most_samples(count: int, values: Mapping[str, Any]) -> None:
         )
 
 
+# The attitude's conventions (magalign.attitude, a layer above: repeated, and tested equal).
+ATTITUDE_CONVENTIONS = ("wxyz", "xyzw", "rpy-deg", "rpy-rad")
+FRAMES = ("ENU", "NED")
+
 REFERENCE_KINDS = ("magnetometer", "attitude", "gyroscope")
 """What an alignment's reference is: another magnetometer, an attitude with the Earth's field
 (:func:`magalign.fit_to_attitude`), or a gyroscope (:func:`magalign.fit_to_gyroscope`)."""
 
 
 def _with_attitude(value: Any, values: Mapping[str, Any]) -> None:
+    # The checks get the value alone: name the first attitude field given.
     if value is not None and values.get("reference_kind") != "attitude":
         raise ValueError(
-            "Calibration field 'reference_field' is given, but reference_kind is not "
-            "'attitude': only an attitude's reference is built from a field."
+            "Calibration fields 'reference_field', 'reference_convention' and "
+            "'reference_frame' describe an attitude's reference, but reference_kind is not "
+            "'attitude'."
         )
 
 
@@ -863,6 +869,24 @@ ALIGNMENT = DocumentSchema(
             shape=(3,),
             minimum=-LARGEST_VALUE,
             maximum=LARGEST_VALUE,
+            rule="null unless reference_kind is `attitude`",
+            check=_with_attitude,
+        ),
+        Field(
+            "reference_convention",
+            "string",
+            required=False,
+            null=True,
+            values=ATTITUDE_CONVENTIONS,
+            rule="null unless reference_kind is `attitude`",
+            check=_with_attitude,
+        ),
+        Field(
+            "reference_frame",
+            "string",
+            required=False,
+            null=True,
+            values=FRAMES,
             rule="null unless reference_kind is `attitude`",
             check=_with_attitude,
         ),

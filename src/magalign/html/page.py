@@ -479,9 +479,16 @@ def _consistency_html(consistency: CompassConsistency) -> str:
 
 
 def _readings(
-    data: str | os.PathLike[str] | Mapping[str, ArrayLike], unit: str, read_options: dict[str, Any]
+    data: str | os.PathLike[str] | Mapping[str, ArrayLike],
+    unit: str,
+    read_options: dict[str, Any],
+    calibration: Calibration,
 ) -> tuple[dict[str, NDArray[np.float64]], str, NDArray[np.float64] | None, str]:
-    """The sensors' readings, their unit, an attitude if the data hold one, and a title."""
+    """The sensors' readings, their unit, an attitude if the data hold one, and a title.
+
+    An alignment to an attitude's body frame gets its reference built again from the
+    attitude's columns: the field it saw through them (:func:`_attitude_reference`).
+    """
     if isinstance(data, Mapping):
         readings = {}
         attitude = None
@@ -498,7 +505,37 @@ def _readings(
 
     recording = read_sensors(data, unit=unit, **read_options)
     data_unit = "counts" if recording.unit == "counts" else "nT"
-    return recording.sensors, data_unit, _attitude(recording.others), Path(data).name
+    readings = recording.sensors
+    if isinstance(calibration, Alignment) and calibration.reference_kind == "attitude":
+        readings = {**readings, **_attitude_reference(data, calibration, read_options)}
+    return readings, data_unit, _attitude(recording.others), Path(data).name
+
+
+def _attitude_reference(
+    data: str | os.PathLike[str], alignment: Alignment, read_options: dict[str, Any]
+) -> dict[str, NDArray[np.float64]]:
+    """``{reference_name: R(q)ᵀ m_E}``: an attitude's reference from its columns, in nT."""
+    from magalign.attitude import field_in_body
+    from magalign.io.recording import read_columns
+    from magalign.units import scale_between
+
+    name, field = alignment.reference_name, alignment.reference_field
+    convention, frame = alignment.reference_convention, alignment.reference_frame
+    if name is None or field is None or convention is None or frame is None:
+        raise ValueError(
+            "the calibration does not say how its attitude's reference was built (its columns, "
+            "convention, frame and field): fit it again with this magalign."
+        )
+    columns = [column.strip() for column in name.split(",")]
+    options = {key: read_options[key] for key in ("skip_rows", "delimiter", "encoding", "log")
+               if key in read_options}  # fmt: skip
+    values = read_columns(data, columns, **options)
+    # The field is in the calibration's unit; the readings are read in nT (or counts).
+    scale = 1.0 if alignment.unit == "counts" else scale_between(alignment.unit, "nT")
+    rows = np.all(np.isfinite(values), axis=1)
+    seen = np.full((values.shape[0], 3), np.nan)
+    seen[rows] = field_in_body(values[rows], field * scale, convention=convention, frame=frame)
+    return {name: seen}
 
 
 def _complete_rows(
@@ -537,7 +574,7 @@ def build_html(
     **read_options: Any,
 ) -> tuple[str, list[_View], str]:
     """The page's HTML, the sensors' views and the overall verdict (see :func:`write_html`)."""
-    readings, data_unit, attitude, source = _readings(data, unit, read_options)
+    readings, data_unit, attitude, source = _readings(data, unit, read_options, calibration)
     readings, attitude, dropped = _complete_rows(readings, attitude, calibration)
     consistency = None
     if isinstance(calibration, ArrayCalibration):

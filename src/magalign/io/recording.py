@@ -26,7 +26,7 @@ from magalign.units import UNITS
 if TYPE_CHECKING:
     import pyarrow as pa
 
-__all__ = ["TIME_COLUMNS", "Recording", "read_sensors"]
+__all__ = ["TIME_COLUMNS", "Recording", "read_columns", "read_sensors"]
 
 TIME_COLUMNS = ("time", "t", "timestamp")
 """Names (compared without regard to case) of the column taken as time when none is named."""
@@ -170,6 +170,53 @@ def read_sensors(
         columns=triplets,
         time_column=time_column,
     )
+
+
+def read_columns(
+    path: str | os.PathLike[str],
+    names: Sequence[str],
+    *,
+    skip_rows: int = 0,
+    delimiter: str | None = None,
+    encoding: str | None = None,
+    log: LogReading | None = None,
+) -> NDArray[np.float64]:
+    """Some numeric columns of a recording, read into memory as they are (no unit converted).
+
+    For columns that are no sensor's: an attitude, a gyroscope's rates.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A CSV, Parquet or drone-log recording (:func:`magalign.io.tables.open_table`).
+    names : sequence of str
+        The columns, in the order wanted.
+    skip_rows, delimiter, encoding, log
+        How the recording is read, as for :func:`read_sensors`.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(N, len(names))``, float64; missing values NaN.
+
+    Raises
+    ------
+    ValueError
+        For a column that is not there (the columns are listed) or does not hold numbers.
+    """
+    log = reading_for(path, log, "nT")
+    with open_table(
+        path, skip_rows=skip_rows, delimiter=delimiter, encoding=encoding, log=log
+    ) as table:
+        columns = table.column_names
+        missing = [name for name in names if name not in columns]
+        if missing:
+            raise ValueError(
+                f"No column {missing[0]!r} in {os.fspath(path)!r} (columns: "
+                f"{list_columns(columns)})."
+            )
+        data = _read_all(table, list(names))
+    return numeric_columns(data, list(names))
 
 
 def _choose_sensors(
