@@ -25,7 +25,9 @@ optical clock. Why the delay fit holds on rates:
 
 The errors used are the alignment's own (the jackknife over 32 batches where the residuals are
 correlated, else independent), conditional on the delay, plus the delay's share of the joint
-covariance (``magalign.estimators.chain.as_rotation_estimate``).
+covariance (``magalign.estimators.chain.as_rotation_estimate``). A jackknife of the rotation
+and the delay jointly, computed here from the residuals, agrees with them to within its own
+scatter but for one angle of 02 (1.8 times).
 
 Measured (as recorded in the report of this work): the delay is -1.182 ± 0.012, -1.191 ± 0.014,
 -1.191 ± 0.0019 and -1.187 ± 0.0034 samples (about -4.16 ms) on 02, 05, 07, 09; the angles are
@@ -50,6 +52,8 @@ import magalign as ma
 from broad import load_trial, requires_broad
 from magalign.attitude import body_rates
 from magalign.estimators.chain import RotationEstimate, as_rotation_estimate, rotation_difference
+from magalign.resample import spline
+from magalign.rotation import GENERATORS, turn_to_euler
 
 pytestmark = requires_broad
 
@@ -106,6 +110,54 @@ def estimate(number: str, half: int | None = None) -> RotationEstimate:
     return as_rotation_estimate(gyro_to_optical(number, half)[0])
 
 
+def joint_jackknife(number: str, batches: int = 32) -> tuple[np.ndarray, float]:
+    """The delete-one-batch jackknife of the rotation's Euler angles and the delay, jointly.
+
+    At the fitted rotation H and delay τ, the residual ``r_i - exp([δθ]×) H y(i - τ - δτ)`` is
+    ``e_i + [u_i]× δθ + H y'(i - τ) δτ`` (``u_i = H y(i - τ)``, y the spline through the
+    gyroscope's rows); each batch's information and score give the estimate without it in one
+    Newton step (magalign.estimators.long_run). Independent of the fit's own choice of
+    covariance, and holding the delay's coupling to the rotation: an outside check of the
+    stated errors. Returns the Euler angles' covariance (rad²) and the delay's variance
+    (samples²).
+    """
+    fit = gyro_to_optical(number)[0]
+    optical, gyroscope, _ = rates(number)
+    margin = int(MAX_DELAY_SAMPLES) + 2
+    rows = np.arange(margin, optical.shape[0] - margin)
+    curve = spline(np.arange(optical.shape[0], dtype=float), gyroscope)
+    matrix = fit.alignment.matrix
+    seen = curve(rows - fit.delay_samples) @ matrix.T
+    jacobian = np.concatenate(
+        [
+            np.einsum("tk,kij->tij", seen, GENERATORS),
+            (curve(rows - fit.delay_samples, 1) @ matrix.T)[:, :, None],
+        ],
+        axis=2,
+    )
+    residuals = optical[rows] - seen
+    size = rows.size // batches
+    shape = (batches, size, 3)
+    blocks = jacobian[: batches * size].reshape(*shape, 4)
+    information = np.einsum("btai,btaj->bij", blocks, blocks)
+    scores = np.einsum("btai,bta->bi", blocks, residuals[: batches * size].reshape(shape))
+    full = -np.linalg.solve(information.sum(axis=0), scores.sum(axis=0))
+    deltas = np.array(
+        [
+            -np.linalg.solve(
+                information.sum(axis=0) - information[b], scores.sum(axis=0) - scores[b]
+            )
+            for b in range(batches)
+        ]
+    )
+    deltas -= full
+    centred = deltas - deltas.mean(axis=0)
+    covariance = (batches - 1) / batches * centred.T @ centred
+    to_euler = turn_to_euler(fit.alignment.euler)
+    assert to_euler is not None
+    return to_euler @ covariance[:3, :3] @ to_euler.T, float(covariance[3, 3])
+
+
 def pairwise_z(estimates: list[RotationEstimate]) -> np.ndarray:
     return np.array(
         [rotation_difference(a, b).z_scores for a, b in itertools.combinations(estimates, 2)]
@@ -148,6 +200,20 @@ def test_rotations_of_one_calibration_agree_within_their_errors():
     z = pairwise_z(estimates)
     rms = float(np.sqrt(np.mean(np.square(z))))
     assert rms <= PAIRWISE_Z_RMS_MAX, np.round(z, 2)
+
+
+@pytest.mark.parametrize("number", SAME_CALIBRATION)
+def test_the_stated_errors_match_a_joint_jackknife(number):
+    # The jackknife of 32 batches has about 31 degrees of freedom: its standard errors scatter
+    # by about 13 %; measured, they are 0.79 to 1.81 times the stated ones (the largest ratio
+    # 02's beta, 0.0147° against 0.0081°), the delay's 0.64 to 1.13 times. Their pairwise
+    # z-scores' RMS is 1.85, against 1.93 with the stated errors.
+    angles, delay = joint_jackknife(number)
+    stated = estimate(number).stderr_degrees
+    ratio = np.degrees(np.sqrt(np.diag(angles))) / stated
+    assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
+    fit = gyro_to_optical(number)[0]
+    assert 0.5 < np.sqrt(delay) / fit.stderr_samples < 2.0
 
 
 def test_the_halves_of_each_trial_agree_within_their_errors():
