@@ -54,6 +54,7 @@ over consecutive batches of rows, else the sandwich for independent rows
 from __future__ import annotations
 
 import dataclasses
+import datetime as dt
 import math
 import warnings
 from collections.abc import Sequence
@@ -100,7 +101,7 @@ def fit_to_attitude(
     frame: str = "ENU",
     field: ArrayLike | str | None = None,
     location: Sequence[float] | None = None,
-    date: str | None = None,
+    date: dt.date | str | None = None,
     field_magnitude: float | None = None,
     rate_hz: float | None = None,
     max_delay_samples: float = 5.0,
@@ -143,8 +144,8 @@ def fit_to_attitude(
         ``(latitude, longitude, altitude)``: degrees, degrees, metres above the WGS-84
         ellipsoid, for the IGRF (optional package ``ppigrf``). With ``field="fit"``, its
         magnitude fixes the fitted field's.
-    date : str, optional
-        ``"YYYY-MM-DD"``, for the IGRF.
+    date : datetime.date or str, optional
+        The date, or ``"YYYY-MM-DD"``, for the IGRF.
     field_magnitude : float, optional
         With ``field="fit"``: the field's magnitude in ``unit``, fixed, so that only its
         direction is fitted (needed for the linear, affine and intrinsic models, where the
@@ -284,7 +285,12 @@ def fit_to_attitude(
             f"({option('field', repr('fit'), flag_value='fit')})."
         )
     if fitted_field:
-        source = "fitted"
+        if fixed_magnitude is None:
+            source = "fitted"
+        elif magnitude_given is not None:
+            source = f"fitted direction, magnitude {magnitude_given:.6g} {unit} given"
+        else:
+            source = f"fitted direction, magnitude of the {source}"
         if model != "rotation" and fixed_magnitude is None:
             raise ValueError(
                 f"The {model} model scales with the field, so a fitted field's magnitude is not "
@@ -477,7 +483,7 @@ def _require_finite_rows(array: NDArray[np.float64], name: str) -> None:
 
 
 def _igrf(
-    location: Sequence[float] | None, date: str | None, unit: str
+    location: Sequence[float] | None, date: dt.date | str | None, unit: str
 ) -> tuple[NDArray[np.float64], str]:
     """The IGRF's east, north, up at ``location`` and ``date`` in ``unit``, and its source."""
     from magalign.geomagnetic import field_vector
