@@ -179,3 +179,5 @@ def test_bad_inputs_are_refused():
         as_rotation_estimate((2 * np.eye(3), covariance))
     with pytest.raises(ValueError, match="symmetric"):
         as_rotation_estimate((np.eye(3), np.triu(np.ones((3, 3)))))
+    with pytest.raises(ValueError, match="positive semi-definite"):
+        as_rotation_estimate((np.eye(3), np.diag([1e-6, -1e-6, 1e-6])))

@@ -207,7 +207,8 @@ def as_rotation_estimate(value: RotationLike, name: str = "rotation") -> Rotatio
     ------
     ValueError
         For an alignment of another model, one without a covariance, a matrix that is not a
-        rotation, a covariance that is not symmetric and finite, or a rotation within
+        rotation, a covariance that is not symmetric, finite and positive semi-definite, or a
+        rotation within
         reach of gimbal lock (``beta`` at ±90°), where Euler angles' errors mean nothing.
     """
     matrix: ArrayLike
@@ -242,6 +243,12 @@ def as_rotation_estimate(value: RotationLike, name: str = "rotation") -> Rotatio
     errors = as_matrix(covariance, f"{name} covariance")
     if np.max(np.abs(errors - errors.T)) > 1e-9 * max(float(np.max(np.abs(errors))), 1e-300):
         raise ValueError(f"The covariance of `{name}` is not symmetric.")
+    eigenvalues = np.linalg.eigvalsh(symmetric(errors))
+    if eigenvalues[0] < -1e-9 * max(float(eigenvalues[-1]), 1e-300):
+        raise ValueError(
+            f"The covariance of `{name}` is not positive semi-definite (an eigenvalue of "
+            f"{eigenvalues[0]:.3g}): it is no covariance."
+        )
     rotation = nearest_rotation(rotation)
     if turn_to_euler(matrix_to_euler(rotation)) is None:
         raise ValueError(
