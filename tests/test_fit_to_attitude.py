@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from magalign.errors import CalibrationWarning
+from magalign.errors import CalibrationWarning, DegenerateDataError, MisfitWarning
 from magalign.estimators.attitude_reference import fit_to_attitude
 from magalign.imu_simulation import simulate_imu
 from magalign.rotation import euler_to_matrix, matrix_to_euler
@@ -242,3 +242,31 @@ def test_bad_rows_are_refused_in_one_line():
         fit_to_attitude(sim.magnetometer[1:], sim.attitude, field="fit")
     with pytest.raises(ValueError, match=r"shape \(N, 3\)"):
         fit_to_attitude(sim.attitude, sim.attitude, field="fit")
+
+
+def test_turns_about_one_world_axis_cannot_fit_the_field():
+    # Yaw only, at a fixed tilt: a turn of the magnetometer about the vertical looks like the
+    # field's declination, and the fit refuses rather than report the start's guess.
+    count = 2000
+    time = np.arange(count) / 100.0
+    turning = Rotation.from_euler(
+        "ZYX", np.column_stack([0.8 * time, np.full(count, 0.3), np.full(count, 0.2)])
+    )
+    field = np.array([0.0, 25_000.0, -43_301.27])
+    matrix = euler_to_matrix(2.0, -1.0, 0.5, degrees=True)
+    readings = np.linalg.solve(matrix, turning.apply(field, inverse=True).T).T
+    readings += np.random.default_rng(0).normal(0.0, 50.0, size=readings.shape)
+    attitude = turning.as_quat()[:, [3, 0, 1, 2]]
+    with pytest.raises(DegenerateDataError, match="the rotation from the field's direction"):
+        fit_to_attitude(readings, attitude, field="fit")
+    # With the field given, the same turns determine the rotation.
+    fit = quiet(fit_to_attitude, readings, attitude, field=field)
+    error = fit.parameters - matrix_to_euler(matrix)
+    assert error @ np.linalg.solve(fit.covariance, error) < 21.0  # χ²(3) 99.99 %
+
+
+def test_a_magnet_on_the_sensor_is_a_misfit():
+    sim = simulate_imu(ROWS, offset=(8000.0, -6000.0, 3000.0), rng=4)
+    with pytest.warns(MisfitWarning, match="does not fit"):
+        fit = fit_to_attitude(sim.magnetometer, sim.attitude, field="fit")
+    assert any("does not fit" in note for note in fit.alignment.warnings)

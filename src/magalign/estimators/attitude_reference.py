@@ -77,7 +77,7 @@ from magalign.resample import spline
 from magalign.rotation import matrix_to_euler, nearest_rotation, skew, turn_to_euler
 from magalign.units import scale_between
 
-__all__ = ["ATTITUDE_MODELS", "INVERTED_RATIO", "fit_to_attitude"]
+__all__ = ["ATTITUDE_MODELS", "INVERTED_RATIO", "MINIMUM_INFORMATION", "fit_to_attitude"]
 
 ATTITUDE_MODELS = (*ALIGNMENT_MODELS, "intrinsic")
 """Models of :func:`fit_to_attitude`: the alignment's, and an intrinsic fit then a rotation."""
@@ -86,6 +86,16 @@ INVERTED_RATIO = 3.0
 """The fitted-field residual with the attitudes conjugated this many times smaller than with
 them as given says they were given world to body: a body to world attitude turned the wrong
 way leaves a residual of the order of the field, the right way the sensor's noise."""
+
+MINIMUM_INFORMATION = 1e-4
+"""Below this least eigenvalue of the joint information scaled to a unit diagonal, a
+combination of the parameters is known a hundred times worse than each alone would be: the
+motion does not determine it (turns about one world axis with a fitted field, a steady turn
+about one axis with a delay), and the fit is refused. The noise alone leaves such a
+combination about (noise / field)² of information (1e-6 for 50 nT in 50,000 nT), while the
+tumbling simulations and the BROAD trials have 0.01-0.4. The covariance cannot be trusted
+there: along a combination the motion does not determine, the residuals and the scores are
+orthogonal row by row, and both the sandwich and the jackknife see no spread at all."""
 
 # Alternations of the start (field as the mean world-frame reading, rotation by Wahba's
 # problem): they converge linearly, to a change of a micro-radian within a few tens.
@@ -563,6 +573,15 @@ def _inversion_note(
 # --- The joint problem ------------------------------------------------------------------------
 
 
+def _least_information(information: NDArray[np.float64]) -> float:
+    """The least eigenvalue of the information scaled to a unit diagonal (1: orthogonal)."""
+    diagonal = np.diag(information)
+    if not np.all(diagonal > 0.0):
+        return 0.0
+    scale = 1.0 / np.sqrt(diagonal)
+    return float(np.linalg.eigvalsh(information * scale[:, None] * scale[None, :])[0])
+
+
 def _left_jacobian(turn: NDArray[np.float64]) -> NDArray[np.float64]:
     r"""The left Jacobian of SO(3), ``(3, 3)``.
 
@@ -758,14 +777,37 @@ class _Problem:
 
     def fit(self, theta: NDArray[np.float64], time_ordered: bool, iterations: int = 50) -> RowFit:
         try:
-            return fit_rows(self, theta, time_ordered=time_ordered, max_iterations=iterations)
+            joint = fit_rows(self, theta, time_ordered=time_ordered, max_iterations=iterations)
         except np.linalg.LinAlgError:
-            raise DegenerateDataError(
-                "The attitudes do not determine the alignment with a fitted field: turns about "
-                "one world axis only cannot tell the field's direction about it from a turn of "
-                f"the magnetometer; give the field ({option('field')}, or {option('location')} "
-                "and a date), or turn the body about more than one axis."
-            ) from None
+            joint = None
+        if joint is None or _least_information(joint.information) < MINIMUM_INFORMATION:
+            raise DegenerateDataError(self._degenerate_message(joint))
+        return joint
+
+    def _degenerate_message(self, joint: RowFit | None) -> str:
+        """What the rows do not determine, and the motion or the option that would."""
+        parts = ["the rotation" if self.model == "rotation" else "the map"]
+        if self.field_size:
+            parts.append("the field's direction")
+        if self.delay_free:
+            parts.append("the delay")
+        if joint is not None:
+            scale = 1.0 / np.sqrt(np.diag(joint.information))
+            _, vectors = np.linalg.eigh(joint.information * scale[:, None] * scale[None, :])
+            weak = np.abs(vectors[:, 0])
+            groups = [
+                weak[: self.alignment_size],
+                weak[self.alignment_size : self.alignment_size + self.field_size],
+                weak[self.alignment_size + self.field_size :],
+            ]
+            parts = [part for part, group in zip(parts, groups, strict=False) if group.max() > 0.2]
+        return (
+            f"The attitudes do not tell {' from '.join(parts)}: turns about one world axis only "
+            "cannot tell a fitted field's direction about it from a turn of the magnetometer, "
+            "and a steady turn about one axis cannot tell a delay from a rotation; give the "
+            f"field ({option('field')}, or {option('location')} and {option('date')}), or turn "
+            "the body about more than one axis."
+        )
 
     def result(
         self,
