@@ -330,7 +330,9 @@ def fit_to_attitude(
         notes.append(inverted)
         warnings.warn(inverted, CalibrationWarning, stacklevel=2)
 
-    context = _Context(unit, reference_name, sensor_name, intrinsic, frame, rate, source)
+    context = _Context(
+        unit, reference_name, sensor_name, intrinsic, frame, rate, source, time_ordered
+    )
     if known_field is not None:
         reference = np.einsum("tji,j->ti", matrices, world_vector(known_field, frame))
         if rate is None:
@@ -466,6 +468,7 @@ class _Context:
     frame: str
     rate_hz: float | None
     field_source: str
+    time_ordered: bool
 
 
 # --- Inputs -----------------------------------------------------------------------------------
@@ -888,6 +891,7 @@ class _Problem:
             unit=context.unit,
             reference_name=context.reference_name,
             sensor_name=context.sensor_name,
+            time_ordered=context.time_ordered,
         )
         size = len(alignment_parameter_names(self.model))
         alignment_covariance = None if covariance is None else covariance[:size, :size]
