@@ -73,7 +73,12 @@ def pairwise_z(values, errors):
 def test_the_fit_converges_quietly_with_the_jackknife(number):
     fit, messages = fitted(number)
     assert fit.converged
-    assert messages == ()
+    # The magnetometer samples at about 100 Hz inside the 285.7 Hz stream (the dataset's
+    # notes): the one warning, which names its native rate.
+    assert len(messages) == 1, messages
+    assert "stream is upsampled" in messages[0]
+    native = float(messages[0].split("native rate of about ")[1].split(" Hz")[0])
+    assert 95.0 < native < 105.0
     assert fit.covariance_kind.startswith("jackknife")
     assert fit.effective_samples < 0.05 * fit.n_samples
     angles, errors = np.degrees(fit.parameters[:3]), np.degrees(fit.stderr[:3])

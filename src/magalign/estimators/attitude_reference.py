@@ -66,6 +66,7 @@ from numpy.typing import ArrayLike, NDArray
 from magalign._validation import as_choice, as_field_magnitude, as_name, as_positive, as_unit
 from magalign.attitude import FRAMES, rotation_matrices, world_vector
 from magalign.calibration.body import FIELD_NAMES, BodyAlignment
+from magalign.calibration.delay import DelayFit
 from magalign.calibration.intrinsic import Intrinsic
 from magalign.errors import CalibrationWarning, DegenerateDataError, option
 from magalign.estimators.alignment import fit_alignment
@@ -207,16 +208,18 @@ def fit_to_attitude(
         know the field, a fitted field whose magnitude cannot be fitted and is not given, or a
         delay with rows not in time order.
     DegenerateDataError
-        If the motion does not determine the parameters (too little turning; a field fitted
-        from turns about one world axis only, which cannot tell the field's direction about it
-        from a turn of the magnetometer).
+        If the motion does not determine the parameters: too little turning, or a combination
+        of them known a hundred times worse than each alone (:data:`MINIMUM_INFORMATION`),
+        as a field fitted from turns about one world axis only (its direction about that axis
+        looks like a turn of the magnetometer) or a delay from a steady turn about one axis.
 
     Warns
     -----
     CalibrationWarning
         If the attitudes look inverted (world to body), the joint fit did not converge, the
-        delay reached ``±max_delay_samples``, or the Euler angles' covariance cannot be given
-        (gimbal lock); and the alignment's own warnings (excitation, the delay fit's).
+        delay reached ``±max_delay_samples``, the magnetometer's stream is upsampled (repeated
+        or interpolated rows), or the Euler angles' covariance cannot be given (gimbal lock);
+        and the alignment's own warnings (excitation).
     MisfitWarning
         If the residual is a large part of the field (:mod:`magalign.estimators.misfit`).
 
@@ -367,16 +370,12 @@ def fit_to_attitude(
                 frame=frame,
                 warnings=tuple(notes),
             )
-        delay = fit_delay(
-            reference,
-            readings,
-            rate_hz=rate,
-            model=alignment_model,
-            max_delay_samples=limit,
-            unit=unit,
-            reference_name=reference_name,
-            sensor_name=sensor_name,
-        )
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", CalibrationWarning)  # of its errors, not used here
+            delay = fit_delay(
+                reference, readings, rate_hz=rate, model=alignment_model, max_delay_samples=limit
+            )
+        _note_upsampled(delay, notes)
         problem = _Problem(
             matrices, readings, frame, alignment_model, known_field, None, rate, limit
         )
@@ -442,6 +441,7 @@ def fit_to_attitude(
             model=alignment_model,
             max_delay_samples=limit,
         )
+    _note_upsampled(start_delay, notes)
     problem = problem_at(east_north_up)
     theta = problem.initial(
         start_delay.alignment.matrix, start_delay.alignment.offset, start_delay.delay_seconds
@@ -469,6 +469,23 @@ class _Context:
     rate_hz: float | None
     field_source: str
     time_ordered: bool
+
+
+def _note_upsampled(delay: DelayFit, notes: list[str]) -> None:
+    """Warn of a magnetometer whose stream repeats or interpolates rows (fit_delay's count)."""
+    if not delay.upsampled:
+        return
+    note = (
+        f"The magnetometer's stream is upsampled: {delay.repeated_fraction:.0%} of its rows "
+        f"repeat the row before and {delay.interpolated_fraction:.0%} are midpoints of their "
+        f"neighbours, a native rate of about {delay.native_rate_hz or math.nan:.4g} Hz. The "
+        "delay is that of its rows on average (a held row is older than its instant), its "
+        "residuals are correlated from row to row, and a delay finer than the native interval "
+        "rests on the attitude's interpolation: record the magnetometer at its native rate to "
+        "resolve it."
+    )
+    notes.append(note)
+    warnings.warn(note, CalibrationWarning, stacklevel=3)
 
 
 # --- Inputs -----------------------------------------------------------------------------------
