@@ -16,6 +16,7 @@ from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
 import magalign as ma
+from magalign.calibration.body import BodyAlignment
 from magalign.errors import DegenerateDataError
 from magalign.estimators.gravity import check_dip, dip_angles
 
@@ -166,6 +167,23 @@ def test_a_misalignment_spreads_the_dip_and_the_alignment_removes_it():
     assert aligned.spread_degrees < 0.1 * raw.spread_degrees
     assert np.all(np.abs(aligned.dip_degrees - TRUE_DIP) < 5 * aligned.stderr_degrees)
     assert "without the alignment" in aligned.summary()
+    # A body alignment (to the IMU's frame) is applied the same way.
+    body = BodyAlignment(
+        alignment=rotation_alignment(misalignment),
+        reference="attitude",
+        parameter_names=("alpha", "beta", "gamma"),
+        parameters=ma.matrix_to_euler(misalignment),
+        covariance=None,
+        covariance_kind="independent",
+        effective_samples=1000.0,
+        n_samples=1000,
+        residual_rms=np.zeros(3),
+        residual_unit="nT",
+    )
+    through_body = check_dip(
+        magnetometer, accelerometer, rate_hz=RATE_HZ, gyroscope=gyroscope, alignment=body
+    )
+    np.testing.assert_allclose(through_body.dip_degrees, aligned.dip_degrees, rtol=1e-12)
     assert "the spread is noise, alignment and field consistent" in aligned.summary()
 
 
