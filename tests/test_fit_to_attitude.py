@@ -14,6 +14,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from magalign.errors import CalibrationWarning, DegenerateDataError, MisfitWarning
+from magalign.estimators import attitude_reference
 from magalign.estimators.attitude_reference import fit_to_attitude
 from magalign.imu_simulation import simulate_imu
 from magalign.rotation import euler_to_matrix, matrix_to_euler
@@ -270,3 +271,32 @@ def test_a_magnet_on_the_sensor_is_a_misfit():
     with pytest.warns(MisfitWarning, match="does not fit"):
         fit = fit_to_attitude(sim.magnetometer, sim.attitude, field="fit")
     assert any("does not fit" in note for note in fit.alignment.warnings)
+
+
+def _delays_with_a_noisy_attitude(count):
+    """Delay errors and stated errors (s) with an attitude noisier than the magnetometer."""
+    errors, stated = [], []
+    for seed in range(count):
+        sim = simulate_imu(
+            ROWS, delay=0.003, attitude_noise=0.002, magnetometer_noise=1.0, rng=500 + seed
+        )
+        fit = quiet(
+            fit_to_attitude, sim.magnetometer, sim.attitude, field=sim.truth.field, rate_hz=100.0
+        )
+        errors.append(fit.delay_seconds - 0.003)
+        stated.append(fit.delay_stderr_seconds)
+    return np.array(errors), np.array(stated)
+
+
+def test_a_noisy_attitude_does_not_pull_the_delay(monkeypatch):
+    # The attitude's noise (0.1°, 100 nT across the field) read between its samples has a
+    # variance least at the half-samples, which pulls a plain least-squares delay there: at
+    # 0.3 samples by several standard errors. The fit takes that pull off.
+    errors, stated = _delays_with_a_noisy_attitude(30)
+    spread = errors.std(ddof=1)
+    assert abs(errors.mean()) < 3.0 * spread / np.sqrt(errors.size), errors.mean()
+    # The stated error describes the spread (measured: within about a quarter).
+    assert 0.6 < spread / np.mean(stated) < 1.6
+    monkeypatch.setattr(attitude_reference, "_NOISY_REFERENCE_SHARE", np.inf)
+    plain, _ = _delays_with_a_noisy_attitude(10)
+    assert plain.mean() > 5.0 * spread / np.sqrt(plain.size)

@@ -22,7 +22,16 @@ than the magnetometer because the spline's resampled noise has a variance that d
 fraction of a sample it is read at (:mod:`magalign.estimators.delay`), which pulls a plain
 least-squares delay towards the half-samples: several standard errors for a magnetometer of
 50 nT noise turning at 1 rad/s, measured; an attitude is far less noisy than that, and the
-magnetometer's own noise then enters every row unresampled and independent.
+magnetometer's own noise then enters every row unresampled and independent. Where the
+attitude's own noise is not small (over 5% of the residual's variance, measured from the
+fourth differences of :math:`R_t^T P m_E`), the same pull is taken off as
+:func:`magalign.fit_delay` does for its sensor: Newton steps minimise
+:math:`S - n\, v(\varphi) T` with the exact curvature in :math:`\tau`, and the sandwich's
+middle sums the scores' autocovariances over 4 lags with the delay's column smoothed to its
+signal (the resampled noise's derivative left out). Measured with an attitude noise of 0.1°
+(100 nT across the field) and a magnetometer of 1 nT, the delay's pull of 4 standard errors
+is gone, and its stated error is within a quarter of the spread (understated by about that
+much with the field fitted too).
 
 The field is given, taken from the IGRF at a place and date
 (:func:`magalign.geomagnetic.field_vector`), or fitted with the alignment. Given and without a
@@ -70,7 +79,7 @@ from magalign.calibration.delay import DelayFit
 from magalign.calibration.intrinsic import Intrinsic
 from magalign.errors import CalibrationWarning, DegenerateDataError, option
 from magalign.estimators.alignment import fit_alignment
-from magalign.estimators.delay import fit_delay
+from magalign.estimators.delay import _resampled_noise_gains, fit_delay
 from magalign.estimators.intrinsic import fit_intrinsic
 from magalign.estimators.row_fit import RowFit, fit_rows
 from magalign.models import ALIGNMENT_MODELS, DEFAULT_METHOD, alignment_parameter_names
@@ -102,6 +111,15 @@ orthogonal row by row, and both the sandwich and the jackknife see no spread at 
 # problem): they converge linearly, to a change of a micro-radian within a few tens.
 _ALTERNATIONS = 60
 _ALTERNATION_TOLERANCE = 1e-9
+# The reference's noise from its differences of this order (Hall, Kay, Titterington 1990, as
+# magalign.estimators.delay measures the sensor's), and the Gauss-Newton steps that take the
+# resampled noise's pull off the delay (each a few percent of the last).
+_NOISE_DIFFERENCE_ORDER = 4
+_DEBIAS_STEPS = 4
+# Lags of the scores' autocovariance in a delay fit's sandwich, as magalign.estimators.delay.
+_LAGS = 4
+_SMOOTHING_ROWS = 15
+_NOISY_REFERENCE_SHARE = 0.05
 
 
 def fit_to_attitude(
@@ -382,7 +400,7 @@ def fit_to_attitude(
         theta = problem.initial(delay.alignment.matrix, delay.alignment.offset, delay.delay_seconds)
         # From fit_delay's estimate, the joint least squares with the attitude interpolated
         # (module notes): unbiased, and its covariance holds for correlated residuals too.
-        joint = problem.fit(theta, time_ordered)
+        joint = problem.lagged(problem.debiased(problem.fit(theta, time_ordered), time_ordered))
         return problem.result(
             joint,
             notes=notes,
@@ -446,7 +464,7 @@ def fit_to_attitude(
     theta = problem.initial(
         start_delay.alignment.matrix, start_delay.alignment.offset, start_delay.delay_seconds
     )
-    joint = problem.fit(theta, time_ordered)
+    joint = problem.lagged(problem.debiased(problem.fit(theta, time_ordered), time_ordered))
     return problem.result(
         joint,
         notes=notes,
@@ -794,6 +812,137 @@ class _Problem:
             # r = R(t + τ)ᵀ m_world - H m: ∂r/∂τ = Ṙ(t + τ)ᵀ m_world.
             jacobian[:, :, f] = np.einsum("tji,j->ti", turning, world)
         return residuals, jacobian
+
+    def reference_noise(self, theta: NDArray[np.float64]) -> float:
+        r"""The trace of the reference's own noise covariance, ``unit²``, from its differences.
+
+        Fourth differences of :math:`R_t^T P m_E` along the rows leave its white noise (the
+        attitude's errors seen through the field) with the variance multiplied by
+        :math:`\binom{8}{4} = 70`, and a smooth motion's change hardly at all (Hall, Kay and
+        Titterington 1990, as :mod:`magalign.estimators.delay` measures its sensor's).
+        """
+        east_north_up, _ = self.field_and_gradient(theta)
+        seen = np.einsum("tji,j->ti", self.matrices, self.permutation @ east_north_up)
+        differences = np.diff(seen, n=_NOISE_DIFFERENCE_ORDER, axis=0)
+        return float(np.mean(np.sum(np.square(differences), axis=1))) / math.comb(
+            2 * _NOISE_DIFFERENCE_ORDER, _NOISE_DIFFERENCE_ORDER
+        )
+
+    def noisy_reference(self, joint: RowFit, noise: float) -> bool:
+        """Whether the reference's own noise is a share of the residual worth correcting for.
+
+        Below :data:`_NOISY_REFERENCE_SHARE` of the residual's variance (an attitude far more
+        precise than the magnetometer, as simulated) the corrections of :meth:`debiased` and
+        :meth:`lagged` change the delay by a small part of its error, while the lagged
+        sandwich's own estimation noise would add some percent to the errors' spread.
+        """
+        residual = float(np.sum(np.square(joint.residual_rms)))
+        return residual > 0.0 and noise > _NOISY_REFERENCE_SHARE * residual
+
+    def debiased(self, joint: RowFit, time_ordered: bool) -> RowFit:
+        r"""The least-squares estimate with the resampled noise's pull on the delay taken off.
+
+        Read at a fraction :math:`\varphi` of a sample, the spline through the attitude's
+        rows carries its noise with the variance :math:`v(\varphi) T` (:math:`T` the trace of
+        the reference's noise covariance, :meth:`reference_noise`; :math:`v` of
+        :mod:`magalign.estimators.delay`), least at the half-samples, so that
+        :math:`E\,S(\tau) = S_0(\tau) + n\, v(\varphi) T`: the least-squares delay is
+        pulled towards the half-samples. Gauss-Newton steps minimise :math:`S - n v T`
+        instead, whose gradient in :math:`\tau` is that of :math:`S` less
+        :math:`n T v'(\varphi) f_s` (:math:`\varphi = \tau f_s` modulo 1); the covariance
+        is then the sandwich or the jackknife at that estimate.
+        """
+        if not self.delay_free or self.rate is None:
+            return joint
+        theta = joint.parameters.copy()
+        noise = self.reference_noise(theta)
+        if not self.noisy_reference(joint, noise):
+            return joint
+        assert self.attitude_spline is not None
+        for _ in range(_DEBIAS_STEPS):
+            residuals, jacobian = self(theta)
+            information = np.einsum("tai,taj->ij", jacobian, jacobian)
+            gradient = np.einsum("tai,ta->i", jacobian, residuals)
+            delay = self._split(theta)[3]
+            slope = _resampled_noise_gains(float(np.mod(delay * self.rate, 1.0)))[0]
+            gradient[-1] -= 0.5 * self.n * noise * slope * self.rate
+            information[-1, -1] = self.delay_curvature(theta, residuals, information, noise)
+            scale = 1.0 / np.sqrt(np.diag(information))
+            step = -scale * np.linalg.solve(
+                information * scale[:, None] * scale[None, :], gradient * scale
+            )
+            theta = theta + step
+        return self.fit(theta, time_ordered, iterations=0)
+
+    def delay_curvature(
+        self,
+        theta: NDArray[np.float64],
+        residuals: NDArray[np.float64],
+        information: NDArray[np.float64],
+        noise: float,
+    ) -> float:
+        r"""The exact curvature of :math:`\tfrac12 (S - n v T)` in the delay.
+
+        :math:`\sum |\partial r/\partial\tau|^2 + \sum r \cdot \partial^2 r/\partial\tau^2 -
+        \tfrac12 n T v''(\varphi) f_s^2`: Gauss-Newton's first term alone counts the
+        resampled noise's derivative as signal, which overstates the delay's information
+        (and halves each step towards the corrected estimate); its expected part cancels
+        against the other two. Gauss-Newton's where this is not positive.
+        """
+        assert self.attitude_spline is not None
+        assert self.rate is not None
+        delay = self._split(theta)[3]
+        curvature = _resampled_noise_gains(float(np.mod(delay * self.rate, 1.0)))[2]
+        world = self.permutation @ self.field_and_gradient(theta)[0]
+        bending = np.asarray(self.attitude_spline(self.times + delay, 2)).reshape(-1, 3, 3)
+        exact = (
+            information[-1, -1]
+            + float(np.sum(residuals * np.einsum("tji,j->ti", bending, world)))
+            - 0.5 * self.n * noise * curvature * self.rate**2
+        )
+        return exact if exact > 0.0 else float(information[-1, -1])
+
+    def lagged(self, joint: RowFit) -> RowFit:
+        r"""The independent covariance with the scores' autocovariances over a few lags.
+
+        The spline through the attitude's rows mixes each row's noise into its neighbours'
+        (its weights fall by about 0.27 a sample), so that the scores
+        :math:`s_t = J_t^T r_t` of a delay fit are correlated over a few rows, and more so
+        where the resampled noise's derivative enters the delay's column: the middle of the
+        sandwich is :math:`\sum_{|L| \le K} \sum_t s_t s_{t+L}^T` with :math:`K` =
+        :data:`~magalign.estimators.delay`'s lags [5]_ of that module. Where the jackknife is
+        reported (correlations longer than a few rows) it already holds them.
+        """
+        from scipy.signal import savgol_filter
+
+        if not self.delay_free or joint.long_run.covariance is not None:
+            return joint
+        noise = self.reference_noise(joint.parameters)
+        if not self.noisy_reference(joint, noise):
+            return joint
+        residuals, jacobian = self(joint.parameters)
+
+        # The delay's column less the resampled noise's derivative: the signal's part, which
+        # the score's variance is about (the noise's part has the expected share taken off
+        # the curvature below).
+        jacobian = jacobian.copy()
+        jacobian[:, :, -1] = savgol_filter(
+            jacobian[:, :, -1], _SMOOTHING_ROWS, 3, axis=0, mode="interp"
+        )
+        scores = np.einsum("tai,ta->ti", jacobian, residuals)
+        meat = scores.T @ scores
+        for lag in range(1, _LAGS + 1):
+            product = scores[lag:].T @ scores[:-lag]
+            meat += product + product.T
+        information = joint.information.copy()
+        information[-1, -1] = self.delay_curvature(joint.parameters, residuals, information, noise)
+        scale = 1.0 / np.sqrt(np.diag(information))
+        inverse = np.linalg.inv(information * scale[:, None] * scale[None, :])
+        inverse *= scale[:, None] * scale[None, :]
+        count, size = scores.shape
+        correction = count / max(count - size / 3.0, 1.0)
+        covariance = correction * inverse @ meat @ inverse
+        return dataclasses.replace(joint, covariance=0.5 * (covariance + covariance.T))
 
     def fit(self, theta: NDArray[np.float64], time_ordered: bool, iterations: int = 50) -> RowFit:
         try:
