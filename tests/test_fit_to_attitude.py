@@ -55,6 +55,19 @@ def test_given_field_rotation_errors_are_chi_square_3():
     assert abs(nees - 3.0) < tolerance, nees
 
 
+def test_given_field_rotation_errors_hold_with_a_noisy_attitude():
+    # 0.1° of attitude noise puts 100 nT across the field the body sees, twice the
+    # magnetometer's noise: the residual's covariance turns with the attitude (one 3×3
+    # covariance for all rows, as fit_alignment assumes, gave a mean NEES of 4.4 here).
+    pairs = []
+    for seed in range(150):
+        sim = simulated(seed, attitude_noise=0.002)
+        fit = quiet(fit_to_attitude, sim.magnetometer, sim.attitude, field=sim.truth.field)
+        pairs.append((fit.parameters - matrix_to_euler(sim.truth.matrix), fit.covariance))
+    nees, tolerance = mean_nees(pairs, 3)
+    assert abs(nees - 3.0) < tolerance, nees
+
+
 def test_fitted_field_rotation_errors_are_chi_square_6():
     pairs = []
     for seed in range(150):

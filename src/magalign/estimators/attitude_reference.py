@@ -36,7 +36,9 @@ much with the field fitted too).
 The field is given, taken from the IGRF at a place and date
 (:func:`magalign.geomagnetic.field_vector`), or fitted with the alignment. Given and without a
 rate, :math:`R_t^T P m_E` is an ordinary reference and the fit is
-:func:`magalign.fit_alignment`. Otherwise the problem is solved by Gauss-Newton over rows
+:func:`magalign.fit_alignment` (for a rotation, Wahba's, with the covariance below rather than
+that of one residual covariance for all rows: an attitude's errors lie across the field the
+body sees, and turn with it). Otherwise the problem is solved by Gauss-Newton over rows
 (:func:`magalign.estimators.row_fit.fit_rows`), with a rotation's unknown a small turn
 :math:`\delta\theta` of :math:`H = \exp([\delta\theta]_\times) H_0`, whose Jacobian is
 :math:`\partial r_t / \partial \delta\theta = [H m_t]_\times J_l(\delta\theta)` (:math:`J_l`
@@ -214,8 +216,9 @@ def fit_to_attitude(
         (seconds) where a rate was given. The covariance is that of the least-squares estimate
         over repeated recordings: the batch jackknife where the residuals are correlated in
         time, else the sandwich of independent rows (``covariance_kind``). For a given field
-        and no rate it is :func:`magalign.fit_alignment`'s; with a rate, that of the joint
-        least squares of the alignment and the delay (started at :func:`magalign.fit_delay`'s
+        and no rate it is :func:`magalign.fit_alignment`'s for a linear or affine map, the
+        rows' sandwich or jackknife for a rotation; with a rate, that of the joint least
+        squares of the alignment and the delay (started at :func:`magalign.fit_delay`'s
         estimate).
 
     Raises
@@ -356,6 +359,26 @@ def fit_to_attitude(
     )
     if known_field is not None:
         reference = np.einsum("tji,j->ti", matrices, world_vector(known_field, frame))
+        if rate is None and alignment_model == "rotation":
+            # Wahba's rotation with the sandwich of the rows (or their jackknife): an attitude's
+            # errors lie across the field the body sees, so the residual's covariance turns
+            # with the attitude, which the one 3×3 covariance of fit_alignment's rotation
+            # misses (measured at 0.1° of attitude noise: NEES 3.8-4.4 for 3 angles, 2.9-3.4 here).
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", CalibrationWarning)  # the final fit emits them
+                start = fit_alignment(reference, readings, model="rotation", method="lstsq")
+            problem = _Problem(
+                matrices, readings, frame, "rotation", known_field, None, None, limit
+            )
+            joint = problem.fit(problem.initial(start.matrix, start.offset, 0.0), time_ordered)
+            return problem.result(
+                joint,
+                notes=notes,
+                converged=joint.converged,
+                iterations=joint.iterations,
+                field=known_field,
+                context=context,
+            )
         if rate is None:
             alignment = fit_alignment(
                 reference,
