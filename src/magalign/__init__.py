@@ -17,12 +17,14 @@ parameters), :mod:`~magalign.io` (tables and drone logs), then the report, figur
 """
 
 import magalign.report  # noqa: F401  (registers the summaries of the results)
+from magalign import attitude
 from magalign._version import __version__
 from magalign.autopilots.export import export_parameters
 from magalign.autopilots.mounting import find_mounting
 from magalign.calibration import (
     Alignment,
     ArrayCalibration,
+    BodyAlignment,
     DelayFit,
     Intrinsic,
     RobustFit,
@@ -40,8 +42,19 @@ from magalign.estimators import (
     fit_intrinsic_robust,
     solve_alignment,
 )
+from magalign.estimators.attitude_reference import fit_to_attitude
+from magalign.estimators.chain import chain_rotations, rotation_difference
 from magalign.estimators.consistency import compare_compasses, compare_headings
+from magalign.estimators.gravity import DipCheck, check_dip
+from magalign.estimators.gyroscope_reference import fit_to_gyroscope
+from magalign.estimators.references import (
+    AttitudeReference,
+    GyroscopeReference,
+    MagnetometerReference,
+    fit_to_reference,
+)
 from magalign.gradient import baseline_gradients, gradient_tensor, uniform_gradient_rms
+from magalign.imu_simulation import ImuSimulation, simulate_imu
 from magalign.io import Recording, read_sensors
 from magalign.io.logs import read_log
 from magalign.models import PARAMETER_NAMES
@@ -62,11 +75,17 @@ __all__ = [
     "TABLE1_MATRIX",
     "Alignment",
     "ArrayCalibration",
+    "AttitudeReference",
+    "BodyAlignment",
     "CalibrationWarning",
     "DegenerateDataError",
     "DelayFit",
+    "DipCheck",
     "FitError",
+    "GyroscopeReference",
+    "ImuSimulation",
     "Intrinsic",
+    "MagnetometerReference",
     "MisfitWarning",
     "OnlineAlignment",
     "OnlineIntrinsic",
@@ -75,7 +94,10 @@ __all__ = [
     "Simulation",
     "SimulationTruth",
     "__version__",
+    "attitude",
     "baseline_gradients",
+    "chain_rotations",
+    "check_dip",
     "compare_compasses",
     "compare_headings",
     "crlb",
@@ -88,6 +110,9 @@ __all__ = [
     "fit_delay",
     "fit_intrinsic",
     "fit_intrinsic_robust",
+    "fit_to_attitude",
+    "fit_to_gyroscope",
+    "fit_to_reference",
     "gradient_tensor",
     "load",
     "matrix_to_euler",
@@ -95,9 +120,11 @@ __all__ = [
     "read_log",
     "read_sensors",
     "resample",
+    "rotation_difference",
     "save",
     "simulate",
     "simulate_array",
+    "simulate_imu",
     "simulate_turning",
     "solve_alignment",
     "uniform_gradient_rms",

@@ -320,7 +320,10 @@ def reference_summary(
         Several lines, no trailing newline.
     """
     unit = fit.alignment.unit
-    lines = [f"Reference: {description or fit.reference}"]
+    if description is None:
+        name = fit.alignment.reference_name
+        description = f"the {fit.reference}" + ("" if name is None else f" {name!r}")
+    lines = [f"Reference: {description}"]
     if fit.intrinsic is not None:
         lines.append(intrinsic_summary(fit.intrinsic))
     lines.append(alignment_summary(fit.alignment, rows_read=rows_read, rows_skipped=rows_skipped))

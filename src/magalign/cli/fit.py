@@ -51,6 +51,12 @@ from magalign.cli.common import (
     progress_line,
     table_options,
 )
+from magalign.cli.fit_reference import (
+    add_reference_options,
+    check_reference_options,
+    run_reference_fit,
+)
+from magalign.cli.fit_reference import requested as reference_requested
 from magalign.estimators.alignment import fit_alignment_robust_source, fit_alignment_source
 from magalign.estimators.array import DEFAULT_ARRAY_ALIGNMENT_MODEL, fit_array_source
 from magalign.estimators.delay import fit_delay_source
@@ -111,13 +117,34 @@ _DEFAULT_MAX_DELAY = 5.0
 # Options that only one path of `fit` uses, with the flag that chooses the path. `one_sensor`
 # (see _DERIVED) is --intrinsic without --array: one sensor's own calibration.
 _OWNED = (
-    (("field", "location", "date"), ("array", "intrinsic")),
-    (("rate", "max_delay"), ("fit_delay",)),
+    (("field", "location", "date"), ("array", "intrinsic", "attitude")),
+    (("rate", "max_delay"), ("fit_delay", "gyro")),
+    (("field_vector", "fit_field", "attitude_convention", "attitude_frame"), ("attitude",)),
+    (("gyro_unit", "no_gyro_bias"), ("gyro",)),
     (("every", "half_life", "forgetting"), ("follow",)),
 )
 _ONE_SENSOR = "`--intrinsic` without --array calibrates --sensor on its own"
 # Pairs of options that exclude each other, and why, in the order they are checked.
 _CONFLICTS = (
+    *(
+        (first, second, f"`--{first}` aligns to {what}; {why}")
+        for first, what in (("attitude", "a body's attitude"), ("gyro", "a gyroscope"))
+        for second, why in (
+            ("reference", "drop --reference (the magnetometer to align is --sensor)."),
+            ("gyro", "give --attitude or --gyro, not both."),
+            ("array", "drop --array (it calibrates every sensor to one of them)."),
+            ("intrinsic", "calibrate the sensor first (`fit --intrinsic`, `apply`), then align."),
+            ("robust", "--robust does not go with it yet."),
+            ("current", "--current does not go with it yet."),
+            ("sensor_time", "put the rows on one clock first (magalign.resample)."),
+            ("cluster", "its columns are read into memory here; drop --workers or --scheduler."),
+            ("exact", "drop --exact."),
+            ("unordered", "drop --unordered: its fit needs rows in time order."),
+            ("follow", "--follow does not go with it yet."),
+            ("report", "the HTML report shows a magnetometer or an attitude; drop --report."),
+        )
+        if first != second and (first, second) != ("attitude", "report")
+    ),
     ("array", "sensor", "`--sensor` does not go with --array, which calibrates every sensor."),
     ("array", "method", "`--array` aligns by the default method only; drop --method."),
     ("array", "exact", "`--exact` does not go with --array; drop it."),
@@ -251,7 +278,8 @@ def add_parser(commands: Any) -> None:
     command.add_argument(
         "--time",
         metavar="COL",
-        help="with --sensor-time: the reference's time column, seconds",
+        help="with --sensor-time: the reference's time column, seconds (with --fit-delay or "
+        "--gyro: the rows' time, for their rate)",
     )
     command.add_argument(
         "--sensor-time",
@@ -289,9 +317,9 @@ def add_parser(commands: Any) -> None:
         "--rate",
         type=float,
         metavar="HZ",
-        help="with --fit-delay: the sample rate, to give the delay in seconds (default: from "
-        "the time column, --time or one named t, time, time_s or timestamp: one over the "
-        "median interval; without either the delay is given in samples only)",
+        help="with --fit-delay or --gyro: the sample rate, to give the delay in seconds "
+        "(default: from the time column, --time or one named t, time, time_s or timestamp: "
+        "one over the median interval; without either the delay is given in samples only)",
     )
     command.add_argument(
         "--max-delay",
@@ -322,14 +350,17 @@ def add_parser(commands: Any) -> None:
         metavar="NT",
         help="with --array or --intrinsic: the local field magnitude in nT (in counts for "
         "--unit counts); default: for a drone log with GPS fixes, the IGRF field at its first "
-        "fix (needs magalign[igrf]), else calibrate to unit magnitude",
+        "fix (needs magalign[igrf]), else calibrate to unit magnitude; with --attitude "
+        "--fit-field and a linear or affine model, the magnitude kept while the field's "
+        "direction is fitted",
     )
     command.add_argument(
         "--location",
         type=location,
         metavar="LAT,LON,ALT",
         help="with --array or --intrinsic, instead of --field: the IGRF field magnitude at this "
-        "place (degrees, degrees, metres) on --date; needs magalign[igrf]",
+        "place (degrees, degrees, metres) on --date; with --attitude, the IGRF field vector "
+        "there; needs magalign[igrf]",
     )
     command.add_argument("--date", metavar="YYYY-MM-DD", help="the date for --location")
     command.add_argument(
@@ -376,6 +407,7 @@ def add_parser(commands: Any) -> None:
         help="with --follow: the same given as the factor per row, 0 < LAMBDA < 1 "
         "(1 - 1/N keeps about the last N rows)",
     )
+    add_reference_options(command)
     add_cluster_options(command)
     add_data_options(command)
     command.set_defaults(handler=run)
@@ -413,6 +445,7 @@ def _check_options(arguments: argparse.Namespace) -> None:
     if (
         not arguments.array
         and not arguments.intrinsic
+        and not reference_requested(arguments)
         and (arguments.sensor is None or arguments.reference is None)
     ):
         raise ValueError(
@@ -434,11 +467,15 @@ def run(arguments: argparse.Namespace) -> int:
     outputs = [arguments.out] + ([arguments.report] if arguments.report else [])
     check_outputs(outputs, inputs=input_files(arguments.data), force=arguments.force)
     _check_options(arguments)
+    if reference_requested(arguments):
+        check_reference_options(arguments)
     use_streaming_memory_pool()  # this process's pyarrow pool: the leanest for streaming
     unit = as_unit(arguments.unit)
     progress = progress_line("fit", arguments)
     progress.expect(expected_rows(arguments.data))
     try:
+        if reference_requested(arguments):
+            return run_reference_fit(arguments, unit, progress)
         if arguments.array:
             return _fit_array(arguments, unit, progress)
         if arguments.intrinsic:

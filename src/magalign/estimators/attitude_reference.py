@@ -81,7 +81,7 @@ from magalign.calibration.delay import DelayFit
 from magalign.calibration.intrinsic import Intrinsic
 from magalign.errors import CalibrationWarning, DegenerateDataError, option
 from magalign.estimators.alignment import fit_alignment
-from magalign.estimators.delay import _resampled_noise_gains, fit_delay
+from magalign.estimators.delay import fit_delay, resampled_noise_gains
 from magalign.estimators.intrinsic import fit_intrinsic
 from magalign.estimators.row_fit import RowFit, fit_rows
 from magalign.models import ALIGNMENT_MODELS, DEFAULT_METHOD, alignment_parameter_names
@@ -887,7 +887,7 @@ class _Problem:
             information = np.einsum("tai,taj->ij", jacobian, jacobian)
             gradient = np.einsum("tai,ta->i", jacobian, residuals)
             delay = self._split(theta)[3]
-            slope = _resampled_noise_gains(float(np.mod(delay * self.rate, 1.0)))[0]
+            slope = resampled_noise_gains(float(np.mod(delay * self.rate, 1.0)))[0]
             gradient[-1] -= 0.5 * self.n * noise * slope * self.rate
             information[-1, -1] = self.delay_curvature(theta, residuals, information, noise)
             scale = 1.0 / np.sqrt(np.diag(information))
@@ -915,7 +915,7 @@ class _Problem:
         assert self.attitude_spline is not None
         assert self.rate is not None
         delay = self._split(theta)[3]
-        curvature = _resampled_noise_gains(float(np.mod(delay * self.rate, 1.0)))[2]
+        curvature = resampled_noise_gains(float(np.mod(delay * self.rate, 1.0)))[2]
         world = self.permutation @ self.field_and_gradient(theta)[0]
         bending = np.asarray(self.attitude_spline(self.times + delay, 2)).reshape(-1, 3, 3)
         exact = (

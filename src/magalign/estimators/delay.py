@@ -174,7 +174,7 @@ from magalign.reductions.sources import (
 from magalign.resample import SPLINE_HALO, spline
 from magalign.rotation import GENERATORS, turn_information, turn_to_euler
 
-__all__ = ["DELAY_BLOCK_ROWS", "fit_delay", "fit_delay_source"]
+__all__ = ["DELAY_BLOCK_ROWS", "fit_delay", "fit_delay_source", "resampled_noise_gains"]
 
 # Lags of the residuals' autocovariance summed into the long-run covariance. The resampled
 # noise's autocorrelation falls by about 0.27 per lag (the spline's weights); beyond 4 lags what
@@ -831,7 +831,7 @@ def _resampled_noise_variance(fraction: float) -> float:
     return float(np.dot(weights, weights))
 
 
-def _resampled_noise_gains(fraction: float) -> tuple[float, float, float]:
+def resampled_noise_gains(fraction: float) -> tuple[float, float, float]:
     """``v'(φ)``, ``Σ w_j'(φ)²`` and ``v''(φ)`` of white noise resampled at ``φ`` of a sample.
 
     ``v(φ) = Σ w_j(φ)²`` is the variance of the resampled noise for unit noise on the samples,
@@ -926,7 +926,7 @@ def _delay_system(
     # n Σ w'(φ)² H Σ_s Hᵀ is the signal's alone, for the curvature and the score's variance.
     # And the noise's pull on the delay, ½ n v'(φ) tr(H Σ_s Hᵀ), is taken off the gradient
     # (x = i - τ, so that φ = frac(-τ) and dv/dτ = -v'(φ)).
-    gain_slope, slope_gain, variance_curvature = _resampled_noise_gains(float(np.mod(-delay, 1.0)))
+    gain_slope, slope_gain, variance_curvature = resampled_noise_gains(float(np.mod(-delay, 1.0)))
     mapped_noise = sums.count * h @ sensor_noise @ h.T
     total = h @ sums.slope @ h.T  # Σ g gᵀ
     slopes = total - slope_gain * mapped_noise
