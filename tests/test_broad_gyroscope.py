@@ -22,10 +22,11 @@ depends on the motion. At 5 Hz the constant-delay model holds within the errors.
 Measured at 5 Hz (recorded in the report of this work): angles (alpha, beta, gamma) of
 (-0.41, -0.16, -0.13) ± (0.07, 0.09, 0.17)°, (-0.47, -0.05, 0.10) ± (0.19, 0.15, 0.22)°,
 (-0.19, -0.16, -0.30) ± (0.34, 0.25, 0.09)° and (-0.52, -0.19, -0.17) ± (0.30, 0.15, 0.14)° on
-02, 05, 07 and 09, pairwise z RMS 0.70; the magnetometer lags the gyroscope by about 11.3 ms
-(about 3.2 samples), which with the gyroscope's 4.2 ms behind the optical clock
-(tests/test_broad_optical_gyro.py) is about the 14 ms the magnetometer lags the optical one
-(tests/test_broad_delay.py).
+02, 05, 07 and 09, pairwise z RMS 0.70; the magnetometer lags the gyroscope by 10.4 to 11.8
+ms (about 3.2 samples). The chain closes: with the gyroscope's -4.15 ms behind the optical
+clock (tests/test_broad_optical_gyro.py) it predicts -15.9, -14.6, -15.5 and -15.9 ms for the
+magnetometer behind the optical clock, which ``fit_delay`` against the optical reference field
+measures as -15.59 ± 0.25, -15.55 ± 0.51, -15.41 ± 0.13 and -15.76 ± 0.09 ms.
 
 The gyroscope's bias is checked against its mean over the dataset's rows at rest on the slow
 trials (02, 05); on the fast ones (07, 09, 6 rad/s RMS) a gyroscope scale off by a percent or

@@ -151,6 +151,11 @@ _MOTION_TO_NOISE = 10.0
 _RAMP_FILTER_LENGTHS = 2
 # The k-th difference of white noise has variance C(2k, k) σ²; a smooth rate hardly appears.
 _DIFFERENCE_ORDER = 4
+# A stream is upsampled when fewer than this fraction of its rows are new (neither a repeat of
+# the row before nor the midpoint of their neighbours, to this relative tolerance): as
+# magalign.estimators.delay judges it.
+_UPSAMPLED_NEW_FRACTION = 0.9
+_MIDPOINT_TOLERANCE = 1e-9
 # Gauss-Newton steps allowed: a residual that is a large part of the signal (a field that is
 # not uniform, an upsampled magnetometer) makes each step cover a small part of the way.
 _MAX_ITERATIONS = 200
@@ -284,6 +289,25 @@ def _rate_noise(rates: NDArray[np.float64]) -> float:
         2 * _DIFFERENCE_ORDER, _DIFFERENCE_ORDER
     )
     return math.sqrt(variance)
+
+
+def _upsampling_note(readings: NDArray[np.float64], rate: float, cutoff: float) -> list[str]:
+    """The warning for a magnetometer stream that repeats or interpolates its rows, if any."""
+    steps = np.diff(readings, axis=0)
+    repeated = float(np.mean(np.all(steps == 0.0, axis=1)))
+    middle = readings[1:-1] - 0.5 * (readings[:-2] + readings[2:])
+    scale = np.abs(readings[1:-1]).max(axis=1, initial=0.0) + 1.0
+    interpolated = float(np.mean(np.all(np.abs(middle) <= _MIDPOINT_TOLERANCE * scale[:, None], 1)))
+    new = 1.0 - repeated - interpolated
+    if new >= _UPSAMPLED_NEW_FRACTION:
+        return []
+    return [
+        f"The magnetometer's stream is upsampled: {repeated:.0%} of its rows repeat the row "
+        f"before and {interpolated:.0%} are midpoints of their neighbours, a pattern whose "
+        f"aliases reach down to a few Hz: {option('cutoff_hz', f'{cutoff:.3g}')} must lie below "
+        "them and above the motion's frequencies (5 Hz suits a hand-held sensor read at 100 Hz "
+        "in a 285.7 Hz stream)."
+    ]
 
 
 def _check_motion(rates: NDArray[np.float64], fit_bias: bool) -> list[str]:
@@ -450,8 +474,10 @@ def fit_to_gyroscope(
     Warns
     -----
     CalibrationWarning
-        If the turning was mostly about one axis, the delay reached ``±max_delay_samples``, the
-        fit did not converge, or the Euler angles are at gimbal lock (no covariance).
+        If the turning was mostly about one axis, the magnetometer's stream is upsampled
+        (repeated or interpolated rows: lower ``cutoff_hz``), the delay reached
+        ``±max_delay_samples``, the fit did not converge, or the Euler angles are at gimbal
+        lock (no covariance).
 
     Examples
     --------
@@ -495,6 +521,7 @@ def fit_to_gyroscope(
             f"raise {option('cutoff_hz')}."
         )
     notes = _check_motion(rates, fit_bias)
+    notes += _upsampling_note(readings, rate, cutoff)
 
     times = np.arange(count) / rate
     rows = slice(margin, count - margin)
