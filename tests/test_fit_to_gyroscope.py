@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from magalign.errors import DegenerateDataError
+from magalign.errors import CalibrationWarning, DegenerateDataError
 from magalign.estimators.gyroscope_reference import OFFSET_NAMES, fit_to_gyroscope
 from magalign.imu_simulation import simulate_imu
 from magalign.rotation import matrix_to_euler
@@ -203,6 +203,7 @@ def test_no_motion_is_refused():
         ("unit", "gyro_unit"),
         ("rate", "rate_hz"),
         ("short", "rows"),
+        ("cutoff", "cutoff_hz"),
     ],
 )
 def test_bad_inputs_are_refused_in_one_line(change, message):
@@ -221,6 +222,18 @@ def test_bad_inputs_are_refused_in_one_line(change, message):
         options["rate_hz"] = -1.0
     elif change == "short":
         magnetometer, gyroscope = magnetometer[:500], gyroscope[:500]
+    elif change == "cutoff":
+        options["cutoff_hz"] = 0.3 * RATE_HZ
     with pytest.raises(ValueError, match=message) as caught:
         fit_to_gyroscope(magnetometer, gyroscope, **options)
     assert "\n" not in str(caught.value)
+
+
+def test_an_upsampled_magnetometer_is_named_with_the_fix():
+    sim = simulated(7)
+    held = sim.magnetometer.copy()
+    held[1::2] = held[0:-1:2]  # every other row repeats the one before: a 50 Hz magnetometer
+    with pytest.warns(CalibrationWarning, match="upsampled.*cutoff_hz"):
+        fit_to_gyroscope(
+            held, sim.gyroscope, rate_hz=RATE_HZ, cutoff_hz=5.0, max_delay_samples=MAX_DELAY_SAMPLES
+        )
