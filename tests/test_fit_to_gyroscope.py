@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from magalign.calibration.intrinsic import Intrinsic
 from magalign.errors import CalibrationWarning, DegenerateDataError
 from magalign.estimators.gyroscope_reference import OFFSET_NAMES, fit_to_gyroscope
 from magalign.imu_simulation import simulate_imu
-from magalign.rotation import matrix_to_euler
+from magalign.rotation import euler_to_matrix, matrix_to_euler
 
 RATE_HZ = 100.0
 ROWS = 4000
@@ -237,3 +238,33 @@ def test_an_upsampled_magnetometer_is_named_with_the_fix():
         fit_to_gyroscope(
             held, sim.gyroscope, rate_hz=RATE_HZ, cutoff_hz=5.0, max_delay_samples=MAX_DELAY_SAMPLES
         )
+
+
+def test_an_intrinsic_calibration_is_applied_first():
+    rotation = euler_to_matrix(*MISALIGNMENT_DEG, degrees=True)
+    soft = np.array([[1.05, 0.02, -0.01], [0.02, 0.97, 0.03], [-0.01, 0.03, 1.02]])
+    sim = simulated(8, matrix=rotation @ soft)
+    hard = -np.linalg.solve(rotation @ soft, sim.truth.offset)  # the raw reading of no field
+    intrinsic = Intrinsic(
+        matrix=soft,
+        offset=hard,
+        model="ellipsoid",
+        field=None,
+        n_samples=ROWS,
+        residual_rms=0.0,
+        covariance=None,
+        degrees_of_freedom=ROWS - 9,
+        condition_number=1.0,
+        magnitude_spread=0.0,
+        coverage=1.0,
+        converged=True,
+        iterations=0,
+    )
+    fit = quiet_fit(sim, intrinsic=intrinsic)
+    assert fit.intrinsic is intrinsic
+    turn = Rotation.from_matrix(fit.alignment.matrix @ rotation.T).magnitude()
+    assert turn < 5 * np.max(fit.stderr[:3])
+    offset = fit.parameters[3:6]  # what remains after the intrinsic: nothing
+    assert np.all(np.abs(offset) < 5 * fit.stderr[3:6]), (offset, fit.stderr[3:6])
+    body = sim.magnetometer @ (rotation @ soft).T + sim.truth.offset
+    assert np.sqrt(np.mean(np.square(fit.apply(sim.magnetometer) - body))) < 200.0
