@@ -9,8 +9,10 @@ estimate (the Earth's field, the gyroscope's bias, the delay, with their errors)
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -87,6 +89,9 @@ class BodyAlignment(ParameterEstimate):
         ``"intrinsic"``: an ellipsoid fit, then the rotation); None otherwise.
     frame : str or None
         The attitude's world frame, ``"ENU"`` or ``"NED"``; None for a gyroscope.
+    convention : str or None
+        The attitude's convention (``"wxyz"``, ``"xyzw"``, ``"rpy-deg"``, ``"rpy-rad"``); None
+        for a gyroscope.
     iterations : int
         Gauss-Newton steps of the joint fit (0 where the fit was linear).
     converged : bool
@@ -113,9 +118,25 @@ class BodyAlignment(ParameterEstimate):
     rate_hz: float | None = None
     intrinsic: Intrinsic | None = None
     frame: str | None = None
+    convention: str | None = None
     iterations: int = 0
     converged: bool = True
     warnings: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        # The alignment is the document saved: it says what its reference was, and for an
+        # attitude how to build that reference again (magalign report).
+        changes: dict[str, Any] = {}
+        if self.alignment.reference_kind is None:
+            changes["reference_kind"] = self.reference
+        if self.reference == "attitude" and self.alignment.reference_field is None:
+            if self.field is not None and self.field_source is not None:
+                changes["reference_field"] = np.asarray(self.field, dtype=np.float64)
+                changes["reference_field_source"] = self.field_source
+            changes["reference_convention"] = self.convention
+            changes["reference_frame"] = self.frame
+        if changes:
+            object.__setattr__(self, "alignment", dataclasses.replace(self.alignment, **changes))
 
     def __repr__(self) -> str:
         angles = ", ".join(f"{value:+.3f}" for value in np.rad2deg(self.alignment.euler))

@@ -13,7 +13,6 @@ longest run of complete rows, and says which.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from typing import Any
 
@@ -22,7 +21,6 @@ from numpy.typing import NDArray
 
 from magalign._atomic import write_text_atomically
 from magalign.attitude import ATTITUDE_CONVENTIONS, FRAMES
-from magalign.calibration.alignment import Alignment
 from magalign.calibration.body import BodyAlignment
 from magalign.cli.common import EXIT_OK, columns_of, table_options
 from magalign.estimators.references import (
@@ -212,7 +210,7 @@ def run_reference_fit(arguments: argparse.Namespace, unit: str, progress: Progre
         **fit_options,
     )
     progress(int(complete.size))
-    alignment = _described(fit, reference)
+    alignment = fit.alignment  # it says what its reference was (BodyAlignment)
     write_text_atomically(arguments.out, alignment.to_json(), replace=arguments.force)
     if arguments.report:
         from magalign.cli.report import write_report
@@ -237,21 +235,6 @@ def run_reference_fit(arguments: argparse.Namespace, unit: str, progress: Progre
             print(f"  {note}")
         print(f"wrote {arguments.out}")
     return EXIT_OK
-
-
-def _described(fit: BodyAlignment, reference: Reference) -> Alignment:
-    """The alignment to save, saying what its reference was (and the field it was built with)."""
-    alignment = fit.alignment
-    changes: dict[str, Any] = {}
-    if alignment.reference_kind is None:
-        changes["reference_kind"] = reference.kind
-    if isinstance(reference, AttitudeReference):
-        if alignment.reference_field is None and fit.field is not None:
-            changes["reference_field"] = np.asarray(fit.field, dtype=np.float64)
-            changes["reference_field_source"] = fit.field_source
-        changes["reference_convention"] = reference.convention
-        changes["reference_frame"] = reference.frame
-    return dataclasses.replace(alignment, **changes) if changes else alignment
 
 
 def _rows_used(complete: NDArray[np.bool_], neighbours: bool) -> tuple[NDArray[np.bool_], str]:

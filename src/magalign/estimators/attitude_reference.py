@@ -355,7 +355,7 @@ def fit_to_attitude(
         warnings.warn(inverted, CalibrationWarning, stacklevel=2)
 
     context = _Context(
-        unit, reference_name, sensor_name, intrinsic, frame, rate, source, time_ordered
+        unit, reference_name, sensor_name, intrinsic, frame, rate, source, time_ordered, convention
     )
     if known_field is not None:
         reference = np.einsum("tji,j->ti", matrices, world_vector(known_field, frame))
@@ -409,6 +409,7 @@ def fit_to_attitude(
                 field_source=source,
                 intrinsic=intrinsic,
                 frame=frame,
+                convention=convention,
                 warnings=tuple(notes),
             )
         with warnings.catch_warnings():
@@ -510,6 +511,7 @@ class _Context:
     rate_hz: float | None
     field_source: str
     time_ordered: bool
+    convention: str
 
 
 def _note_upsampled(delay: DelayFit, notes: list[str]) -> None:
@@ -895,7 +897,11 @@ class _Problem:
                 information * scale[:, None] * scale[None, :], gradient * scale
             )
             theta = theta + step
-        return self.fit(theta, time_ordered, iterations=0)
+        # The covariance at the debiased estimate; converged as the fit it started from was.
+        at = self.fit(theta, time_ordered, iterations=0)
+        return dataclasses.replace(
+            at, iterations=joint.iterations + _DEBIAS_STEPS, converged=joint.converged
+        )
 
     def delay_curvature(
         self,
@@ -1119,6 +1125,7 @@ class _Problem:
             rate_hz=context.rate_hz,
             intrinsic=context.intrinsic,
             frame=context.frame,
+            convention=context.convention,
             iterations=iterations,
             converged=converged,
             warnings=tuple(notes),

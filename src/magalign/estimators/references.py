@@ -315,7 +315,7 @@ def fit_to_reference(
 def _from_alignment(alignment: Alignment) -> BodyAlignment:
     """A magnetometer-to-magnetometer alignment in the vocabulary of the other references."""
     return BodyAlignment(
-        alignment=dataclasses.replace(alignment, reference_kind="magnetometer"),
+        alignment=alignment,
         reference="magnetometer",
         parameter_names=alignment.parameter_names,
         parameters=alignment.parameters,
@@ -367,7 +367,6 @@ def _with_delay(alignment: Alignment, delay: DelayFit) -> Alignment:
     """The alignment holding its delay, for ``apply`` to shift the sensor by."""
     return dataclasses.replace(
         alignment,
-        reference_kind="magnetometer",
         delay_samples=delay.delay_samples,
         delay_stderr_samples=delay.stderr_samples,
         delay_rate_hz=delay.rate_hz,

@@ -56,6 +56,8 @@ RowModel = Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np
 
 # A step this small in units of its own standard error (sqrt(δᵀ A δ / σ²)) ends the iteration.
 _STEP_IN_STDERRS = 1e-6
+# A step that no halving makes lower the sum is rounding's where it is below this.
+_STUCK_IN_STDERRS = 1e-2
 _HALVINGS = 30
 
 
@@ -79,7 +81,7 @@ class RowFit:
     information : numpy.ndarray
         :math:`A = \sum_t J_t^T J_t` at the estimate, ``(q, q)``.
     iterations : int
-        Gauss-Newton steps taken.
+        Gauss-Newton steps taken (0 for a start at the minimum).
     converged : bool
         Whether the last step was below a millionth of its standard error.
     """
@@ -160,11 +162,14 @@ def fit_rows(
     dof = max(3 * count - q, 1)
     converged = False
     iterations = 0
-    for iterations in range(1, max_iterations + 1):  # noqa: B007 (used after the loop)
+    for iterations in range(max_iterations):  # noqa: B007 (used after the loop)
         information, gradient = _normal_equations(residuals, jacobian)
         step = -_solve(information, gradient)
         variance = cost / dof
-        size = float(step @ information @ step) / variance if variance > 0 else 0.0
+        size = np.sqrt(float(step @ information @ step) / variance) if variance > 0 else 0.0
+        if size < _STEP_IN_STDERRS:  # at the minimum (a start there takes no step)
+            converged = True
+            break
         scale = 1.0
         for _ in range(_HALVINGS):
             trial = theta + scale * step
@@ -174,11 +179,13 @@ def fit_rows(
                 break
             scale *= 0.5
         else:
+            # No step lowers the sum: at its minimum to rounding where the step is a small
+            # fraction of a standard error, else stuck.
+            converged = size < _STUCK_IN_STDERRS
             break
         theta, residuals, jacobian, cost = trial, trial_residuals, trial_jacobian, trial_cost
-        if np.sqrt(size) * scale < _STEP_IN_STDERRS:
-            converged = True
-            break
+    else:
+        iterations = max_iterations
     information, _ = _normal_equations(residuals, jacobian)
     scores = np.einsum("tai,ta->ti", jacobian, residuals)
     inverse = np.linalg.inv(information)
