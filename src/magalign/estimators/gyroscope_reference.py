@@ -272,11 +272,14 @@ def _solve_linear(
     design: NDArray[np.float64], target: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], float]:
     """Least squares by the normal equations in unit-diagonal scaling; and the residual."""
-    normal = design.T @ design
+    # einsum rather than a matrix product: a threaded BLAS on a busy machine spins for these
+    # thin products far longer than one thread computes them.
+    normal = np.einsum("ij,ik->jk", design, design)
     scale = unit_diagonal_scale(normal)
     scaled = normal * scale[:, None] * scale[None, :]
-    solution = np.linalg.lstsq(scaled, (design.T @ target) * scale, rcond=None)[0] * scale
-    residual = float(np.sum(np.square(target - design @ solution)))
+    moment = np.einsum("ij,i->j", design, target)
+    solution = np.linalg.lstsq(scaled, moment * scale, rcond=None)[0] * scale
+    residual = float(np.sum(np.square(target - np.einsum("ij,j->i", design, solution))))
     return np.asarray(solution, dtype=np.float64), residual
 
 
@@ -374,7 +377,7 @@ def _jackknife(
     per_row = np.einsum("tai,taj->tij", jacobian, jacobian)
     batch_information = np.einsum("bt,tij->bij", weights, per_row)
     scores = np.einsum("tai,ta->ti", jacobian, residuals)
-    batch_scores = weights @ scores
+    batch_scores = np.einsum("bt,ti->bi", weights, scores)
     shares = weights.sum(axis=1) / count
     deltas = newton_deltas(information, batch_information, batch_scores, shares)
     overlap = count / float(np.sum(np.square(weights)))
