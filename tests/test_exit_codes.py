@@ -35,6 +35,8 @@ main_of = sys.modules["magalign.cli.main"]
 PYTHON_ONLY: dict[str, str] = {
     "angle_limit_degrees": "compare_compasses / compare_headings, no command yet",
     "scale_limit": "compare_compasses, no command yet",
+    "rest_seconds": "check_dip, no command yet",
+    "time_ordered": "fit_to_attitude; the command line refuses --unordered with --attitude",
 }
 
 # Calls of option() whose name is a variable: the module and the names it can take.

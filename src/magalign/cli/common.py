@@ -67,6 +67,11 @@ FLAGS = {
     "seed": "--seed",
     "half_life": "--half-life",
     "forgetting": "--forgetting",
+    "convention": "--attitude-convention",
+    "location": "--location",
+    "date": "--date",
+    "field_magnitude": "--field",
+    "cutoff_hz": "--gyro-cutoff",
 }
 """The flag of each keyword argument that library messages name."""
 

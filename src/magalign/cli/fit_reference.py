@@ -108,7 +108,15 @@ def add_reference_options(command: argparse.ArgumentParser) -> None:
     command.add_argument(
         "--gyro-unit",
         choices=_GYRO_UNITS,
-        help="with --gyro: the rates' unit (default: rad/s)",
+        help="with --gyro: the rates' unit, rad/s or deg/s (default: rad/s)",
+    )
+    command.add_argument(
+        "--gyro-cutoff",
+        type=float,
+        metavar="HZ",
+        help="with --gyro: the low-pass filter's cutoff applied to every term of the rate "
+        "equation (default: a fraction of the rate); below the pattern of an upsampled "
+        "magnetometer (a 100 Hz sensor in a faster stream)",
     )
     command.add_argument(
         "--no-gyro-bias",
@@ -193,6 +201,8 @@ def run_reference_fit(arguments: argparse.Namespace, unit: str, progress: Progre
     fit_options: dict[str, Any] = {}
     if arguments.gyro is not None:
         fit_options["fit_delay"] = bool(arguments.fit_delay)
+        if arguments.gyro_cutoff is not None:
+            fit_options["cutoff_hz"] = arguments.gyro_cutoff
         if arguments.max_delay is not None:
             fit_options["max_delay_samples"] = arguments.max_delay
     else:
