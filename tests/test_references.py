@@ -80,3 +80,20 @@ def test_a_gyroscope_needs_a_rate_and_a_rotation(imu, options, needle):
     with pytest.raises(ValueError, match=needle) as caught:
         fit_to_reference(imu.magnetometer, GyroscopeReference(imu.gyroscope), **options)
     assert "\n" not in str(caught.value)
+
+
+def test_a_gyroscope_fit_applies_its_offset_before_the_rotation():
+    offset = np.array([400.0, -250.0, 120.0])
+    # body = H (m + offset'): the simulation writes m = H⁻¹(body − o_body), o_body = H o.
+    imu = simulate_imu(
+        4000, rng=12, offset=ma.euler_to_matrix(2.0, -1.0, 0.5, degrees=True) @ offset
+    )
+    fit = ma.fit_to_gyroscope(imu.magnetometer, imu.gyroscope, rate_hz=imu.rate_hz)
+    assert np.allclose(fit.magnetometer_offset, -offset, atol=5.0 * 30.0)
+    body = ma.attitude.field_in_body(imu.attitude, imu.truth.field)
+    corrected = fit.apply(imu.magnetometer)
+    plain = fit.alignment.apply(imu.magnetometer)
+    # With the offset taken off, the body's field to the noise (50 nT); without, off by it.
+    assert np.sqrt(np.mean(np.sum((corrected - body) ** 2, axis=1))) < 3 * 50.0
+    assert np.sqrt(np.mean(np.sum((plain - body) ** 2, axis=1))) > 0.9 * np.linalg.norm(offset)
+    assert np.allclose(fit.apply(imu.magnetometer / 1000.0, unit="uT"), corrected / 1000.0)

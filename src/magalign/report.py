@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 from magalign.calibration._text import register_summary
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.array import ArrayCalibration
-from magalign.calibration.body import GYRO_BIAS_NAMES, BodyAlignment
+from magalign.calibration.body import GYRO_BIAS_NAMES, OFFSET_NAMES, BodyAlignment
 from magalign.calibration.document import Fields
 from magalign.calibration.intrinsic import Intrinsic
 from magalign.errors import option
@@ -162,6 +162,8 @@ def _covariance_line(result: Alignment | Intrinsic) -> str:
             f"  standard errors: {kind} (residuals correlated in time; the samples are worth "
             f"about {effective:.0f} independent ones)"
         )
+    if kind.startswith("jackknife"):
+        return f"  standard errors: {kind}"
     return f"  standard errors: residuals taken as {kind}"
 
 
@@ -353,6 +355,15 @@ def reference_summary(
                 f"    magnitude {fit.magnitude:.6g} {unit}, dip {fit.dip_degrees:+.3f}°, "
                 f"direction {fit.declination_degrees:+.2f}° east of the world's north"
             )
+    if fit.magnetometer_offset is not None:
+        axes = ", ".join(
+            f"{value:+.5g}{error(name)}"
+            for value, name in zip(fit.magnetometer_offset, OFFSET_NAMES, strict=True)
+        )
+        lines.append(
+            f"  magnetometer offset (fitted with the rotation, not in the calibration): ({axes}) "
+            f"{unit}"
+        )
     if fit.gyro_bias is not None:
         axes = ", ".join(
             f"{axis} {np.degrees(value):+.4f}{error(name, float(np.degrees(1.0)))}"

@@ -21,8 +21,9 @@ from magalign.calibration._text import summary_of
 from magalign.calibration.alignment import Alignment
 from magalign.calibration.document import ParameterEstimate
 from magalign.calibration.intrinsic import Intrinsic
+from magalign.units import scale_between
 
-__all__ = ["FIELD_NAMES", "GYRO_BIAS_NAMES", "REFERENCE_KINDS", "BodyAlignment"]
+__all__ = ["FIELD_NAMES", "GYRO_BIAS_NAMES", "OFFSET_NAMES", "REFERENCE_KINDS", "BodyAlignment"]
 
 REFERENCE_KINDS = ("magnetometer", "attitude", "gyroscope")
 """What a magnetometer is aligned to by a :class:`BodyAlignment`
@@ -33,6 +34,10 @@ FIELD_NAMES = ("field_east", "field_north", "field_up")
 
 GYRO_BIAS_NAMES = ("bias_x", "bias_y", "bias_z")
 """The gyroscope's bias where it is fitted, rad/s, in the gyroscope's frame."""
+
+OFFSET_NAMES = ("o1", "o2", "o3")
+"""The magnetometer's own offset where a gyroscope's fit estimates it, in the alignment's unit,
+in the magnetometer's frame (subtracted before the rotation)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -51,8 +56,9 @@ class BodyAlignment(ParameterEstimate):
         :func:`magalign.estimators.references.fit_to_reference`).
     parameter_names : tuple of str
         The order of :attr:`parameters` and :attr:`covariance`: the alignment's parameter
-        names, then :data:`FIELD_NAMES` where the field was fitted, :data:`GYRO_BIAS_NAMES`
-        where the bias was, and ``"delay"`` (seconds) where the delay was.
+        names, then :data:`OFFSET_NAMES` (the magnetometer's offset, gyroscope reference),
+        :data:`FIELD_NAMES` where the field was fitted, :data:`GYRO_BIAS_NAMES` where the bias
+        was, and ``"delay"`` (seconds) where the delay was.
     parameters : numpy.ndarray
         Shape ``(P,)``.
     covariance : numpy.ndarray or None
@@ -78,6 +84,11 @@ class BodyAlignment(ParameterEstimate):
         ``"given"``, ``"IGRF …"`` (the place and date) or ``"fitted"``.
     gyro_bias : numpy.ndarray or None
         The gyroscope's bias, ``(3,)``, rad/s, where fitted.
+    magnetometer_offset : numpy.ndarray or None
+        The magnetometer's offset (hard iron), ``(3,)``, in the alignment's unit, in its own
+        frame, where a gyroscope's fit estimated it: :meth:`apply` subtracts it (after
+        :attr:`intrinsic`, before the rotation). The saved calibration (:attr:`alignment`, a
+        rotation) does not hold it: calibrate the magnetometer's own errors for that.
     delay_seconds : float or None
         The magnetometer's row ``i`` was taken this long after the reference's row ``i`` (the
         sign of :class:`magalign.DelayFit`: a magnetometer whose output lags is negative);
@@ -114,6 +125,7 @@ class BodyAlignment(ParameterEstimate):
     field: NDArray[np.float64] | None = None
     field_source: str | None = None
     gyro_bias: NDArray[np.float64] | None = None
+    magnetometer_offset: NDArray[np.float64] | None = None
     delay_seconds: float | None = None
     rate_hz: float | None = None
     intrinsic: Intrinsic | None = None
@@ -247,7 +259,10 @@ class BodyAlignment(ParameterEstimate):
     # --- Correcting readings --------------------------------------------------------------------
 
     def apply(self, magnetometer: ArrayLike, *, unit: str | None = None) -> NDArray[np.float64]:
-        """Carry magnetometer readings into the reference's frame (intrinsic first, if any).
+        """Carry magnetometer readings into the reference's frame.
+
+        The intrinsic calibration first, if any, then the fitted offset, if any, then the
+        alignment.
 
         Parameters
         ----------
@@ -262,4 +277,9 @@ class BodyAlignment(ParameterEstimate):
         values = magnetometer
         if self.intrinsic is not None:
             values = self.intrinsic.apply(values, unit=unit)
+        if self.magnetometer_offset is not None:
+            offset = self.magnetometer_offset
+            if unit is not None:
+                offset = offset * scale_between(self.alignment.unit, unit)
+            values = np.asarray(values, dtype=np.float64) - offset
         return self.alignment.apply(values, unit=unit)

@@ -111,6 +111,12 @@ def add_reference_options(command: argparse.ArgumentParser) -> None:
         help="with --gyro: the rates' unit, rad/s or deg/s (default: rad/s)",
     )
     command.add_argument(
+        "--no-gyro-offset",
+        action="store_true",
+        help="with --gyro: do not fit the magnetometer's offset (for readings already "
+        "calibrated; default: fit it, since an offset left in turns the rotation)",
+    )
+    command.add_argument(
         "--gyro-cutoff",
         type=float,
         metavar="HZ",
@@ -201,6 +207,7 @@ def run_reference_fit(arguments: argparse.Namespace, unit: str, progress: Progre
     fit_options: dict[str, Any] = {}
     if arguments.gyro is not None:
         fit_options["fit_delay"] = bool(arguments.fit_delay)
+        fit_options["fit_offset"] = not arguments.no_gyro_offset
         if arguments.gyro_cutoff is not None:
             fit_options["cutoff_hz"] = arguments.gyro_cutoff
         if arguments.max_delay is not None:

@@ -101,7 +101,7 @@ from magalign._validation import (
     require_same_rows,
 )
 from magalign.calibration.alignment import Alignment
-from magalign.calibration.body import GYRO_BIAS_NAMES, BodyAlignment
+from magalign.calibration.body import GYRO_BIAS_NAMES, OFFSET_NAMES, BodyAlignment
 from magalign.calibration.intrinsic import Intrinsic
 from magalign.errors import CalibrationWarning, DegenerateDataError, option
 from magalign.estimators.long_run import (
@@ -126,8 +126,6 @@ __all__ = [
 GYRO_UNITS = ("rad/s", "deg/s")
 """Units of the gyroscope's rates that :func:`fit_to_gyroscope` takes."""
 
-OFFSET_NAMES = ("o1", "o2", "o3")
-"""The magnetometer's offset where fitted, in its unit, in its own frame (``m_true = m - o``)."""
 
 CUTOFF_FRACTION = 0.1
 """The low-pass filter's default cutoff, a fraction of the sampling rate (module notes)."""
@@ -437,9 +435,9 @@ def fit_to_gyroscope(
         Fit the magnetometer's offset :math:`o` (its unit, its frame, ``o1 o2 o3`` placed after
         the angles): default True, since an offset left in biases the rotation through the
         cross product of (1) while the derivative cannot see it. Where ``intrinsic`` is given,
-        the offset is what remains after it. The offset is a parameter of the result only:
-        :meth:`BodyAlignment.apply` does not subtract it (the rotation model's alignment has
-        no offset); subtract it, or include it in an ``intrinsic``, before applying.
+        the offset is what remains after it. :meth:`BodyAlignment.apply` subtracts it
+        (``magnetometer_offset``) before the rotation; the alignment alone (a rotation, what
+        the command line saves) does not hold it.
     max_delay_samples : float, optional
         Largest delay searched, either sign, in samples (> 0). ``ceil(max_delay_samples) + 2``
         rows and half the filter's taps are left out at each end.
@@ -710,6 +708,7 @@ def fit_to_gyroscope(
         residual_rms=residual_rms,
         residual_unit=f"{unit}/s",
         gyro_bias=bias if fit_bias else None,
+        magnetometer_offset=offset if fit_offset else None,
         delay_seconds=delay if fit_delay else None,
         rate_hz=rate,
         intrinsic=intrinsic,
