@@ -162,6 +162,34 @@ class BodyAlignment(ParameterEstimate):
             f"({angles})°{extra}, {self.n_samples} samples>"
         )
 
+    @classmethod
+    def of_alignment(cls, alignment: Alignment, reference: str, **beside: Any) -> BodyAlignment:
+        """An alignment fitted on its own, in this vocabulary: its parameters are the estimate.
+
+        Parameters
+        ----------
+        alignment : Alignment
+            A fit of the alignment alone (the reference given, not fitted along).
+        reference : str
+            The reference's kind (:data:`REFERENCE_KINDS`).
+        **beside
+            The other fields (``field``, ``field_source``, ``frame``, ``warnings`` ...).
+        """
+        effective = alignment.effective_samples
+        return cls(
+            alignment=alignment,
+            reference=reference,
+            parameter_names=alignment.parameter_names,
+            parameters=alignment.parameters,
+            covariance=alignment.covariance,
+            covariance_kind=alignment.covariance_kind,
+            effective_samples=float(alignment.n_samples if effective is None else effective),
+            n_samples=alignment.n_samples,
+            residual_rms=alignment.residual_rms,
+            residual_unit=alignment.unit,
+            **beside,
+        )
+
     def summary(self) -> str:
         """The summary ``magalign fit --attitude`` and ``--gyro`` print (:mod:`magalign.report`)."""
         return summary_of(self)

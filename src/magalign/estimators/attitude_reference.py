@@ -390,21 +390,9 @@ def fit_to_attitude(
                 reference_name=reference_name,
                 sensor_name=sensor_name,
             )
-            return BodyAlignment(
-                alignment=alignment,
-                reference="attitude",
-                parameter_names=alignment.parameter_names,
-                parameters=alignment.parameters,
-                covariance=alignment.covariance,
-                covariance_kind=alignment.covariance_kind,
-                effective_samples=float(
-                    alignment.n_samples
-                    if alignment.effective_samples is None
-                    else alignment.effective_samples
-                ),
-                n_samples=alignment.n_samples,
-                residual_rms=alignment.residual_rms,
-                residual_unit=unit,
+            return BodyAlignment.of_alignment(
+                alignment,
+                "attitude",
                 field=known_field,
                 field_source=source,
                 intrinsic=intrinsic,
@@ -730,8 +718,8 @@ class _Problem:
         if start_field is not None:
             direction = start_field / np.linalg.norm(start_field)
             # An orthonormal pair across the start's direction: the tangent plane's axes.
-            helper = np.eye(3)[int(np.argmin(np.abs(direction)))]
-            first = np.cross(direction, helper)
+            least_along = np.eye(3)[int(np.argmin(np.abs(direction)))]
+            first = np.cross(direction, least_along)
             first /= np.linalg.norm(first)
             self.tangent = np.column_stack([first, np.cross(direction, first)])
             self.direction = direction

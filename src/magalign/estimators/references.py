@@ -111,7 +111,7 @@ class MagnetometerReference:
         model = model or DEFAULT_ALIGNMENT_MODEL
         if rate_hz is None:
             alignment = fit_alignment(self.readings, magnetometer, model=model, **names, **options)
-            return _from_alignment(alignment)
+            return BodyAlignment.of_alignment(alignment, "magnetometer")
         delay = fit_delay(
             self.readings, magnetometer, rate_hz=rate_hz, model=model, **names, **options
         )
@@ -309,27 +309,6 @@ def fit_to_reference(
         unit=unit,
         sensor_name=sensor_name,
         **options,
-    )
-
-
-def _from_alignment(alignment: Alignment) -> BodyAlignment:
-    """A magnetometer-to-magnetometer alignment in the vocabulary of the other references."""
-    return BodyAlignment(
-        alignment=alignment,
-        reference="magnetometer",
-        parameter_names=alignment.parameter_names,
-        parameters=alignment.parameters,
-        covariance=alignment.covariance,
-        covariance_kind=alignment.covariance_kind,
-        effective_samples=float(
-            alignment.n_samples
-            if alignment.effective_samples is None
-            else alignment.effective_samples
-        ),
-        n_samples=alignment.n_samples,
-        residual_rms=alignment.residual_rms,
-        residual_unit=alignment.unit,
-        warnings=(),
     )
 
 
