@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 
 import numpy as np
 import pytest
@@ -146,3 +147,36 @@ def test_what_does_not_go_is_refused_in_one_line(capsys, data, tmp_path, argumen
     assert len(error.strip().splitlines()) == 1, error
     assert needle in error
     assert not (tmp_path / "no.json").exists()
+
+
+def test_the_html_report_builds_the_attitudes_reference_again(capsys, data, tmp_path):
+    calibration, page = tmp_path / "body.json", tmp_path / "body.html"
+    code = main(
+        ["fit", str(data / "imu.csv"), "--sensor", "mag", "--attitude", QUATERNION,
+         "--fit-field", "-o", str(calibration), "--report", str(page)]
+    )  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    html = page.read_text(encoding="utf-8")
+    assert "<h2>Verdict:" in html
+    # The residual after is the fit's (about 100 nT of 50,000), not the raw difference's.
+    text = re.sub(r"<[^>]+>", " ", html)
+    share = re.search(r"misfit\s*:\s*residual ([0-9.]+)% of the field", text)
+    assert share is not None
+    assert float(share.group(1)) < 1.0
+    again = tmp_path / "again.html"
+    assert main(["report", str(data / "imu.csv"), "-c", str(calibration), "-o", str(again)]) == 0
+    assert "Verdict:" in again.read_text(encoding="utf-8")
+    # Without the attitude's columns the page cannot be built, and says why in one line.
+    alignment = ma.load(calibration)
+    document = alignment.to_dict()
+    document["reference_name"] = "qw,qx,qy,nope"
+    broken = tmp_path / "broken.json"
+    broken.write_text(json.dumps(document), encoding="utf-8")
+    capsys.readouterr()
+    code = main(
+        ["report", str(data / "imu.csv"), "-c", str(broken), "-o", str(tmp_path / "x.html")]
+    )
+    error = capsys.readouterr().err
+    assert code == 2
+    assert "No column 'nope'" in error
+    assert len(error.strip().splitlines()) == 1
