@@ -54,8 +54,12 @@ __all__ = ["RowFit", "RowModel", "fit_rows"]
 RowModel = Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.float64]]]
 """``model(theta) -> (residuals (N, 3), jacobian (N, 3, q))``."""
 
-# A step this small in units of its own standard error (sqrt(δᵀ A δ / σ²)) ends the iteration.
+# A step this small in units of its own standard error (sqrt(δᵀ A δ / σ²)) ends the iteration;
+# so does one whose predicted fall of the sum is below this fraction of it: rounding then
+# decides whether a trial is lower (measured: the sum of 3e5 squared residuals varies by 1e-11
+# of itself between steps of 1e-7 standard errors), and the halvings would wander.
 _STEP_IN_STDERRS = 1e-6
+_RESOLVED = 1e-12
 # A step that no halving makes lower the sum is rounding's where it is below this.
 _STUCK_IN_STDERRS = 1e-2
 _HALVINGS = 30
@@ -166,8 +170,11 @@ def fit_rows(
         information, gradient = _normal_equations(residuals, jacobian)
         step = -_solve(information, gradient)
         variance = cost / dof
-        size = np.sqrt(float(step @ information @ step) / variance) if variance > 0 else 0.0
-        if size < _STEP_IN_STDERRS:  # at the minimum (a start there takes no step)
+        decrease = float(step @ information @ step)  # Gauss-Newton's predicted fall of S
+        size = np.sqrt(decrease / variance) if variance > 0 else 0.0
+        # At the minimum (a start there takes no step): the step is negligible beside its
+        # error, or the fall it promises is below what the sum of N squares resolves.
+        if size < _STEP_IN_STDERRS or decrease < _RESOLVED * cost:
             converged = True
             break
         scale = 1.0
