@@ -123,6 +123,14 @@ __all__ = [
     "fit_to_gyroscope",
 ]
 
+# Rows per block of the linear start's design: some megabytes, whatever the recording's length.
+_LINEAR_ROWS = 8192
+
+# The Levi-Civita symbol ε_abc: (a × b)_i = ε_ijk a_j b_k.
+_EPSILON = np.zeros((3, 3, 3))
+for _a, _b, _c in itertools.permutations(range(3)):
+    _EPSILON[_a, _b, _c] = np.linalg.det(np.eye(3)[[_a, _b, _c]])
+
 GYRO_UNITS = ("rad/s", "deg/s")
 """Units of the gyroscope's rates that :func:`fit_to_gyroscope` takes."""
 
@@ -246,38 +254,57 @@ def _residuals(
 
 
 def _linear_system(
-    series: _Series, fit_bias: bool, fit_offset: bool
+    series: _Series, fit_bias: bool, fit_offset: bool, rows: slice
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Design ``(3n, p)`` and target ``(3n,)`` of (1) times ``Hᵀ``, linear in G, c, L, d."""
-    n = series.field.shape[0]
-    # (Gω × m)_a = ε_abc G_bd F[ω_d m_c]: the column of G_bd in row a.
-    epsilon = np.zeros((3, 3, 3))
-    for a, b, c in itertools.permutations(range(3)):
-        epsilon[a, b, c] = np.linalg.det(np.eye(3)[[a, b, c]])
-    blocks = [np.einsum("abc,tdc->tabd", epsilon, series.products).reshape(n, 3, 9)]
+    """Design ``(3n, p)`` and target ``(3n,)`` of (1) times ``Hᵀ`` on ``rows``, in G, c, L, d."""
+    products, field, rates = series.products[rows], series.field[rows], series.rates[rows]
+    n = field.shape[0]
+    blocks = [np.einsum("abc,tdc->tabd", _EPSILON, products).reshape(n, 3, 9)]
     if fit_bias:
-        blocks.append(_skews(series.field))  # -c × Fm = [Fm]× c
+        blocks.append(_skews(field))  # -c × Fm = [Fm]× c
     if fit_offset:
         eye = np.eye(3)
-        blocks.append(np.einsum("ae,td->taed", eye, series.rates).reshape(n, 3, 9))
+        blocks.append(np.einsum("ae,td->taed", eye, rates).reshape(n, 3, 9))
         if fit_bias:
             blocks.append(np.broadcast_to(eye, (n, 3, 3)))
     design = np.concatenate(blocks, axis=2).reshape(3 * n, -1)
-    return design, -series.slope.reshape(-1)
+    return design, -series.slope[rows].reshape(-1)
 
 
 def _solve_linear(
-    design: NDArray[np.float64], target: NDArray[np.float64]
+    series: _Series, fit_bias: bool, fit_offset: bool
 ) -> tuple[NDArray[np.float64], float]:
-    """Least squares by the normal equations in unit-diagonal scaling; and the residual."""
-    # einsum rather than a matrix product: a threaded BLAS on a busy machine spins for these
-    # thin products far longer than one thread computes them.
-    normal = np.einsum("ij,ik->jk", design, design)
+    """Least squares by the normal equations in unit-diagonal scaling; and the residual.
+
+    The normal equations are summed over blocks of :data:`_LINEAR_ROWS` rows, so that the
+    design (24 numbers per component and row) is never held whole.
+    """
+    count = series.field.shape[0]
+    size = (
+        9
+        + (3 if fit_bias else 0)
+        + (9 if fit_offset else 0)
+        + (3 if fit_bias and fit_offset else 0)
+    )
+    normal = np.zeros((size, size))
+    moment = np.zeros(size)
+    energy = 0.0
+    for start in range(0, count, _LINEAR_ROWS):
+        design, target = _linear_system(
+            series, fit_bias, fit_offset, slice(start, start + _LINEAR_ROWS)
+        )
+        # einsum rather than a matrix product: a threaded BLAS on a busy machine spins for
+        # these thin products far longer than one thread computes them.
+        block_normal = np.einsum("ij,ik->jk", design, design)
+        block_moment = np.einsum("ij,i->j", design, target)
+        normal += block_normal
+        moment += block_moment
+        energy += float(target @ target)
     scale = unit_diagonal_scale(normal)
     scaled = normal * scale[:, None] * scale[None, :]
-    moment = np.einsum("ij,i->j", design, target)
     solution = np.linalg.lstsq(scaled, moment * scale, rcond=None)[0] * scale
-    residual = float(np.sum(np.square(target - np.einsum("ij,j->i", design, solution))))
+    # At the least-squares solution the residual is |t|² - xᵀ Dᵀt (to rounding of |t|²).
+    residual = max(energy - float(solution @ moment), 0.0)
     return np.asarray(solution, dtype=np.float64), residual
 
 
@@ -542,8 +569,7 @@ def fit_to_gyroscope(
     solutions = []
     costs = []
     for lag in lags:
-        design, target = _linear_system(series(lag / rate), fit_bias, fit_offset)
-        solution, cost = _solve_linear(design, target)
+        solution, cost = _solve_linear(series(lag / rate), fit_bias, fit_offset)
         solutions.append(solution)
         costs.append(cost)
     best = int(np.argmin(costs))
