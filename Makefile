@@ -2,7 +2,8 @@
 #   make demo    create .venv if missing, install magalign into it, run the paper's experiment
 #   make test    same set-up, then the linter, the type check and the test suite
 #   make bench   same set-up, then the benchmarks (by hand; CI runs tests, not benchmarks):
-#                the kernels' and memory's ratios (issue targets), then every model's speed
+#                the kernels' and memory's ratios (issue targets), then every model's speed,
+#                then the references that are no magnetometer (an attitude, a gyroscope)
 #   make fuzz    same set-up, then the command line's fuzzing suite with many more examples
 
 PYTHON ?= python3
@@ -33,6 +34,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_cores.py
 	$(BIN)/python benchmarks/bench_memory.py --quick
 	$(BIN)/python benchmarks/bench_fit.py
+	$(BIN)/python benchmarks/bench_references.py
 
 MAGALIGN_FUZZ_EXAMPLES ?= 5000
 FUZZ_SECONDS ?= 600
