@@ -374,8 +374,6 @@ def fit_to_attitude(
             return problem.result(
                 joint,
                 notes=notes,
-                converged=joint.converged,
-                iterations=joint.iterations,
                 field=known_field,
                 context=context,
             )
@@ -416,8 +414,6 @@ def fit_to_attitude(
         return problem.result(
             joint,
             notes=notes,
-            converged=joint.converged,
-            iterations=joint.iterations,
             field=known_field,
             context=context,
         )
@@ -455,8 +451,6 @@ def fit_to_attitude(
         return problem.result(
             joint,
             notes=notes,
-            converged=joint.converged,
-            iterations=joint.iterations,
             field=None,
             context=context,
         )
@@ -480,8 +474,6 @@ def fit_to_attitude(
     return problem.result(
         joint,
         notes=notes,
-        converged=joint.converged,
-        iterations=joint.iterations,
         field=None,
         context=context,
     )
@@ -1000,11 +992,10 @@ class _Problem:
         joint: RowFit,
         *,
         notes: list[str],
-        converged: bool,
-        iterations: int,
         field: NDArray[np.float64] | None,
         context: _Context,
     ) -> BodyAlignment:
+        converged, iterations = joint.converged, joint.iterations
         theta = joint.parameters
         matrix, offset = self.matrix_and_offset(theta)
         east_north_up, field_gradient = self.field_and_gradient(theta)
