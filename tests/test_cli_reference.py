@@ -19,6 +19,7 @@ import magalign as ma
 from magalign.attitude import field_in_body
 from magalign.cli import example
 from magalign.cli.main import main
+from magalign.io.files import write_sensors
 
 QUATERNION = "qw,qx,qy,qz"
 GYRO = "gyro_x,gyro_y,gyro_z"
@@ -180,3 +181,41 @@ def test_the_html_report_builds_the_attitudes_reference_again(capsys, data, tmp_
     assert code == 2
     assert "No column 'nope'" in error
     assert len(error.strip().splitlines()) == 1
+
+
+def test_the_accelerometer_checks_the_alignment_at_the_rests(capsys, data, tmp_path):
+    document, _ = _fit_json(
+        capsys, data, tmp_path, "--attitude", QUATERNION, "--fit-field", "--fit-delay",
+        "--accel", "acc_x,acc_y,acc_z", "--output", "json",
+    )  # fmt: skip
+    dip = document["dip_check"]
+    assert dip["rests"] == example.IMU_RESTS
+    # Aligned, the dip is the same at every rest to the noise; unaligned it spreads by the
+    # misalignment's degrees, whose turn moves it with the orientation.
+    assert dip["p_value"] > 0.001
+    assert dip["spread_without_alignment_degrees"] > 20.0 * dip["spread_degrees"]
+    assert np.mean(dip["dip_degrees"]) == pytest.approx(
+        np.degrees(np.arctan2(-FIELD[2], np.hypot(FIELD[0], FIELD[1]))), abs=0.05
+    )
+
+
+def test_too_few_rests_are_said_and_the_fit_stands(capsys, tmp_path):
+    # An IMU that never stops: the check says why there is none, the fit is written.
+    imu = ma.simulate_imu(3000, rng=3)
+    moving = tmp_path / "moving.csv"
+    attitude = {f"q{axis}": imu.attitude[:, k] for k, axis in enumerate("wxyz")}
+    write_sensors(
+        moving,
+        {"mag": imu.magnetometer, "acc": imu.accelerometer},
+        extra={"t": imu.time, **attitude},
+    )
+    out = tmp_path / "moving.json"
+    code = main(
+        ["fit", str(moving), "--sensor", "mag", "--attitude", QUATERNION, "--fit-field",
+         "--accel", "acc_x,acc_y,acc_z", "-o", str(out)]
+    )  # fmt: skip
+    text = capsys.readouterr().out
+    assert code == 0
+    assert "check: no dip check:" in text
+    assert "hold the sensor still" in text
+    assert out.exists()

@@ -83,3 +83,23 @@ def test_the_field_is_seen_from_every_direction():
     # Evenly over the sphere the second moment is I/3: the least-seen direction keeps a third
     # of that at least.
     assert np.linalg.eigvalsh(directions.T @ directions / len(directions))[0] > 1.0 / 9.0
+
+
+def test_rests_hold_the_body_still_and_then_it_turns_on():
+    imu = simulate_imu(6000, rests=4, rest_seconds=1.5, rng=6, **QUIET)
+    still = np.linalg.norm(imu.angular_rate, axis=1) == 0.0
+    # Four rests of 1.5 s at 100 Hz: 150 rows each, held exactly still.
+    assert np.count_nonzero(still) == pytest.approx(4 * 150, abs=4 * 2)
+    rotations = Rotation.from_quat(imu.attitude[:, [1, 2, 3, 0]])
+    assert (
+        np.max((rotations[1:] * rotations[:-1].inv()).magnitude()[still[1:] & still[:-1]]) < 1e-12
+    )
+    # Between the rests it turns as fast as without them, and from where it stopped.
+    moving = np.linalg.norm(imu.angular_rate, axis=1) > 0.1
+    assert np.sqrt(np.mean(np.sum(imu.angular_rate[moving] ** 2, axis=1))) > 0.8
+    # The gyroscope's rate is still the attitude's turning across a rest's edges.
+    turned = (rotations[:-1].inv() * rotations[1:]).as_rotvec() * imu.rate_hz
+    midpoint = 0.5 * (imu.angular_rate[:-1] + imu.angular_rate[1:])
+    assert np.max(np.abs(turned - midpoint)) < 0.01
+    with pytest.raises(ValueError, match="rest_seconds"):
+        simulate_imu(100, rests=2, rest_seconds=0.0)

@@ -2,9 +2,11 @@ r"""A simulated IMU tumbling in a uniform field: attitude, magnetometer, gyrosco
 
 The body's attitude (body to world, :mod:`magalign.attitude`) is given by its yaw, pitch and
 roll (:func:`magalign.euler_to_matrix`), each a sum of sinusoids of random phases between 0.03
-and 0.4 Hz, yaw and roll drifting so that the field is seen from every direction; the angular
+and 0.4 Hz, all three drifting so that the field is seen from every direction; the angular
 rate :math:`\omega(t)` in the body frame follows exactly from the angles' rates (about
-``rate_rms`` in RMS over the recording), so that every stream is exact at any instant.
+``rate_rms`` in RMS while it turns), so that every stream is exact at any instant. With
+``rests`` the motion's clock stops that many times (:class:`_Clock`): the body eases into a
+rest, holds still for ``rest_seconds`` and turns on from where it stopped.
 Each stream is then
 
 .. math::
@@ -30,10 +32,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
-from magalign._validation import as_count, as_matrix, as_noise
+from magalign._validation import as_count, as_matrix, as_noise, as_positive
 from magalign.rotation import euler_to_matrix
 
-__all__ = ["DEFAULT_EARTH_FIELD", "ImuSimulation", "ImuTruth", "simulate_imu"]
+__all__ = ["DEFAULT_EARTH_FIELD", "REST_EASE_SECONDS", "ImuSimulation", "ImuTruth", "simulate_imu"]
 
 DEFAULT_EARTH_FIELD = np.array([0.0, 25_000.0, -43_301.27])
 """A mid-latitude field as east, north, up, nT: 50,000 nT dipping 60° below the horizon."""
@@ -108,6 +110,46 @@ class ImuSimulation:
     truth: ImuTruth
 
 
+REST_EASE_SECONDS = 0.4
+"""How long the body takes to slow into a rest, and to start again after it, seconds."""
+
+
+class _Clock:
+    """The motion's clock ``u(t)``: it runs at ``speed`` but stops during the rests.
+
+    Its pace ``du/dt = speed · s(t)`` has ``s = 0`` within a rest and eases to 1 over
+    :data:`REST_EASE_SECONDS` by a raised cosine; ``u`` is its integral on a grid eight times
+    finer than the samples, read between grid points linearly (an error of about
+    ``h² |u''| / 8``: 1e-7 s of motion at 100 Hz).
+    """
+
+    def __init__(
+        self, span: float, margin: float, rate_hz: float, speed: float, rests: int, hold: float
+    ) -> None:
+        self.speed = speed
+        self.centres = span * (np.arange(rests) + 0.5) / max(rests, 1)
+        self.half = 0.5 * hold
+        step = 1.0 / (8.0 * rate_hz)
+        self.grid = np.arange(-margin - step, span + margin + 2.0 * step, step)
+        pace = self.pace(self.grid)
+        self.values = np.concatenate([[0.0], np.cumsum(0.5 * (pace[1:] + pace[:-1]) * step)])
+        self.values -= np.interp(0.0, self.grid, self.values)
+
+    def pace(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``du/dt`` at ``t``, ``(N,)``."""
+        still = np.zeros_like(t)
+        for centre in self.centres:
+            x = (np.abs(t - centre) - self.half) / REST_EASE_SECONDS
+            still = np.maximum(
+                still, np.where(x <= 0.0, 1.0, 0.5 * (1.0 + np.cos(np.pi * np.clip(x, 0.0, 1.0))))
+            )
+        return np.asarray(self.speed * (1.0 - still), dtype=np.float64)
+
+    def __call__(self, t: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``u(t)``, seconds of motion, ``(N,)``."""
+        return np.asarray(np.interp(t, self.grid, self.values), dtype=np.float64)
+
+
 def simulate_imu(
     n: int,
     *,
@@ -123,6 +165,8 @@ def simulate_imu(
     gyro_noise: float = 0.005,
     accel_noise: float = 0.02,
     attitude_noise: float = 0.0,
+    rests: int = 0,
+    rest_seconds: float = 2.0,
     rng: int | np.random.Generator | None = None,
 ) -> ImuSimulation:
     """Simulate an IMU tumbling in a uniform field (module notes).
@@ -152,6 +196,12 @@ def simulate_imu(
     magnetometer_noise, gyro_noise, accel_noise, attitude_noise : float, optional
         Standard deviations per axis: nT, rad/s, m/s², and rad of a random rotation of each
         attitude.
+    rests : int, optional
+        Times the body is held still, spread evenly over the recording (between them it turns
+        on where it stopped): for :func:`magalign.check_dip`.
+    rest_seconds : float, optional
+        How long each rest holds still, seconds (it slows into and out of it over
+        :data:`REST_EASE_SECONDS` either side).
     rng : int or numpy.random.Generator, optional
         Seed or generator.
 
@@ -160,6 +210,8 @@ def simulate_imu(
     ImuSimulation
     """
     n = as_count(n, "n", minimum=2)
+    rests = as_count(rests, "rests", minimum=0)
+    rest_seconds = as_positive(rest_seconds, "rest_seconds", "a positive number of seconds")
     generator = np.random.default_rng(rng)
     if matrix is None:
         alpha, beta, gamma = np.asarray(misalignment, dtype=np.float64)
@@ -187,18 +239,20 @@ def simulate_imu(
     drift = generator.choice([-1.0, 1.0], size=3) * np.array([0.6, 0.6, 0.9])
     span = (n - 1) / rate_hz
 
-    def euler(t: NDArray[np.float64], speed: float) -> tuple[NDArray[np.float64], ...]:
-        u = speed * t
+    def euler(u: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+        """The angles at the motion's clock ``u`` (seconds of motion), and their rates in it."""
         argument = 2.0 * np.pi * _FREQUENCIES * u[:, None, None] + phases  # (N, 3, F)
         scale = 0.05 * amplitudes
         angles = np.sum(scale * np.sin(argument), axis=2) + drift * u[:, None]
-        rates = speed * (
-            np.sum(scale * 2.0 * np.pi * _FREQUENCIES * np.cos(argument), axis=2) + drift
-        )
+        rates = np.sum(scale * 2.0 * np.pi * _FREQUENCIES * np.cos(argument), axis=2) + drift
         return angles, rates
 
-    def motion(t: NDArray[np.float64], speed: float) -> tuple[Rotation, NDArray[np.float64]]:
-        angles, rates = euler(t, speed)
+    def motion(
+        u: NDArray[np.float64], pace: NDArray[np.float64]
+    ) -> tuple[Rotation, NDArray[np.float64]]:
+        """Attitudes at the clock ``u``, and the body rate where the clock runs at ``pace``."""
+        angles, rates = euler(u)
+        rates = rates * pace[:, None]
         body_to_world = Rotation.from_matrix(euler_to_matrix(*angles.T))
         # euler_rate_matrix: the world-frame rate is T(angles) @ (Euler rates).
         a, b = angles[:, 0], angles[:, 1]
@@ -214,11 +268,14 @@ def simulate_imu(
         return body_to_world, body_to_world.apply(world_rate, inverse=True)
 
     probe = np.linspace(0.0, max(span, 1.0), 4096)
-    speed = rate_rms / float(np.sqrt(np.mean(np.sum(np.square(motion(probe, 1.0)[1]), axis=1))))
+    base = motion(probe, np.ones_like(probe))[1]
+    speed = rate_rms / float(np.sqrt(np.mean(np.sum(np.square(base), axis=1))))
+    clock = _Clock(span, abs(delay) + 2.0 / rate_hz, rate_hz, speed, rests, rest_seconds)
 
     time = np.arange(n) / rate_hz
-    body_to_world, angular_rate = motion(time, speed)
-    seen = motion(time + delay, speed)[0].apply(earth, inverse=True)
+    body_to_world, angular_rate = motion(clock(time), clock.pace(time))
+    later = time + delay
+    seen = motion(clock(later), clock.pace(later))[0].apply(earth, inverse=True)
     magnetometer = np.linalg.solve(h, (seen - o).T).T
     magnetometer += generator.normal(0.0, noises["magnetometer_noise"], size=(n, 3))
     gyroscope = angular_rate + bias + generator.normal(0.0, noises["gyro_noise"], size=(n, 3))

@@ -13,7 +13,8 @@ one sensor alone is tumbled for its own calibration:
 - ``spiky.csv``: a calibrated pair, 5 % of ``mag2``'s rows hit by 1000 nT spikes
   (``fit --robust tukey``);
 - ``tumble.csv``: ``t`` and ``mag``, one raw sensor tumbled (its own intrinsic calibration);
-- ``imu.csv``: an IMU tumbled by hand for 60 s (:func:`magalign.imu_simulation.simulate_imu`):
+- ``imu.csv``: an IMU tumbled by hand for 60 s and held still :data:`IMU_RESTS` times
+  (:func:`magalign.imu_simulation.simulate_imu`):
   ``t``, its attitude ``qw, qx, qy, qz`` (body to ENU, 0.05° of error), the magnetometer
   ``mag`` (misaligned by :data:`IMU_MISALIGNMENT_DEG` from the body, 50 nT of noise, its rows
   :data:`IMU_DELAY_S` late), the gyroscope ``gyro`` (rad/s, biased by :data:`IMU_GYRO_BIAS`)
@@ -74,6 +75,7 @@ __all__ = [
     "IMU_DELAY_S",
     "IMU_GYRO_BIAS",
     "IMU_MISALIGNMENT_DEG",
+    "IMU_RESTS",
     "RATE_HZ",
     "SPIKE_FRACTION",
     "add_parser",
@@ -208,6 +210,9 @@ IMU_DELAY_S = -0.008
 
 IMU_GYRO_BIAS = (0.01, -0.005, 0.002)
 """The gyroscope's bias in ``imu.csv``, rad/s."""
+
+IMU_RESTS = 6
+"""Times the IMU of ``imu.csv`` is held still for 1.5 s (for the dip check, ``--accel``)."""
 
 _IMU = {"imu.csv": "fit --attitude, fit --gyro"}
 _IMU_SECONDS = 60.0
@@ -387,6 +392,8 @@ def _write_imu(target: Path, seed: int, *, force: bool) -> str:
         gyro_bias=IMU_GYRO_BIAS,
         field=east_north_up,
         attitude_noise=np.deg2rad(0.05),
+        rests=IMU_RESTS,
+        rest_seconds=1.5,
         rng=seed,
     )
     attitude = {f"q{axis}": imu.attitude[:, k] for k, axis in enumerate("wxyz")}

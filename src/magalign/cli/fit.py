@@ -120,6 +120,7 @@ _OWNED = (
     (("field", "location", "date"), ("array", "intrinsic", "attitude")),
     (("rate", "max_delay"), ("fit_delay", "gyro")),
     (("field_vector", "fit_field", "attitude_convention", "attitude_frame"), ("attitude",)),
+    (("accel",), ("attitude", "gyro")),
     (("gyro_unit", "no_gyro_bias", "no_gyro_offset", "gyro_cutoff"), ("gyro",)),
     (("every", "half_life", "forgetting"), ("follow",)),
 )

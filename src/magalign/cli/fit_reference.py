@@ -23,6 +23,8 @@ from magalign._atomic import write_text_atomically
 from magalign.attitude import ATTITUDE_CONVENTIONS, FRAMES
 from magalign.calibration.body import BodyAlignment
 from magalign.cli.common import EXIT_OK, columns_of, table_options
+from magalign.errors import DegenerateDataError
+from magalign.estimators.gravity import DipCheck, check_dip
 from magalign.estimators.references import (
     AttitudeReference,
     GyroscopeReference,
@@ -111,6 +113,15 @@ def add_reference_options(command: argparse.ArgumentParser) -> None:
         help="with --gyro: the rates' unit, rad/s or deg/s (default: rad/s)",
     )
     command.add_argument(
+        "--accel",
+        type=_column_list,
+        metavar="AX,AY,AZ",
+        help="with --attitude or --gyro: an accelerometer's columns, for a check of the fit: "
+        "held still in several orientations the field's dip below the horizon is the same in "
+        "every rest; its spread is printed with and without the alignment (needs the rows' "
+        "rate: --rate or the time column)",
+    )
+    command.add_argument(
         "--no-gyro-offset",
         action="store_true",
         help="with --gyro: do not fit the magnetometer's offset (for readings already "
@@ -169,6 +180,8 @@ def check_reference_options(arguments: argparse.Namespace) -> None:
             raise ValueError(f"A quaternion ({convention}) has four columns; --attitude has 3.")
         if convention in ("rpy-deg", "rpy-rad") and len(arguments.attitude) != 3:
             raise ValueError(f"Roll, pitch, yaw ({convention}) are three columns, not four.")
+    if arguments.accel is not None and len(arguments.accel) != 3:
+        raise ValueError("`--accel` names three columns, the specific force along x, y, z.")
     if arguments.gyro is not None and len(arguments.gyro) != 3:
         raise ValueError("`--gyro` names three columns, the rates about x, y, z.")
     if arguments.gyro is not None and arguments.model not in (None, "rotation"):
@@ -178,6 +191,7 @@ def check_reference_options(arguments: argparse.Namespace) -> None:
 def run_reference_fit(arguments: argparse.Namespace, unit: str, progress: ProgressLine) -> int:
     """Read the columns, fit the magnetometer to the reference, write and print the result."""
     reference_columns = tuple(arguments.attitude or arguments.gyro)
+    accel_columns = tuple(arguments.accel or ())
     options = table_options(arguments)
     with open_table(arguments.data, **options) as table:
         names = table.column_names
@@ -191,18 +205,20 @@ def run_reference_fit(arguments: argparse.Namespace, unit: str, progress: Progre
         **options,
     )
     magnetometer = recording.sensors[arguments.sensor]
-    missing = [name for name in reference_columns if name not in recording.others.column_names]
+    wanted = reference_columns + accel_columns
+    missing = [name for name in wanted if name not in recording.others.column_names]
     if missing:
         raise ValueError(
             f"No column {missing[0]!r} in {arguments.data!r} for the reference (columns: "
             f"{', '.join(recording.others.column_names) or 'none besides the sensor'})."
         )
-    values = numeric_columns(recording.others, reference_columns)
+    values = numeric_columns(recording.others, wanted)
     complete = np.all(np.isfinite(magnetometer), axis=1) & np.all(np.isfinite(values), axis=1)
+    values, accelerometer = values[:, : len(reference_columns)], values[:, len(reference_columns) :]
     neighbours = bool(arguments.fit_delay or arguments.gyro)
-    rows, note = _rows_used(complete, neighbours)
+    rows, note = _rows_used(complete, neighbours or bool(accel_columns))
     progress.expect(int(complete.size))
-    rate = _rate(arguments, recording.time, rows) if neighbours else None
+    rate = _rate(arguments, recording.time, rows) if neighbours or accel_columns else None
     reference = _reference(arguments, values[rows], reference_columns)
     fit_options: dict[str, Any] = {}
     if arguments.gyro is not None:
@@ -220,7 +236,7 @@ def run_reference_fit(arguments: argparse.Namespace, unit: str, progress: Progre
     fit = fit_to_reference(
         magnetometer[rows],
         reference,
-        rate_hz=rate if (arguments.fit_delay or arguments.gyro) else None,
+        rate_hz=rate if neighbours else None,
         model=arguments.model,
         unit=unit,
         sensor_name=arguments.sensor,
@@ -234,6 +250,10 @@ def run_reference_fit(arguments: argparse.Namespace, unit: str, progress: Progre
 
         write_report(arguments.report, arguments.data, alignment, arguments)
     skipped = int(complete.size - np.count_nonzero(rows))
+    dip = None
+    if accel_columns:
+        assert rate is not None  # _rate refuses a recording without one
+        dip = _dip_check(magnetometer[rows], accelerometer[rows], rate, fit)
     if arguments.output == "json":
         document = alignment.to_dict()
         document["rows"] = {
@@ -242,6 +262,8 @@ def run_reference_fit(arguments: argparse.Namespace, unit: str, progress: Progre
             "skipped": skipped,
         }
         document["reference"] = _reference_document(fit, reference)
+        if dip is not None:
+            document["dip_check"] = _dip_document(dip)
         print(json.dumps(document, indent=2))
     else:
         summary = reference_summary(
@@ -250,8 +272,38 @@ def run_reference_fit(arguments: argparse.Namespace, unit: str, progress: Progre
         print(summary)
         if note:
             print(f"  {note}")
+        if dip is not None:
+            print(f"  check: {dip if isinstance(dip, str) else dip.summary()}")
         print(f"wrote {arguments.out}")
     return EXIT_OK
+
+
+def _dip_check(
+    magnetometer: NDArray[np.float64],
+    accelerometer: NDArray[np.float64],
+    rate: float,
+    fit: BodyAlignment,
+) -> DipCheck | str:
+    """The dip at the accelerometer's rests, or why there is none to check (too few rests)."""
+    try:
+        return check_dip(magnetometer, accelerometer, rate_hz=rate, alignment=fit)
+    except (ValueError, DegenerateDataError) as error:  # the fit stands; the check says why not
+        return f"no dip check: {error}"
+
+
+def _dip_document(dip: DipCheck | str) -> dict[str, Any]:
+    """What ``--output json`` says of the dip check."""
+    if isinstance(dip, str):
+        return {"rests": 0, "note": dip}
+    return {
+        "rests": dip.rests,
+        "dip_degrees": [float(value) for value in dip.dip_degrees],
+        "stderr_degrees": [float(value) for value in dip.stderr_degrees],
+        "spread_degrees": dip.spread_degrees,
+        "spread_without_alignment_degrees": dip.raw_spread_degrees,
+        "p_value": dip.p_value,
+        "summary": dip.summary(),
+    }
 
 
 def _rows_used(complete: NDArray[np.bool_], neighbours: bool) -> tuple[NDArray[np.bool_], str]:
