@@ -135,6 +135,7 @@ def test_the_calibration_applies_into_the_body_frame(capsys, data, tmp_path):
         (["--fit-field", "--reference", "mag"], "go with --attitude"),
         (["--gyro-unit", "deg/s", "--reference", "mag"], "go with --gyro"),
         (["--attitude", QUATERNION, "--fit-field", "--robust", "huber"], "--robust"),
+        (["--gyro", GYRO, "--follow"], "--follow"),
     ],
 )
 def test_what_does_not_go_is_refused_in_one_line(capsys, data, tmp_path, arguments, needle):

@@ -461,6 +461,8 @@ def _check_options(arguments: argparse.Namespace) -> None:
 def run(arguments: argparse.Namespace) -> int:
     """Fit by the path the options choose, write the calibration, print the summary."""
     if arguments.follow:
+        if reference_requested(arguments):
+            raise ValueError("`--attitude` and `--gyro` do not go with --follow yet.")
         from magalign.cli.follow import run_follow
 
         return run_follow(arguments)
