@@ -527,8 +527,8 @@ def _attitude_reference(
             "convention, frame and field): fit it again with this magalign."
         )
     columns = [column.strip() for column in name.split(",")]
-    options = {key: read_options[key] for key in ("skip_rows", "delimiter", "encoding", "log")
-               if key in read_options}  # fmt: skip
+    readers = ("skip_rows", "delimiter", "encoding", "log")
+    options = {key: read_options[key] for key in readers if key in read_options}
     values = read_columns(data, columns, **options)
     # The field is in the calibration's unit; the readings are read in nT (or counts).
     scale = 1.0 if alignment.unit == "counts" else scale_between(alignment.unit, "nT")
