@@ -51,7 +51,7 @@ from magalign.io.datasets import (
     part_name,
     temporary_folder,
 )
-from magalign.io.files import ApplyReport, FitReport, apply_file, fit_source
+from magalign.io.files import ApplyReport, apply_file
 from magalign.io.sources import LARGEST_VALUE, FileSource
 from magalign.io.tables import DEFAULT_BATCH_ROWS, numeric_columns, table_format
 from magalign.reductions.sources import Chunk
@@ -67,7 +67,6 @@ __all__ = [
     "apply_on_cluster",
     "cluster_source",
     "connect",
-    "fit_alignment_on_cluster",
     "requested",
     "writes_dataset",
 ]
@@ -341,35 +340,6 @@ def cluster_source(file: FileSource, arguments: argparse.Namespace) -> FileSourc
         connection.close()
         file.close()
         raise
-
-
-def fit_alignment_on_cluster(
-    source: FileSource | ClusterSource,
-    *,
-    model: str,
-    method: str,
-    noise_ratio: float | None,
-    unit: str,
-    reference_name: str,
-    sensor_name: str,
-    time_ordered: bool,
-) -> tuple[Alignment, FitReport]:
-    """:func:`magalign.io.files.fit_file` of a source: one pass, the RMS before from its moments.
-
-    The plain alignment on a cluster makes the same pass as the file path, where the
-    partitions are; nothing else is read but the count of the rows (:class:`ClusterSource`).
-    """
-    with source:
-        return fit_source(
-            source,
-            model=model,
-            method=method,
-            noise_ratio=noise_ratio,
-            unit=unit,
-            reference_name=reference_name,
-            sensor_name=sensor_name,
-            time_ordered=time_ordered,
-        )
 
 
 def _sum_reports(reports: Sequence[ApplyReport]) -> ApplyReport:

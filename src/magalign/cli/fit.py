@@ -39,7 +39,6 @@ from magalign.cli.cluster import (
     ClusterSource,
     add_cluster_options,
     cluster_source,
-    fit_alignment_on_cluster,
     requested,
 )
 from magalign.cli.common import (
@@ -63,7 +62,7 @@ from magalign.estimators.delay import fit_delay_source
 from magalign.estimators.intrinsic import fit_intrinsic_robust_source, fit_intrinsic_source
 from magalign.io.columns import find_sensors, list_columns
 from magalign.io.datasets import input_files
-from magalign.io.files import fit_file, sensor_source
+from magalign.io.files import fit_file, fit_source, sensor_source
 from magalign.io.logs import log_kind
 from magalign.io.sources import FileSource
 from magalign.io.tables import open_table, use_streaming_memory_pool
@@ -518,12 +517,13 @@ def _fit_alignment(arguments: argparse.Namespace, unit: str, progress: ProgressL
         "time_ordered": not arguments.unordered,
     }
     if requested(arguments):  # the same pass where the rows are (magalign.cli.cluster)
-        alignment, report = fit_alignment_on_cluster(
-            _pair_source(arguments, progress),
-            reference_name=arguments.reference,
-            sensor_name=arguments.sensor,
-            **options,
-        )
+        with _pair_source(arguments, progress) as source:
+            alignment, report = fit_source(
+                source,
+                reference_name=arguments.reference,
+                sensor_name=arguments.sensor,
+                **options,
+            )
     else:
         alignment, report = fit_file(
             arguments.data,
