@@ -74,7 +74,14 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from magalign._validation import as_choice, as_field_magnitude, as_name, as_positive, as_unit
+from magalign._validation import (
+    as_choice,
+    as_field_magnitude,
+    as_name,
+    as_positive,
+    as_unit,
+    as_vectors,
+)
 from magalign.attitude import FRAMES, rotation_matrices, world_vector
 from magalign.calibration.body import FIELD_NAMES, BodyAlignment
 from magalign.calibration.delay import DelayFit
@@ -258,7 +265,8 @@ def fit_to_attitude(
     unit = as_unit(unit)
     reference_name = as_name(reference_name, "reference_name")
     sensor_name = as_name(sensor_name, "sensor_name")
-    readings = _as_rows(magnetometer, "magnetometer")
+    readings = as_vectors(magnetometer, "magnetometer", check_finite=False)
+    _require_finite_rows(readings, "magnetometer")
     matrices = rotation_matrices(attitude, convention)
     if matrices.shape[0] != readings.shape[0]:
         raise ValueError(
@@ -512,17 +520,6 @@ def _note_upsampled(delay: DelayFit, notes: list[str]) -> None:
 
 
 # --- Inputs -----------------------------------------------------------------------------------
-
-
-def _as_rows(value: ArrayLike, name: str) -> NDArray[np.float64]:
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"Expected `{name}` to be numeric of shape (N, 3): {error}.") from None
-    if array.ndim != 2 or array.shape[1] != 3:
-        raise ValueError(f"Expected `{name}` to have shape (N, 3), got {array.shape}.")
-    _require_finite_rows(array, name)
-    return array
 
 
 def _require_finite_rows(array: NDArray[np.float64], name: str) -> None:
