@@ -325,3 +325,15 @@ def test_rotation_functions_do_not_modify_their_input(table1):
     ma.nearest_rotation(table1)
     ma.matrix_to_euler(table1)
     np.testing.assert_array_equal(table1, original)
+
+
+def test_skews_are_skew_of_each_row():
+    from magalign.rotation import skew, skews
+
+    vectors = np.random.default_rng(3).normal(size=(7, 3))
+    others = np.random.default_rng(4).normal(size=(7, 3))
+    matrices = skews(vectors)
+    assert matrices.shape == (7, 3, 3)
+    for vector, matrix, other in zip(vectors, matrices, others, strict=True):
+        assert np.array_equal(matrix, skew(vector))
+        assert np.allclose(matrix @ other, np.cross(vector, other))

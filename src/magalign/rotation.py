@@ -38,6 +38,7 @@ __all__ = [
     "matrix_to_euler",
     "nearest_rotation",
     "skew",
+    "skews",
     "turn_information",
     "turn_to_euler",
 ]
@@ -207,6 +208,26 @@ def skew(vector: ArrayLike) -> NDArray[np.float64]:
     """
     x, y, z = np.asarray(vector, dtype=np.float64)
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def skews(vectors: ArrayLike) -> NDArray[np.float64]:
+    r"""The cross-product matrices :math:`[v_t]_\times` of many vectors at once.
+
+    Parameters
+    ----------
+    vectors : array_like
+        Shape ``(N, 3)``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Shape ``(N, 3, 3)``: :func:`skew` of each row.
+    """
+    x, y, z = np.asarray(vectors, dtype=np.float64).T
+    zero = np.zeros_like(x)
+    return np.stack(
+        [np.stack([zero, -z, y], 1), np.stack([z, zero, -x], 1), np.stack([-y, x, zero], 1)], 1
+    )
 
 
 GENERATORS = np.array([skew(axis) for axis in np.eye(3)])

@@ -93,7 +93,7 @@ from magalign.estimators.intrinsic import fit_intrinsic
 from magalign.estimators.row_fit import RowFit, fit_rows
 from magalign.models import ALIGNMENT_MODELS, DEFAULT_METHOD, alignment_parameter_names
 from magalign.resample import spline
-from magalign.rotation import matrix_to_euler, nearest_rotation, skew, turn_to_euler
+from magalign.rotation import matrix_to_euler, nearest_rotation, skew, skews, turn_to_euler
 from magalign.units import scale_between
 
 __all__ = ["ATTITUDE_MODELS", "INVERTED_RATIO", "MINIMUM_INFORMATION", "fit_to_attitude"]
@@ -646,15 +646,6 @@ def _turn_matrix(turn: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.asarray(Rotation.from_rotvec(turn).as_matrix(), dtype=np.float64)
 
 
-def _skews(vectors: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``[v_t]×`` of each row, ``(N, 3, 3)``."""
-    x, y, z = vectors.T
-    zero = np.zeros_like(x)
-    return np.stack(
-        [np.stack([zero, -z, y], 1), np.stack([z, zero, -x], 1), np.stack([-y, x, zero], 1)], 1
-    )
-
-
 class _Problem:
     """The residuals of the module notes over the kept rows, and the result they give."""
 
@@ -798,7 +789,7 @@ class _Problem:
         a = self.alignment_size
         if self.model == "rotation":
             turn = theta[:3]
-            jacobian[:, :, :3] = _skews(mapped) @ _left_jacobian(turn)
+            jacobian[:, :, :3] = skews(mapped) @ _left_jacobian(turn)
         else:
             jacobian[:, :, :a] = 0.0
             for row in range(3):

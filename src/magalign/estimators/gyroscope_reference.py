@@ -113,7 +113,7 @@ from magalign.estimators.long_run import (
 )
 from magalign.estimators.row_fit import fit_rows
 from magalign.resample import spline
-from magalign.rotation import matrix_to_euler, nearest_rotation, turn_to_euler
+from magalign.rotation import matrix_to_euler, nearest_rotation, skews, turn_to_euler
 
 __all__ = [
     "CUTOFF_FRACTION",
@@ -188,16 +188,6 @@ class _LowPass:
         )
 
 
-def _skews(vectors: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``[v]×`` of each row, ``(n, 3)`` -> ``(n, 3, 3)``."""
-    x, y, z = vectors[:, 0], vectors[:, 1], vectors[:, 2]
-    zero = np.zeros_like(x)
-    return np.stack(
-        [np.stack([zero, -z, y], -1), np.stack([z, zero, -x], -1), np.stack([-y, x, zero], -1)],
-        axis=1,
-    )
-
-
 def _crossed(products: NDArray[np.float64]) -> NDArray[np.float64]:
     """``ε_abc Q_bc`` of each row: ``ω × v`` from the products ``Q = ω vᵀ``."""
     return np.stack(
@@ -261,7 +251,7 @@ def _linear_system(
     n = field.shape[0]
     blocks = [np.einsum("abc,tdc->tabd", _EPSILON, products).reshape(n, 3, 9)]
     if fit_bias:
-        blocks.append(_skews(field))  # -c × Fm = [Fm]× c
+        blocks.append(skews(field))  # -c × Fm = [Fm]× c
     if fit_offset:
         eye = np.eye(3)
         blocks.append(np.einsum("ae,td->taed", eye, rates).reshape(n, 3, 9))
@@ -621,19 +611,19 @@ def fit_to_gyroscope(
         eye = np.eye(3)
         trace = np.einsum("tbb->t", turned)
         jacobian[:, :, 0:3] = (
-            -_skews(terms.slope @ matrix.T)
+            -skews(terms.slope @ matrix.T)
             + trace[:, None, None] * eye
             - turned.transpose(0, 2, 1)
-            + _skews(terms.rates) @ _skews(shifted[None])[0]
-            + _skews(bias[None])[0] @ _skews(rotated_field)
-            - _skews(bias[None])[0] @ _skews(shifted[None])[0]
+            + skews(terms.rates) @ skews(shifted[None])[0]
+            + skews(bias[None])[0] @ skews(rotated_field)
+            - skews(bias[None])[0] @ skews(shifted[None])[0]
         )
         if fit_offset:
             k = starts["offset"]
-            jacobian[:, :, k : k + 3] = -_skews(terms.rates - bias) @ matrix
+            jacobian[:, :, k : k + 3] = -skews(terms.rates - bias) @ matrix
         if fit_bias:
             k = starts["bias"]
-            jacobian[:, :, k : k + 3] = _skews(rotated_field - shifted)
+            jacobian[:, :, k : k + 3] = skews(rotated_field - shifted)
         if fit_delay:
             change_turned = np.einsum("tbd,cd->tbc", terms.change_products, matrix)
             jacobian[:, :, starts["delay"]] = _crossed(change_turned) - np.cross(
