@@ -10,6 +10,7 @@ sets it, so that a library message read on the command line names the flag
 from __future__ import annotations
 
 import argparse
+import math
 from typing import Any, NoReturn
 
 from magalign._validation import as_noise
@@ -25,6 +26,7 @@ __all__ = [
     "add_data_options",
     "choices_help",
     "columns_of",
+    "east_north_up",
     "euler_triplet",
     "location",
     "noise",
@@ -149,6 +151,14 @@ def location(text: str) -> tuple[float, float, float]:
         raise argparse.ArgumentTypeError(
             f"expected LAT,LON,ALT (degrees, degrees, metres), got {text!r}"
         )
+    return values
+
+
+def east_north_up(text: str) -> tuple[float, float, float]:
+    """A field ``E,N,U``: its east, north and up components, finite."""
+    values = _three_numbers(text)
+    if values is None or not all(math.isfinite(value) for value in values):
+        raise argparse.ArgumentTypeError(f"expected three numbers E,N,U, got {text!r}")
     return values
 
 

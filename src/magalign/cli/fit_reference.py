@@ -22,7 +22,7 @@ from numpy.typing import NDArray
 from magalign._atomic import write_text_atomically
 from magalign.attitude import ATTITUDE_CONVENTIONS, FRAMES
 from magalign.calibration.body import BodyAlignment
-from magalign.cli.common import EXIT_OK, columns_of, table_options
+from magalign.cli.common import EXIT_OK, columns_of, east_north_up, table_options
 from magalign.errors import DegenerateDataError
 from magalign.estimators.gravity import DipCheck, check_dip
 from magalign.estimators.references import (
@@ -43,16 +43,6 @@ _GYRO_UNITS = ("rad/s", "deg/s")
 # The time column's steps may differ from their median by this fraction before the rows are
 # not evenly sampled (a delay and a field's rate need a rate).
 _RATE_TOLERANCE = 0.01
-
-
-def _three_numbers(text: str) -> tuple[float, float, float]:
-    try:
-        values = tuple(float(part) for part in text.split(","))
-    except ValueError:
-        values = ()
-    if len(values) != 3 or not all(np.isfinite(values)):
-        raise argparse.ArgumentTypeError(f"expected three numbers E,N,U, got {text!r}")
-    return values[0], values[1], values[2]
 
 
 def _column_list(text: str) -> tuple[str, ...]:
@@ -90,7 +80,7 @@ def add_reference_options(command: argparse.ArgumentParser) -> None:
     )
     command.add_argument(
         "--field-vector",
-        type=_three_numbers,
+        type=east_north_up,
         metavar="E,N,U",
         help="with --attitude: the Earth's field as east, north, up, in --unit",
     )
