@@ -22,6 +22,7 @@ __all__ = [
     "EXIT_FIT_FAILED",
     "EXIT_OK",
     "FLAGS",
+    "RATE_TOLERANCE",
     "Parser",
     "add_data_options",
     "choices_help",
@@ -36,6 +37,9 @@ __all__ = [
 ]
 
 EXIT_OK, EXIT_FIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+
+RATE_TOLERANCE = 0.01
+"""A rate given (``--rate``) and the time column's may differ by this fraction of the latter."""
 
 FLAGS = {
     "columns": "--columns",

@@ -43,6 +43,7 @@ from magalign.cli.cluster import (
 )
 from magalign.cli.common import (
     EXIT_OK,
+    RATE_TOLERANCE,
     add_data_options,
     choices_help,
     columns_of,
@@ -724,10 +725,6 @@ def _fit_delay(arguments: argparse.Namespace, unit: str, progress: ProgressLine)
     return EXIT_OK
 
 
-# A rate given and the time column's may differ by this fraction of the latter.
-_RATE_TOLERANCE = 0.01
-
-
 def _delay_rate(arguments: argparse.Namespace) -> float | None:
     """The rows' sampling rate, Hz: ``--rate``, checked against the time column; None: unknown."""
     from magalign.io.delayed import find_time_column, sampling_rate
@@ -739,7 +736,7 @@ def _delay_rate(arguments: argparse.Namespace) -> float | None:
     if column is None:
         return None if arguments.rate is None else float(arguments.rate)
     measured = sampling_rate(arguments.data, column, **options)
-    if arguments.rate is not None and abs(arguments.rate - measured) > _RATE_TOLERANCE * measured:
+    if arguments.rate is not None and abs(arguments.rate - measured) > RATE_TOLERANCE * measured:
         raise ValueError(
             f"`--rate` {arguments.rate:g} Hz disagrees with the time column {column!r}, which "
             f"gives {measured:.6g} Hz; drop --rate, or name another time column with --time."

@@ -22,9 +22,16 @@ from numpy.typing import NDArray
 from magalign._atomic import write_text_atomically
 from magalign.attitude import ATTITUDE_CONVENTIONS, FRAMES
 from magalign.calibration.body import BodyAlignment
-from magalign.cli.common import EXIT_OK, columns_of, east_north_up, table_options
+from magalign.cli.common import (
+    EXIT_OK,
+    RATE_TOLERANCE,
+    columns_of,
+    east_north_up,
+    table_options,
+)
 from magalign.errors import DegenerateDataError
 from magalign.estimators.gravity import DipCheck, check_dip
+from magalign.estimators.gyroscope_reference import GYRO_UNITS
 from magalign.estimators.references import (
     AttitudeReference,
     GyroscopeReference,
@@ -39,10 +46,9 @@ from magalign.report import reference_summary
 
 __all__ = ["add_reference_options", "requested", "run_reference_fit"]
 
-_GYRO_UNITS = ("rad/s", "deg/s")
 # The time column's steps may differ from their median by this fraction before the rows are
 # not evenly sampled (a delay and a field's rate need a rate).
-_RATE_TOLERANCE = 0.01
+_EVEN_STEP_TOLERANCE = 0.01
 
 
 def _column_list(text: str) -> tuple[str, ...]:
@@ -99,7 +105,7 @@ def add_reference_options(command: argparse.ArgumentParser) -> None:
     )
     command.add_argument(
         "--gyro-unit",
-        choices=_GYRO_UNITS,
+        choices=GYRO_UNITS,
         help="with --gyro: the rates' unit, rad/s or deg/s (default: rad/s)",
     )
     command.add_argument(
@@ -329,7 +335,7 @@ def _rate(
     median = float(np.median(steps)) if steps.size else float("nan")
     if not median > 0.0:
         raise ValueError("The time column does not increase: give --rate HZ instead.")
-    uneven = np.abs(steps - median) > _RATE_TOLERANCE * median
+    uneven = np.abs(steps - median) > _EVEN_STEP_TOLERANCE * median
     if np.any(uneven):
         raise ValueError(
             f"The rows are not evenly sampled: {np.count_nonzero(uneven)} steps of the time "
@@ -337,7 +343,7 @@ def _rate(
             "first (magalign.resample)."
         )
     measured = 1.0 / median
-    if arguments.rate is not None and abs(arguments.rate - measured) > _RATE_TOLERANCE * measured:
+    if arguments.rate is not None and abs(arguments.rate - measured) > RATE_TOLERANCE * measured:
         raise ValueError(
             f"`--rate` {arguments.rate:g} Hz disagrees with the time column, which gives "
             f"{measured:.6g} Hz; drop --rate."
