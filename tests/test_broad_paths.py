@@ -22,15 +22,13 @@ the magnetometer's behind the optical clock, within 0.5-1.8 of their errors.
 
 from __future__ import annotations
 
-import functools
-import warnings
-
 import numpy as np
 
 import magalign as ma
+import test_broad_attitude as attitude_path
 import test_broad_gyroscope as gyroscope_path
 import test_broad_optical_gyro as optical_path
-from broad import load_trial, requires_broad
+from broad import requires_broad
 from magalign.estimators.chain import as_rotation_estimate, chain_rotations, rotation_difference
 
 pytestmark = requires_broad
@@ -40,19 +38,8 @@ SAME_CALIBRATION = ("02", "05", "07", "09")
 Z_RMS_MAX = 2.0
 
 
-@functools.cache
 def direct(number: str) -> ma.BodyAlignment:
-    trial = load_trial(number)
-    rows = trial.longest_valid_stretch()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ma.CalibrationWarning)
-        return ma.fit_to_attitude(
-            trial.magnetometer[rows],
-            trial.quaternion[rows],
-            field="fit",
-            rate_hz=trial.rate_hz,
-            max_delay_samples=10.0,
-        )
+    return attitude_path.fitted(number)[0]
 
 
 def chained(number: str):
